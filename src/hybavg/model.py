@@ -1,0 +1,531 @@
+"""The symbolic hybrid system: states, modes, flows, guards, resets, parameters, averaging data.
+
+A :class:`HybridSystem` is immutable and validated when it is built. Expressions are SymPy objects
+over real symbols (one per state, parameter and definition); helper definitions stay as symbols in
+the stored expressions (for readable display) and are substituted by :meth:`HybridSystem.expand`.
+
+Notation (paper, Def. 1): x = (x1, x2) with x1 the phase and x2 the slow states; the flow is
+F(x) = omega e1 + eps [F1; F2] (a constant nominal phase rate omega is accepted, PAPER_NOTES 2); the
+guard is G = gamma^{-1}(0); the reset is R; x* = (x1*, x2*) is the averaging fixed point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import keyword
+import math
+import numbers
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, Literal
+
+import sympy as sp
+
+from ._expr import RESERVED, parse_expression
+from .errors import (
+    ComponentError,
+    DefinitionError,
+    DirectionError,
+    FixedPointSpecError,
+    ModeError,
+    ModelError,
+    ParameterError,
+    UnknownSymbolError,
+)
+
+if TYPE_CHECKING:
+    from ._codegen import CompiledModel
+
+Direction = Literal["rising", "falling", "either"]
+DIRECTIONS: dict[str, int] = {"rising": 1, "falling": -1, "either": 0}
+DEFAULT_MODE = "main"
+
+ExprLike = str | float | int | sp.Basic
+
+
+class FlowComponentError(ComponentError):
+    """A mode's flow lacks a component for some state, or names something that is not a state."""
+
+
+class ResetComponentError(ComponentError):
+    """A guard's reset omits a state, or names something that is not a state."""
+
+
+@dataclass(frozen=True)
+class Guard:
+    """A guard surface gamma(x) = 0 with its reset.
+
+    Parameters
+    ----------
+    name : str
+        Name of the guard (unique within the system).
+    expr : str or SymPy expression
+        gamma(x); the event is a zero crossing of gamma in ``direction``.
+    direction : {'rising', 'falling', 'either'}
+        Which crossings count: gamma going from negative to positive, the reverse, or both.
+    reset : mapping state -> expression
+        R(x), one expression per state (use the state's own name for "unchanged").
+    where : sequence of str or SymPy strict inequalities
+        The guard is active only where all of them hold (e.g. to pick one branch of tan).
+    target : str, optional
+        Mode entered after the reset; default: the mode the guard belongs to.
+    """
+
+    name: str
+    expr: Any
+    direction: str = "either"
+    reset: Any = None
+    where: Any = ()
+    target: str | None = None
+
+    @property
+    def direction_sign(self) -> int:
+        """+1 for rising, -1 for falling, 0 for either."""
+        return DIRECTIONS[self.direction]
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode (domain) of a hybrid system: a flow and the guards that leave it."""
+
+    name: str
+    flow: Any
+    guards: tuple[Guard, ...] = ()
+
+
+@dataclass(frozen=True)
+class Averaging:
+    """Averaging data of Def. 1: phase x1, slow states x2, the eps parameter, the fixed point x*."""
+
+    phase: str
+    slow: tuple[str, ...]
+    eps: str
+    fixed_point: Mapping[str, sp.Basic]
+
+    def fixed_point_exprs(self) -> tuple[sp.Basic, ...]:
+        """x* as (x1*, x2*_1, ..., x2*_n) expressions over the parameters."""
+        return tuple(self.fixed_point[name] for name in (self.phase, *self.slow))
+
+
+@dataclass(frozen=True, eq=False)
+class HybridSystem:
+    """An immutable, validated symbolic hybrid system. Build it with :func:`hybrid_system`.
+
+    Attributes
+    ----------
+    name, description : str
+    states : tuple of str
+        State names; x[i] is ``states[i]``.
+    modes : tuple of Mode
+        Each flow is a tuple of SymPy expressions in state order; each guard's ``expr`` is a SymPy
+        expression, ``reset`` a tuple in state order, ``where`` a tuple of strict inequalities and
+        ``target`` a mode name.
+    params : mapping str -> float
+        Parameter names and values (declaration order is the order of the compiled parameter array).
+    definitions : mapping str -> SymPy expression
+        Helper definitions (may use states, parameters and other definitions).
+    averaging : Averaging or None
+    source : str or None
+        File the system was read from, if any.
+    """
+
+    name: str
+    states: tuple[str, ...]
+    modes: tuple[Mode, ...]
+    params: Mapping[str, float]
+    definitions: Mapping[str, sp.Basic] = field(default_factory=lambda: MappingProxyType({}))
+    averaging: Averaging | None = None
+    description: str = ""
+    source: str | None = None
+    _symbols: Mapping[str, sp.Symbol] = field(default_factory=lambda: MappingProxyType({}), repr=False)
+    _compiled: list[Any] = field(default_factory=list, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ symbols and expressions
+    def symbol(self, name: str) -> sp.Symbol:
+        """The SymPy symbol of a state, parameter or definition."""
+        try:
+            return self._symbols[name]
+        except KeyError:
+            raise UnknownSymbolError(f"{name!r} is not a state, parameter or definition of "
+                                     f"{self.name!r}") from None
+
+    @property
+    def state_symbols(self) -> tuple[sp.Symbol, ...]:
+        """Symbols of the states, in state order."""
+        return tuple(self._symbols[s] for s in self.states)
+
+    @property
+    def param_symbols(self) -> tuple[sp.Symbol, ...]:
+        """Symbols of the parameters, in declaration order."""
+        return tuple(self._symbols[p] for p in self.params)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Parameter names, in declaration order."""
+        return tuple(self.params)
+
+    def expand(self, expr: sp.Basic) -> sp.Basic:
+        """Substitute every helper definition (recursively) into ``expr``."""
+        if not self.definitions:
+            return expr
+        return expr.xreplace(self._expanded_definitions())
+
+    def _expanded_definitions(self) -> dict[sp.Symbol, sp.Basic]:
+        cache = self.__dict__.get("_expanded_cache")
+        if cache is None:
+            cache = _expand_definitions(self.definitions, self._symbols)
+            object.__setattr__(self, "_expanded_cache", cache)
+        return cache
+
+    def mode(self, name: str) -> Mode:
+        """The mode called ``name``."""
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise ModeError(f"no mode {name!r} in {self.name!r} (modes: {', '.join(self.mode_names)})")
+
+    @property
+    def mode_names(self) -> tuple[str, ...]:
+        """Names of the modes, in order."""
+        return tuple(m.name for m in self.modes)
+
+    @property
+    def guards(self) -> tuple[Guard, ...]:
+        """All guards over all modes, in the global order used by the compiled code."""
+        return tuple(g for m in self.modes for g in m.guards)
+
+    def guard(self, name: str) -> Guard:
+        """The guard called ``name``."""
+        for g in self.guards:
+            if g.name == name:
+                return g
+        raise ModelError(f"no guard {name!r} in {self.name!r} "
+                         f"(guards: {', '.join(g.name for g in self.guards)})")
+
+    def guard_mode(self, name: str) -> Mode:
+        """The mode a guard belongs to."""
+        for m in self.modes:
+            if any(g.name == name for g in m.guards):
+                return m
+        raise ModelError(f"no guard {name!r} in {self.name!r}")
+
+    def flow_matrix(self, mode: str | None = None, *, expand: bool = True) -> sp.Matrix:
+        """F as a column matrix (definitions substituted unless ``expand=False``)."""
+        m = self.modes[0] if mode is None else self.mode(mode)
+        exprs = [self.expand(e) if expand else e for e in m.flow]
+        return sp.Matrix(exprs)
+
+    @property
+    def is_averageable_form(self) -> bool:
+        """True when the system has averaging data (Def. 1 may then be checked)."""
+        return self.averaging is not None
+
+    # ------------------------------------------------------------------ values
+    def with_params(self, **values: float) -> HybridSystem:
+        """A new system with some parameter values replaced; everything else is unchanged."""
+        new = dict(self.params)
+        for key, value in values.items():
+            if key not in self.params:
+                raise ParameterError(f"unknown parameter {key!r} for {self.name!r} "
+                                     f"(parameters: {', '.join(self.params) or 'none'})")
+            new[key] = _check_param_value(key, value)
+        return dataclasses.replace(self, params=MappingProxyType(new), _compiled=[])
+
+    def param_values(self, **overrides: float) -> tuple[float, ...]:
+        """Parameter values in declaration order, with overrides applied."""
+        return tuple(float(v) for v in (self.with_params(**overrides) if overrides else self).params.values())
+
+    def compile(self) -> CompiledModel:
+        """The compiled numeric form (generated, Numba-compiled, disk-cached; see ``_codegen``)."""
+        if not self._compiled:
+            from ._codegen import compile_model
+
+            self._compiled.append(compile_model(self))
+        return self._compiled[0]  # type: ignore[no-any-return]
+
+    # ------------------------------------------------------------------ identity
+    def structure_key(self) -> str:
+        """Hash of everything except parameter values and descriptions (the compiled code's key)."""
+        parts = [repr(self.states), repr(tuple(self.params))]
+        for m in self.modes:
+            parts.append(f"mode {m.name}")
+            parts.extend(sp.srepr(self.expand(e)) for e in m.flow)
+            for g in m.guards:
+                parts.append(f"guard {g.name} {g.direction} {g.target}")
+                parts.append(sp.srepr(self.expand(g.expr)))
+                parts.extend(sp.srepr(self.expand(w)) for w in g.where)
+                parts.extend(sp.srepr(self.expand(r)) for r in g.reset)
+        if self.averaging is not None:
+            parts.append(f"phase {self.averaging.phase}")
+        return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+    def __repr__(self) -> str:
+        return (f"HybridSystem(name={self.name!r}, states={self.states!r}, modes={self.mode_names!r}, "
+                f"params={dict(self.params)!r})")
+
+
+# ====================================================================== construction
+def _check_name(kind: str, name: object) -> str:
+    if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
+        raise ModelError(f"{kind} name {name!r} is not a valid identifier")
+    if name.startswith("__"):
+        raise ModelError(f"{kind} name {name!r} may not start with '__'")
+    if name in RESERVED:
+        raise ModelError(f"{kind} name {name!r} is reserved (a function or constant)")
+    return name
+
+
+def _check_param_value(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"parameter {name!r} must be a real number, got {type(value).__name__} "
+                             f"{value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"parameter {name!r} must be finite, got {value!r}")
+    return v
+
+
+def _expand_definitions(definitions: Mapping[str, sp.Basic],
+                        symbols: Mapping[str, sp.Symbol]) -> dict[sp.Symbol, sp.Basic]:
+    """Definitions with every other definition substituted; raises on cycles."""
+    done: dict[str, sp.Basic] = {}
+    visiting: list[str] = []
+
+    def visit(name: str) -> sp.Basic:
+        if name in done:
+            return done[name]
+        if name in visiting:
+            cycle = " -> ".join([*visiting[visiting.index(name):], name])
+            raise DefinitionError(f"definition {name!r} refers to itself ({cycle})")
+        visiting.append(name)
+        expr = definitions[name]
+        subs = {}
+        for s in expr.free_symbols:
+            if s.name in definitions:
+                subs[s] = visit(s.name)
+        visiting.pop()
+        done[name] = expr.xreplace(subs) if subs else expr
+        return done[name]
+
+    for name in definitions:
+        visit(name)
+    return {symbols[name]: expr for name, expr in done.items()}
+
+
+class _Builder:
+    """Turns loosely typed input (strings, SymPy, mappings) into a validated HybridSystem."""
+
+    def __init__(self, name: str, states: Sequence[str], params: Mapping[str, object],
+                 definitions: Mapping[str, ExprLike], source: str | None) -> None:
+        self.name = name
+        self.source = source
+        if isinstance(states, str) or not isinstance(states, Sequence) or not states:
+            raise ModelError(f"states must be a non-empty list of names, got {states!r}")
+        self.states = tuple(_check_name("state", s) for s in states)
+        if len(set(self.states)) != len(self.states):
+            raise ModelError(f"duplicate state names in {list(self.states)}")
+        if not isinstance(params, Mapping):
+            raise ParameterError(f"parameters must be a mapping name -> value, got {params!r}")
+        self.params: dict[str, float] = {}
+        for key, value in params.items():
+            _check_name("parameter", key)
+            if key in self.states:
+                raise ModelError(f"parameter {key!r} has the name of a state")
+            self.params[key] = _check_param_value(key, value)
+        if not isinstance(definitions, Mapping):
+            raise DefinitionError(f"definitions must be a mapping name -> expression, got {definitions!r}")
+        for key in definitions:
+            _check_name("definition", key)
+            if key in self.states or key in self.params:
+                raise DefinitionError(f"definition {key!r} has the name of a state or parameter")
+        names = [*self.states, *self.params, *definitions]
+        self.symbols: dict[str, sp.Symbol] = {n: sp.Symbol(n, real=True) for n in names}
+        self.definitions: dict[str, sp.Basic] = {
+            key: self.expr(val, f"definitions.{key}") for key, val in definitions.items()
+        }
+        _expand_definitions(self.definitions, self.symbols)  # raises on cycles
+
+    def expr(self, value: object, field_name: str, *, allow_states: bool = True,
+             comparison: bool = False) -> sp.Basic:
+        symbols = self.symbols if allow_states else {
+            k: v for k, v in self.symbols.items() if k in self.params
+        }
+        if isinstance(value, sp.Basic):
+            known = {s.name: s for s in symbols.values()}
+            subs = {}
+            for s in value.free_symbols:
+                name = getattr(s, "name", str(s))
+                if name not in known:
+                    raise UnknownSymbolError(f"{field_name}: unknown symbol {name!r} in {value} "
+                                             f"(known: {', '.join(sorted(known))})")
+                if s is not known[name]:
+                    subs[s] = known[name]
+            out = value.xreplace(subs) if subs else value
+        else:
+            out = parse_expression(value, symbols, source=self.source, field=field_name,
+                                   allow_comparison=comparison)
+        if comparison:
+            if not isinstance(out, sp.StrictLessThan | sp.StrictGreaterThan):
+                raise ModelError(f"{field_name}: a 'where' entry must be a strict inequality (< or >), "
+                                 f"got {value!r}")
+        elif isinstance(out, sp.logic.boolalg.Boolean | sp.core.relational.Relational):
+            raise ModelError(f"{field_name}: expected an expression, got the relation {value!r}")
+        return out
+
+    def component_map(self, mapping: object, field_name: str, error: type[ComponentError],
+                      kind: str) -> tuple[sp.Basic, ...]:
+        if not isinstance(mapping, Mapping):
+            raise error(f"{field_name}: {kind} must be a mapping state -> expression, got {mapping!r}")
+        extra = [k for k in mapping if k not in self.states]
+        if extra:
+            raise error(f"{field_name}: {kind} has components for {extra}, which are not states "
+                        f"(states: {list(self.states)})")
+        missing = [s for s in self.states if s not in mapping]
+        if missing:
+            raise error(f"{field_name}: {kind} omits state(s) {missing}; give one expression per state "
+                        f"(write '{missing[0]} = \"{missing[0]}\"' to keep it unchanged)")
+        return tuple(self.expr(mapping[s], f"{field_name}.{s}") for s in self.states)
+
+    def guard(self, g: Guard | Mapping[str, Any], mode_name: str, mode_names: set[str]) -> Guard:
+        if isinstance(g, Mapping):
+            unknown = set(g) - {"name", "expr", "direction", "reset", "where", "target", "to"}
+            if unknown:
+                raise ModelError(f"guard in mode {mode_name!r}: unknown field(s) {sorted(unknown)}")
+            g = Guard(name=g.get("name", ""), expr=g.get("expr"), direction=g.get("direction", "either"),
+                      reset=g.get("reset"), where=g.get("where", ()), target=g.get("target", g.get("to")))
+        if not isinstance(g, Guard):
+            raise ModelError(f"guard in mode {mode_name!r} must be a Guard or a mapping, got {g!r}")
+        gname = _check_name("guard", g.name)
+        fname = f"guards.{gname}"
+        if g.expr is None:
+            raise ModelError(f"{fname}: missing 'expr'")
+        if not isinstance(g.direction, str) or g.direction not in DIRECTIONS:
+            raise DirectionError(f"{fname}.direction: {g.direction!r} is not one of 'rising', 'falling', "
+                                 "'either'")
+        expr = self.expr(g.expr, f"{fname}.expr")
+        if g.reset is None:
+            raise ResetComponentError(f"{fname}: missing 'reset' (one expression per state)")
+        reset = self.component_map(g.reset, f"{fname}.reset", ResetComponentError, "reset")
+        where_in = g.where
+        if isinstance(where_in, str | sp.Basic):
+            where_in = [where_in]
+        if not isinstance(where_in, Iterable):
+            raise ModelError(f"{fname}.where: expected a list of strict inequalities, got {where_in!r}")
+        where = tuple(self.expr(w, f"{fname}.where[{i}]", comparison=True) for i, w in enumerate(where_in))
+        target = mode_name if g.target is None else g.target
+        if target not in mode_names:
+            raise ModeError(f"{fname}.to: target mode {target!r} does not exist "
+                            f"(modes: {', '.join(sorted(mode_names))})")
+        return Guard(name=gname, expr=expr, direction=g.direction, reset=reset, where=where, target=target)
+
+    def averaging(self, data: Averaging | Mapping[str, Any] | None) -> Averaging | None:
+        if data is None:
+            return None
+        if isinstance(data, Averaging):
+            data = {"phase": data.phase, "slow": data.slow, "eps": data.eps, "fixed_point": data.fixed_point}
+        phase = data.get("phase")
+        if phase not in self.states:
+            raise FixedPointSpecError(f"averaging.phase: {phase!r} is not a state (states: {list(self.states)})")
+        slow = data.get("slow")
+        if slow is None:
+            slow = [s for s in self.states if s != phase]
+        if isinstance(slow, str) or not isinstance(slow, Sequence):
+            raise FixedPointSpecError(f"averaging.slow: expected a list of state names, got {slow!r}")
+        slow = tuple(slow)
+        if sorted((phase, *slow)) != sorted(self.states) or len(set(slow)) != len(slow):
+            raise FixedPointSpecError(f"averaging: phase {phase!r} and slow states {list(slow)} must be the "
+                                      f"states {list(self.states)}, each once")
+        eps = data.get("eps")
+        if eps not in self.params:
+            raise FixedPointSpecError(f"averaging.eps: {eps!r} is not a parameter "
+                                      f"(parameters: {', '.join(self.params) or 'none'})")
+        fp_in = data.get("fixed_point")
+        if not isinstance(fp_in, Mapping):
+            raise FixedPointSpecError(f"averaging.fixed_point: expected a mapping state -> expression, "
+                                      f"got {fp_in!r}")
+        missing = [s for s in (phase, *slow) if s not in fp_in]
+        if missing:
+            raise FixedPointSpecError(f"averaging.fixed_point misses coordinate(s) {missing}")
+        extra = [k for k in fp_in if k not in self.states]
+        if extra:
+            raise FixedPointSpecError(f"averaging.fixed_point has {extra}, which are not states")
+        fp = {s: self.expr(fp_in[s], f"averaging.fixed_point.{s}", allow_states=False)
+              for s in (phase, *slow)}
+        return Averaging(phase=phase, slow=slow, eps=eps, fixed_point=MappingProxyType(fp))
+
+
+def hybrid_system(
+    *,
+    name: str,
+    states: Sequence[str],
+    params: Mapping[str, float] | None = None,
+    flow: Mapping[str, ExprLike] | None = None,
+    guards: Sequence[Guard | Mapping[str, Any]] = (),
+    modes: Sequence[Mode | Mapping[str, Any]] | None = None,
+    definitions: Mapping[str, ExprLike] | None = None,
+    averaging: Averaging | Mapping[str, Any] | None = None,
+    description: str = "",
+    source: str | None = None,
+) -> HybridSystem:
+    """Build and validate a :class:`HybridSystem`.
+
+    Give either ``flow`` and ``guards`` (one mode, whose guards return to it unless they name a
+    ``target``) or ``modes`` (a list of :class:`Mode`, each with its own flow and guards).
+    Expressions may be strings in the model-file syntax or SymPy expressions.
+
+    Examples
+    --------
+    >>> ball = hybrid_system(name="ball", states=["h", "v"], params={"g": 9.81, "e": 0.8},
+    ...     flow={"h": "v", "v": "-g"},
+    ...     guards=[Guard(name="impact", expr="h", direction="falling", reset={"h": "0", "v": "-e*v"})])
+    >>> ball.states
+    ('h', 'v')
+    """
+    b = _Builder(name, states, params or {}, definitions or {}, source)
+    if modes is None:
+        if flow is None:
+            raise FlowComponentError("a system needs a 'flow' (single mode) or 'modes'")
+        modes_in: list[Mode] = [Mode(name=DEFAULT_MODE, flow=flow, guards=tuple(guards))]  # type: ignore[arg-type]
+    else:
+        if flow is not None or guards:
+            raise ModelError("give either 'flow' and 'guards' (single mode) or 'modes', not both")
+        modes_in = []
+        for m in modes:
+            if isinstance(m, Mapping):
+                unknown = set(m) - {"name", "flow", "guards"}
+                if unknown:
+                    raise ModelError(f"mode {m.get('name')!r}: unknown field(s) {sorted(unknown)}")
+                m = Mode(name=m.get("name", ""), flow=m.get("flow"), guards=tuple(m.get("guards", ())))
+            modes_in.append(m)
+    if not modes_in:
+        raise ModeError("a system needs at least one mode")
+    mode_names = [_check_name("mode", m.name) for m in modes_in]
+    if len(set(mode_names)) != len(mode_names):
+        raise ModeError(f"duplicate mode names {mode_names}")
+    built: list[Mode] = []
+    guard_names: set[str] = set()
+    for m in modes_in:
+        flow_exprs = b.component_map(m.flow, f"modes.{m.name}.flow" if modes is not None else "flow",
+                                     FlowComponentError, "flow")
+        gs = []
+        for g in m.guards:
+            gb = b.guard(g, m.name, set(mode_names))
+            if gb.name in guard_names:
+                raise ModelError(f"duplicate guard name {gb.name!r}")
+            guard_names.add(gb.name)
+            gs.append(gb)
+        built.append(Mode(name=m.name, flow=flow_exprs, guards=tuple(gs)))
+    avg = b.averaging(averaging)
+    return HybridSystem(
+        name=str(name),
+        states=b.states,
+        modes=tuple(built),
+        params=MappingProxyType(dict(b.params)),
+        definitions=MappingProxyType(dict(b.definitions)),
+        averaging=avg,
+        description=str(description),
+        source=source,
+        _symbols=MappingProxyType(dict(b.symbols)),
+    )
