@@ -94,8 +94,9 @@ class _Converter:
             if name in FUNCTIONS:
                 raise self.fail(node, f"function {name!r} must be called")
             if name not in self.symbols:
-                raise self.fail(node, cls=UnknownSymbolError, message= f"unknown name {name!r} (expected a state, parameter or definition;"
-                                      f" known: {', '.join(sorted(self.symbols)) or 'none'})")
+                known = ", ".join(sorted(self.symbols)) or "none"
+                raise self.fail(node, cls=UnknownSymbolError, message=f"unknown name {name!r} (expected a state,"
+                                f" parameter or definition; known: {known})")
             return self.symbols[name]
         if isinstance(node, ast.BinOp):
             op = _BINOPS.get(type(node.op))
@@ -186,11 +187,14 @@ def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: 
             depth -= 1
     try:
         tree = ast.parse(text.strip(), mode="eval")
-    except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
+    except (RecursionError, MemoryError):
+        raise ModelSyntaxError(f"expression nested deeper than {MAX_DEPTH} levels", source=source,
+                               field=field) from None
+    except (SyntaxError, ValueError) as exc:
         pos = None
         if isinstance(exc, SyntaxError) and exc.lineno is not None:
             pos = (int(exc.lineno), int(exc.offset or 0))
-        msg = exc.msg if isinstance(exc, SyntaxError) else str(exc) or type(exc).__name__
+        msg = exc.msg if isinstance(exc, SyntaxError) else str(exc)
         raise ModelSyntaxError(f"not a valid expression: {msg}", source=source, field=field,
                                position=pos) from None
     conv = _Converter(symbols, source=source, field=field, allow_comparison=allow_comparison)

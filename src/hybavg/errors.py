@@ -124,3 +124,19 @@ __all__ = [
     "UnknownModelError",
     "UnknownSymbolError",
 ]
+
+
+# --------------------------------------------------------------------------- averaging analysis (issue 5)
+class NoAveragingDataError(AnalysisError):
+    """The model has no averaging data (phase, slow states, eps parameter, fixed point x*)."""
+
+
+class UnsupportedModelError(AnalysisError):
+    """The model is outside what the averaging analysis handles (e.g. a guard that cannot be chosen)."""
+
+
+class GuardNotReachedError(AnalysisError):
+    """No crossing of the guard was found near the point where the time-to-event map is needed."""
+
+
+__all__ += ["GuardNotReachedError", "NoAveragingDataError", "UnsupportedModelError"]

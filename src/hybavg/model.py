@@ -19,7 +19,7 @@ import numbers
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
 import sympy as sp
 
@@ -42,7 +42,7 @@ Direction = Literal["rising", "falling", "either"]
 DIRECTIONS: dict[str, int] = {"rising": 1, "falling": -1, "either": 0}
 DEFAULT_MODE = "main"
 
-ExprLike = str | float | int | sp.Basic
+ExprLike: TypeAlias = "str | float | int | sp.Basic"
 
 
 class FlowComponentError(ComponentError):
@@ -370,7 +370,8 @@ class _Builder:
             if not isinstance(out, sp.StrictLessThan | sp.StrictGreaterThan):
                 raise ModelError(f"{field_name}: a 'where' entry must be a strict inequality (< or >), "
                                  f"got {value!r}")
-        elif isinstance(out, sp.logic.boolalg.Boolean | sp.core.relational.Relational):
+        elif isinstance(out, sp.core.relational.Relational | sp.logic.boolalg.BooleanFunction
+                        | sp.logic.boolalg.BooleanAtom):
             raise ModelError(f"{field_name}: expected an expression, got the relation {value!r}")
         return out
 

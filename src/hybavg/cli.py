@@ -1,0 +1,200 @@
+"""The ``hybavg`` command line. A thin layer: every command calls the library and prints its result.
+
+Errors raised on purpose (:class:`hybavg.HybavgError`) are printed as one line on stderr with exit
+code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ._expr import to_text
+from .errors import HybavgError, ParameterError
+from .model import HybridSystem
+from .modelfile import builtin_models, load_model
+
+# Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
+_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_hopper", "_cli_sweep")
+
+
+def parse_assignments(items: Sequence[str] | None, what: str = "--param") -> dict[str, float]:
+    """Parse ``NAME=VALUE`` strings into floats; raises ParameterError with the offending item."""
+    out: dict[str, float] = {}
+    for item in items or ():
+        for part in item.split(","):
+            if not part.strip():
+                continue
+            name, sep, value = part.partition("=")
+            name = name.strip()
+            if not sep or not name:
+                raise ParameterError(f"{what} {part!r}: expected NAME=VALUE")
+            try:
+                out[name] = float(value)
+            except ValueError:
+                raise ParameterError(f"{what} {part!r}: {value.strip()!r} is not a number") from None
+    return out
+
+
+def load_from_args(args: argparse.Namespace) -> HybridSystem:
+    """The model named by ``args.model`` with ``args.param`` overrides applied."""
+    return load_model(args.model, **parse_assignments(getattr(args, "param", None)))
+
+
+def add_model_arguments(p: argparse.ArgumentParser) -> None:
+    """MODEL and --param, shared by every command that takes a model."""
+    p.add_argument("model", metavar="MODEL", help="built-in model name (see `hybavg models`) or a .toml path")
+    p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",
+                   help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE)")
+
+
+def print_json(data: Any) -> None:
+    """Print JSON on stdout (the only thing a --json command prints there)."""
+    json.dump(data, sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+
+
+# ---------------------------------------------------------------------------- models / show
+def _cmd_models(args: argparse.Namespace) -> int:
+    models = builtin_models()
+    if args.json:
+        print_json([{"name": k, "description": v} for k, v in models.items()])
+        return 0
+    width = max(len(k) for k in models)
+    for name, desc in models.items():
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+def describe(system: HybridSystem) -> dict[str, Any]:
+    """A JSON-safe description of a system (what `hybavg show --json` prints)."""
+    modes = []
+    for m in system.modes:
+        modes.append({
+            "name": m.name,
+            "flow": {s: to_text(e) for s, e in zip(system.states, m.flow, strict=True)},
+            "guards": [{
+                "name": g.name,
+                "expr": to_text(g.expr),
+                "direction": g.direction,
+                "where": [to_text(w) for w in g.where],
+                "reset": {s: to_text(e) for s, e in zip(system.states, g.reset, strict=True)},
+                "to": g.target,
+            } for g in m.guards],
+        })
+    out: dict[str, Any] = {
+        "name": system.name,
+        "description": system.description,
+        "source": system.source,
+        "states": list(system.states),
+        "parameters": dict(system.params),
+        "definitions": {k: to_text(v) for k, v in system.definitions.items()},
+        "modes": modes,
+        "averaging": None,
+    }
+    if system.averaging is not None:
+        a = system.averaging
+        out["averaging"] = {"phase": a.phase, "slow": list(a.slow), "eps": a.eps,
+                            "fixed_point": {k: to_text(v) for k, v in a.fixed_point.items()}}
+    return out
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    system = load_from_args(args)
+    d = describe(system)
+    if args.json:
+        print_json(d)
+        return 0
+    print(f"model: {system.name}" + (f"  ({system.source})" if system.source else ""))
+    if system.description:
+        print(f"  {system.description}")
+    if system.averaging is not None:
+        a = system.averaging
+        print(f"states: {', '.join(system.states)}   (phase x1 = {a.phase}; slow x2 = {', '.join(a.slow)})")
+    else:
+        print(f"states: {', '.join(system.states)}")
+    print("parameters:")
+    for k, v in system.params.items():
+        print(f"  {k} = {v:.12g}")
+    if system.definitions:
+        print("definitions:")
+        for k, v in d["definitions"].items():
+            print(f"  {k} := {v}")
+    for m in d["modes"]:
+        title = "flow" if len(system.modes) == 1 else f"mode {m['name']}: flow"
+        print(f"{title}:")
+        for s, e in m["flow"].items():
+            print(f"  d{s}/dt = {e}")
+        for g in m["guards"]:
+            print(f"guard {g['name']}: {g['expr']} = 0, {g['direction']}"
+                  + (f", where {' and '.join(g['where'])}" if g["where"] else "")
+                  + (f", to mode {g['to']}" if len(system.modes) > 1 else ""))
+            for s, e in g["reset"].items():
+                print(f"  {s}+ = {e}")
+    if d["averaging"] is not None:
+        a = d["averaging"]
+        fp = ", ".join(f"{k} = {v}" for k, v in a["fixed_point"].items())
+        print(f"averaging: eps = {a['eps']}; fixed point x* = ({fp})")
+    return 0
+
+
+# ---------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="hybavg",
+        description="Hybrid dynamical averaging (De, Burden, Koditschek): analysis, simulation, return maps.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"hybavg {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    p = sub.add_parser("models", help="list the built-in models")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_models)
+    p = sub.add_parser("show", help="print a model's states, equations, parameters and averaging data")
+    add_model_arguments(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_show)
+    for modname in _COMMAND_MODULES:
+        if importlib.util.find_spec(f"hybavg.{modname}") is None:
+            continue
+        mod = importlib.import_module(f"hybavg.{modname}")
+        adder: Callable[[Any], Any] | None = getattr(mod, "add_parsers", None) or getattr(mod, "add_parser", None)
+        if adder is not None:
+            adder(sub)
+    return parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hybavg`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except HybavgError as exc:
+        if args.debug:
+            raise
+        print(f"hybavg: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hybavg: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
