@@ -140,3 +140,19 @@ class GuardNotReachedError(AnalysisError):
 
 
 __all__ += ["GuardNotReachedError", "NoAveragingDataError", "UnsupportedModelError"]
+
+
+# --------------------------------------------------------------------------- return maps (appended by issue 4)
+class SectionNotReachedError(ReturnMapError):
+    """The cycle did not reach the section guard within the time, step or event limits."""
+
+
+class DomainError(ReturnMapError):
+    """The cycle left the model's domain (non-finite flow or reset, step underflow, phase rate <= 0)."""
+
+
+class SectionError(ReturnMapError):
+    """A point cannot be placed on the section, or the cycle does not end on it."""
+
+
+__all__ += ["DomainError", "SectionError", "SectionNotReachedError"]
