@@ -1,0 +1,1153 @@
+"""Compiled flow-and-event engine of hybavg.
+
+This module is *source text*. The code generator of the model layer (``hybavg._codegen``) writes one
+Python module per model: a header that defines the model's njit functions and constants (``N``,
+``NP``, ``NG``, ``NM``, ``GUARD_MODE``, ``GUARD_TARGET``, ``GUARD_DIRECTION``, ``PHASE_INDEX``,
+``flow``, ``flow_jac``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac``),
+followed by everything in this file after its marker line (KERNEL BEGIN). Numba can then
+disk-cache every function (``cache=True``), which it cannot do for a generic engine that takes the
+vector field as an argument.
+
+Above the marker are stand-ins for the header names, so that this file can be imported, linted and
+type-checked on its own; they describe a one-state model ``x' = 1`` with the guard ``x``. Below the
+marker the code may import only ``math``, ``numpy`` and ``numba``.
+
+Entry points for other compiled code (for instance an njit return map) are :func:`segment`,
+:func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
+:func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# --------------------------------------------------------------------------- stand-in header
+N = 1
+NP = 1
+NG = 1
+NM = 1
+GUARD_MODE = np.zeros(1, dtype=np.int64)
+GUARD_TARGET = np.zeros(1, dtype=np.int64)
+GUARD_DIRECTION = np.zeros(1, dtype=np.int64)
+PHASE_INDEX = -1
+
+
+@njit
+def flow(m, x, p, out):  # pragma: no cover - stand-in
+    out[0] = 1.0
+
+
+@njit
+def flow_jac(m, x, p, out):  # pragma: no cover - stand-in
+    out[0, 0] = 0.0
+
+
+@njit
+def guard(g, x, p):  # pragma: no cover - stand-in
+    return x[0]
+
+
+@njit
+def guard_grad(g, x, p, out):  # pragma: no cover - stand-in
+    out[0] = 1.0
+
+
+@njit
+def guard_active(g, x, p):  # pragma: no cover - stand-in
+    return True
+
+
+@njit
+def reset(g, x, p, out):  # pragma: no cover - stand-in
+    out[0] = x[0]
+
+
+@njit
+def reset_jac(g, x, p, out):  # pragma: no cover - stand-in
+    out[0, 0] = 1.0
+
+
+KERNEL_MARKER = "# ==== KERNEL " + "BEGIN ===="  # split: the text itself must appear once
+
+
+def kernel_source() -> str:
+    """Return the text of this file after the marker line (what gets appended to a model module)."""
+    from pathlib import Path
+
+    text = Path(__file__).read_text(encoding="utf-8")
+    head, sep, tail = text.partition(KERNEL_MARKER + "\n")
+    if not sep:  # pragma: no cover - the marker is in this file
+        raise RuntimeError("kernel marker not found in _kernels.py")
+    return tail
+
+
+# ==== KERNEL BEGIN ====
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402, F811
+from numba import njit, prange  # noqa: E402, F401, F811
+
+# ---------------------------------------------------------------------------------------------
+# Methods, status codes and layout of the work arrays.
+# ---------------------------------------------------------------------------------------------
+METHOD_DOP853 = 0
+METHOD_RK45 = 1
+
+SEG_T_END = 0            # reached t_end
+SEG_EVENT = 1            # a guard fired; yout = x_minus, info[5] = guard index
+SEG_GRAZING = 2          # a guard was touched tangentially (within the integration tolerance)
+SEG_FLOW_NONFINITE = 3   # the flow gave NaN/inf at the state in yout
+SEG_PHASE_RATE = 4       # averageable model: phase rate <= 0 (info[6] = rate, info[8] = time)
+SEG_STEP_TOO_SMALL = 5   # the step size fell below the time resolution
+SEG_MAX_STEPS = 6        # the step budget of this call is spent (resumable)
+SEG_BUFFER_FULL = 7      # the sample buffer is full (resumable)
+
+# info[] slots filled by `segment`
+INFO_T = 0
+INFO_H = 1
+INFO_NSTEPS = 2
+INFO_NREJECT = 3
+INFO_NFEV = 4
+INFO_GUARD = 5
+INFO_AUX = 6
+INFO_NOUT = 7
+INFO_AUX_T = 8
+INFO_SIZE = 10
+
+# rows of the float work array W (shape (_WROWS, D), D = N or N + N*N with the variational eq.)
+_NSTAGE_ROWS = 16        # stage derivatives K_0 .. K_15
+_YNEW = 16
+_YTMP = 17
+_F0 = 18                 # 7 rows of dense-output coefficients
+_Y = 25                  # current state
+_YS = 26                 # scratch: interpolated state
+_YS2 = 27                # scratch: derivative of the interpolant
+_WROWS = 28
+
+# columns of the per-guard work array GW (shape (NG, _GWCOLS))
+_G_SIGN = 0              # reference sign of the guard (0: undetermined, the state sits on it)
+_G_VAL = 1               # guard value at the start of the current step
+_G_DOT = 2               # d gamma/dt at the start of the current step
+_G_NOISE = 3             # rounding level of gamma near the current state
+_GWCOLS = 4
+
+MAX_SAMPLES = 64         # upper bound of interior samples per step
+
+_SAFETY = 0.9
+_MIN_FACTOR = 0.2
+_MAX_FACTOR = 10.0
+_EPS = 2.220446049250313e-16
+_NOISE_FACTOR = 64.0     # guard values within this many ulps of the natural scale count as zero
+_POLE_RATIO = 1e-2       # a root must shrink |gamma| by this factor relative to its bracket
+_GRAZE_FACTOR = 10.0     # tangential touch within this multiple of the integration tolerance
+
+# ---------------------------------------------------------------------------------------------
+# DOP853: explicit Runge-Kutta pair of order 8(5,3) with a dense output of order 7.
+# Source: E. Hairer, S. P. Norsett, G. Wanner, "Solving Ordinary Differential Equations I:
+# Nonstiff Problems", 2nd ed., Springer 1993, Sec. II.10 (Dormand-Prince 8(5,3)); coefficients as
+# published with Hairer's Fortran code dop853.f (http://www.unige.ch/~hairer/software.html).
+# Rows 0-11 are the stages, row 12 the solution weights b (FSAL stage at t + h), rows 13-15 the
+# three extra stages of the dense output. E5/E3 are the 5th- and 3rd-order error estimators
+# (weights of K_0 .. K_12); D gives the 4 higher dense-output coefficients (weights of K_0 .. K_15).
+# ---------------------------------------------------------------------------------------------
+_D8_C = np.array([
+    0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274,
+    0.2816496580927726, 0.3333333333333333, 0.25, 0.3076923076923077,
+    0.6512820512820513, 0.6, 0.8571428571428571, 1.0,
+    1.0, 0.1, 0.2, 0.7777777777777778,
+])
+_D8_A = np.zeros((16, 16))
+_D8_A[1, 0] = 0.05260015195876773
+_D8_A[2, 0] = 0.0197250569845379
+_D8_A[2, 1] = 0.0591751709536137
+_D8_A[3, 0] = 0.02958758547680685
+_D8_A[3, 2] = 0.08876275643042054
+_D8_A[4, 0] = 0.2413651341592667
+_D8_A[4, 2] = -0.8845494793282861
+_D8_A[4, 3] = 0.924834003261792
+_D8_A[5, 0] = 0.037037037037037035
+_D8_A[5, 3] = 0.17082860872947386
+_D8_A[5, 4] = 0.12546768756682242
+_D8_A[6, 0] = 0.037109375
+_D8_A[6, 3] = 0.17025221101954405
+_D8_A[6, 4] = 0.06021653898045596
+_D8_A[6, 5] = -0.017578125
+_D8_A[7, 0] = 0.03709200011850479
+_D8_A[7, 3] = 0.17038392571223998
+_D8_A[7, 4] = 0.10726203044637328
+_D8_A[7, 5] = -0.015319437748624402
+_D8_A[7, 6] = 0.008273789163814023
+_D8_A[8, 0] = 0.6241109587160757
+_D8_A[8, 3] = -3.3608926294469414
+_D8_A[8, 4] = -0.868219346841726
+_D8_A[8, 5] = 27.59209969944671
+_D8_A[8, 6] = 20.154067550477894
+_D8_A[8, 7] = -43.48988418106996
+_D8_A[9, 0] = 0.47766253643826434
+_D8_A[9, 3] = -2.4881146199716677
+_D8_A[9, 4] = -0.590290826836843
+_D8_A[9, 5] = 21.230051448181193
+_D8_A[9, 6] = 15.279233632882423
+_D8_A[9, 7] = -33.28821096898486
+_D8_A[9, 8] = -0.020331201708508627
+_D8_A[10, 0] = -0.9371424300859873
+_D8_A[10, 3] = 5.186372428844064
+_D8_A[10, 4] = 1.0914373489967295
+_D8_A[10, 5] = -8.149787010746927
+_D8_A[10, 6] = -18.52006565999696
+_D8_A[10, 7] = 22.739487099350505
+_D8_A[10, 8] = 2.4936055526796523
+_D8_A[10, 9] = -3.0467644718982196
+_D8_A[11, 0] = 2.273310147516538
+_D8_A[11, 3] = -10.53449546673725
+_D8_A[11, 4] = -2.0008720582248625
+_D8_A[11, 5] = -17.9589318631188
+_D8_A[11, 6] = 27.94888452941996
+_D8_A[11, 7] = -2.8589982771350235
+_D8_A[11, 8] = -8.87285693353063
+_D8_A[11, 9] = 12.360567175794303
+_D8_A[11, 10] = 0.6433927460157636
+_D8_A[12, 0] = 0.054293734116568765
+_D8_A[12, 5] = 4.450312892752409
+_D8_A[12, 6] = 1.8915178993145003
+_D8_A[12, 7] = -5.801203960010585
+_D8_A[12, 8] = 0.3111643669578199
+_D8_A[12, 9] = -0.1521609496625161
+_D8_A[12, 10] = 0.20136540080403034
+_D8_A[12, 11] = 0.04471061572777259
+_D8_A[13, 0] = 0.056167502283047954
+_D8_A[13, 6] = 0.25350021021662483
+_D8_A[13, 7] = -0.2462390374708025
+_D8_A[13, 8] = -0.12419142326381637
+_D8_A[13, 9] = 0.15329179827876568
+_D8_A[13, 10] = 0.00820105229563469
+_D8_A[13, 11] = 0.007567897660545699
+_D8_A[13, 12] = -0.008298
+_D8_A[14, 0] = 0.03183464816350214
+_D8_A[14, 5] = 0.028300909672366776
+_D8_A[14, 6] = 0.053541988307438566
+_D8_A[14, 7] = -0.05492374857139099
+_D8_A[14, 10] = -0.00010834732869724932
+_D8_A[14, 11] = 0.0003825710908356584
+_D8_A[14, 12] = -0.00034046500868740456
+_D8_A[14, 13] = 0.1413124436746325
+_D8_A[15, 0] = -0.42889630158379194
+_D8_A[15, 5] = -4.697621415361164
+_D8_A[15, 6] = 7.683421196062599
+_D8_A[15, 7] = 4.06898981839711
+_D8_A[15, 8] = 0.3567271874552811
+_D8_A[15, 12] = -0.0013990241651590145
+_D8_A[15, 13] = 2.9475147891527724
+_D8_A[15, 14] = -9.15095847217987
+_D8_E3 = np.zeros(13)
+_D8_E3[0] = -0.18980075407240762
+_D8_E3[5] = 4.450312892752409
+_D8_E3[6] = 1.8915178993145003
+_D8_E3[7] = -5.801203960010585
+_D8_E3[8] = -0.4226823213237919
+_D8_E3[9] = -0.1521609496625161
+_D8_E3[10] = 0.20136540080403034
+_D8_E3[11] = 0.02265179219836082
+_D8_E5 = np.zeros(13)
+_D8_E5[0] = 0.01312004499419488
+_D8_E5[5] = -1.2251564463762044
+_D8_E5[6] = -0.4957589496572502
+_D8_E5[7] = 1.6643771824549864
+_D8_E5[8] = -0.35032884874997366
+_D8_E5[9] = 0.3341791187130175
+_D8_E5[10] = 0.08192320648511571
+_D8_E5[11] = -0.022355307863886294
+_D8_D = np.zeros((4, 16))
+_D8_D[0, 0] = -8.428938276109013
+_D8_D[0, 5] = 0.5667149535193777
+_D8_D[0, 6] = -3.0689499459498917
+_D8_D[0, 7] = 2.38466765651207
+_D8_D[0, 8] = 2.117034582445028
+_D8_D[0, 9] = -0.871391583777973
+_D8_D[0, 10] = 2.2404374302607883
+_D8_D[0, 11] = 0.6315787787694688
+_D8_D[0, 12] = -0.08899033645133331
+_D8_D[0, 13] = 18.148505520854727
+_D8_D[0, 14] = -9.194632392478356
+_D8_D[0, 15] = -4.436036387594894
+_D8_D[1, 0] = 10.427508642579134
+_D8_D[1, 5] = 242.28349177525817
+_D8_D[1, 6] = 165.20045171727028
+_D8_D[1, 7] = -374.5467547226902
+_D8_D[1, 8] = -22.113666853125306
+_D8_D[1, 9] = 7.733432668472264
+_D8_D[1, 10] = -30.674084731089398
+_D8_D[1, 11] = -9.332130526430229
+_D8_D[1, 12] = 15.697238121770845
+_D8_D[1, 13] = -31.139403219565178
+_D8_D[1, 14] = -9.35292435884448
+_D8_D[1, 15] = 35.81684148639408
+_D8_D[2, 0] = 19.985053242002433
+_D8_D[2, 5] = -387.0373087493518
+_D8_D[2, 6] = -189.17813819516758
+_D8_D[2, 7] = 527.8081592054236
+_D8_D[2, 8] = -11.57390253995963
+_D8_D[2, 9] = 6.8812326946963
+_D8_D[2, 10] = -1.0006050966910838
+_D8_D[2, 11] = 0.7777137798053443
+_D8_D[2, 12] = -2.778205752353508
+_D8_D[2, 13] = -60.19669523126412
+_D8_D[2, 14] = 84.32040550667716
+_D8_D[2, 15] = 11.99229113618279
+_D8_D[3, 0] = -25.69393346270375
+_D8_D[3, 5] = -154.18974869023643
+_D8_D[3, 6] = -231.5293791760455
+_D8_D[3, 7] = 357.6391179106141
+_D8_D[3, 8] = 93.40532418362432
+_D8_D[3, 9] = -37.45832313645163
+_D8_D[3, 10] = 104.0996495089623
+_D8_D[3, 11] = 29.8402934266605
+_D8_D[3, 12] = -43.53345659001114
+_D8_D[3, 13] = 96.32455395918828
+_D8_D[3, 14] = -39.17726167561544
+_D8_D[3, 15] = -149.72683625798564
+_D8_B = _D8_A[12, :12].copy()
+
+# ---------------------------------------------------------------------------------------------
+# Dormand-Prince 5(4) (RK45), J. R. Dormand, P. J. Prince, J. Comput. Appl. Math. 6 (1980) 19-26;
+# the dense output of order 4 is the one of Hairer's dopri5.f (Hairer-Norsett-Wanner, Sec. II.6),
+# due to Shampine, Math. Comp. 46 (1986) 135-150.
+# ---------------------------------------------------------------------------------------------
+_D5_C = np.array([0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0])
+_D5_A = np.zeros((7, 7))
+_D5_A[1, 0] = 1.0 / 5.0
+_D5_A[2, 0] = 3.0 / 40.0
+_D5_A[2, 1] = 9.0 / 40.0
+_D5_A[3, 0] = 44.0 / 45.0
+_D5_A[3, 1] = -56.0 / 15.0
+_D5_A[3, 2] = 32.0 / 9.0
+_D5_A[4, 0] = 19372.0 / 6561.0
+_D5_A[4, 1] = -25360.0 / 2187.0
+_D5_A[4, 2] = 64448.0 / 6561.0
+_D5_A[4, 3] = -212.0 / 729.0
+_D5_A[5, 0] = 9017.0 / 3168.0
+_D5_A[5, 1] = -355.0 / 33.0
+_D5_A[5, 2] = 46732.0 / 5247.0
+_D5_A[5, 3] = 49.0 / 176.0
+_D5_A[5, 4] = -5103.0 / 18656.0
+_D5_A[6, 0] = 35.0 / 384.0
+_D5_A[6, 2] = 500.0 / 1113.0
+_D5_A[6, 3] = 125.0 / 192.0
+_D5_A[6, 4] = -2187.0 / 6784.0
+_D5_A[6, 5] = 11.0 / 84.0
+_D5_B = _D5_A[6, :6].copy()
+# e = b - b_hat (b_hat: the embedded 4th-order weights, including the FSAL stage K_6)
+_D5_E = np.array([71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
+                  22.0 / 525.0, -1.0 / 40.0])
+_D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700410799.0,
+                      -10690763975.0 / 1880347072.0, 701980252875.0 / 199316789632.0,
+                      -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Right-hand side, optionally with the variational equation dX/dt = DF(x) X.
+# The augmented state is y = (x, X) with X stored row-major: y[N + i*N + j] = X[i, j].
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def rhs(m, y, p, var, out, J):
+    """out = F_m(y[:N]); with ``var`` also out[N:] = vec(DF_m(x) X)."""
+    flow(m, y[:N], p, out[:N])
+    if var:
+        flow_jac(m, y[:N], p, J)
+        for i in range(N):
+            for j in range(N):
+                acc = 0.0
+                for k in range(N):
+                    acc += J[i, k] * y[N + k * N + j]
+                out[N + i * N + j] = acc
+
+
+@njit(cache=True)
+def _all_finite(v, n):
+    for i in range(n):
+        if not math.isfinite(v[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def make_workspace(var):
+    """Allocate the work arrays of :func:`segment` once (reuse them for many segments).
+
+    Returns (W, J, GW, gg, info): W (_WROWS, D), J (N, N), GW (max(NG, 1), _GWCOLS), gg (N,),
+    info (INFO_SIZE,).
+    """
+    D = N + N * N if var else N
+    W = np.zeros((_WROWS, D))
+    J = np.zeros((N, N))
+    GW = np.zeros((max(NG, 1), _GWCOLS))
+    gg = np.zeros(N)
+    info = np.zeros(INFO_SIZE)
+    return W, J, GW, gg, info
+
+
+# ---------------------------------------------------------------------------------------------
+# One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
+# derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _stages(method, m, h, p, var, W, J, D):
+    y = W[_Y]
+    ytmp = W[_YTMP]
+    ynew = W[_YNEW]
+    if method == METHOD_DOP853:
+        for s in range(1, 12):
+            for i in range(D):
+                acc = 0.0
+                for j in range(s):
+                    acc += _D8_A[s, j] * W[j, i]
+                ytmp[i] = y[i] + h * acc
+            rhs(m, ytmp, p, var, W[s], J)
+        for i in range(D):
+            acc = 0.0
+            for j in range(12):
+                acc += _D8_B[j] * W[j, i]
+            ynew[i] = y[i] + h * acc
+        rhs(m, ynew, p, var, W[12], J)
+        return 12
+    for s in range(1, 6):
+        for i in range(D):
+            acc = 0.0
+            for j in range(s):
+                acc += _D5_A[s, j] * W[j, i]
+            ytmp[i] = y[i] + h * acc
+        rhs(m, ytmp, p, var, W[s], J)
+    for i in range(D):
+        acc = 0.0
+        for j in range(6):
+            acc += _D5_B[j] * W[j, i]
+        ynew[i] = y[i] + h * acc
+    rhs(m, ynew, p, var, W[6], J)
+    return 6
+
+
+@njit(cache=True)
+def _error_norm(method, h, rtol, atol, W, D):
+    """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
+    y = W[_Y]
+    ynew = W[_YNEW]
+    if method == METHOD_DOP853:
+        e5 = 0.0
+        e3 = 0.0
+        for i in range(D):
+            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+            a5 = 0.0
+            a3 = 0.0
+            for j in range(13):
+                a5 += _D8_E5[j] * W[j, i]
+                a3 += _D8_E3[j] * W[j, i]
+            a5 /= sc
+            a3 /= sc
+            e5 += a5 * a5
+            e3 += a3 * a3
+        if e5 == 0.0 and e3 == 0.0:
+            return 0.0
+        return abs(h) * e5 / math.sqrt((e5 + 0.01 * e3) * D)
+    e = 0.0
+    for i in range(D):
+        sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+        a = 0.0
+        for j in range(7):
+            a += _D5_E[j] * W[j, i]
+        a = h * a / sc
+        e += a * a
+    return math.sqrt(e / D)
+
+
+@njit(cache=True)
+def _dense_coefficients(method, m, h, p, var, W, J, D):
+    """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
+
+    The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
+    ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
+    """
+    y = W[_Y]
+    ynew = W[_YNEW]
+    if method == METHOD_DOP853:
+        ytmp = W[_YTMP]
+        for s in range(13, 16):
+            for i in range(D):
+                acc = 0.0
+                for j in range(s):
+                    acc += _D8_A[s, j] * W[j, i]
+                ytmp[i] = y[i] + h * acc
+            rhs(m, ytmp, p, var, W[s], J)
+        for i in range(D):
+            dy = ynew[i] - y[i]
+            W[_F0, i] = dy
+            W[_F0 + 1, i] = h * W[0, i] - dy
+            W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
+            for r in range(4):
+                acc = 0.0
+                for j in range(16):
+                    acc += _D8_D[r, j] * W[j, i]
+                W[_F0 + 3 + r, i] = h * acc
+        return 7
+    for i in range(D):
+        dy = ynew[i] - y[i]
+        bspl = h * W[0, i] - dy
+        W[_F0, i] = dy
+        W[_F0 + 1, i] = bspl
+        W[_F0 + 2, i] = dy - h * W[6, i] - bspl
+        acc = 0.0
+        for j in range(7):
+            acc += _D5_DENSE[j] * W[j, i]
+        W[_F0 + 3, i] = h * acc
+    return 4
+
+
+@njit(cache=True)
+def dense_eval(W, nf, theta, n, out):
+    """out[:n] = interpolant of the last accepted step at theta in [0, 1]."""
+    y0 = W[_Y]
+    for i in range(n):
+        acc = 0.0
+        for r in range(nf - 1, -1, -1):
+            if r % 2 == 0:
+                acc = (acc + W[_F0 + r, i]) * theta
+            else:
+                acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
+        out[i] = y0[i] + acc
+
+
+@njit(cache=True)
+def _dense_deriv(W, nf, theta, n, out):
+    """out[:n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
+    for i in range(n):
+        acc = 0.0
+        dacc = 0.0
+        for r in range(nf - 1, -1, -1):
+            if r % 2 == 0:
+                dacc = dacc * theta + (acc + W[_F0 + r, i])
+                acc = (acc + W[_F0 + r, i]) * theta
+            else:
+                dacc = dacc * (1.0 - theta) - (acc + W[_F0 + r, i])
+                acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
+        out[i] = dacc
+
+
+@njit(cache=True)
+def _initial_step(method, m, p, var, W, J, D, rtol, atol, t_span, max_step):
+    """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
+    y = W[_Y]
+    f0 = W[0]
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(D):
+        sc = atol + abs(y[i]) * rtol
+        d0 += (y[i] / sc) ** 2
+        d1 += (f0[i] / sc) ** 2
+    d0 = math.sqrt(d0 / D)
+    d1 = math.sqrt(d1 / D)
+    if d0 < 1e-5 or d1 < 1e-5:
+        h0 = 1e-6
+    else:
+        h0 = 0.01 * d0 / d1
+    h0 = min(h0, t_span)
+    ytmp = W[_YTMP]
+    for i in range(D):
+        ytmp[i] = y[i] + h0 * f0[i]
+    f1 = W[1]
+    rhs(m, ytmp, p, var, f1, J)
+    d2 = 0.0
+    for i in range(D):
+        sc = atol + abs(y[i]) * rtol
+        d2 += ((f1[i] - f0[i]) / sc) ** 2
+    d2 = math.sqrt(d2 / D) / h0
+    if not math.isfinite(d2):
+        return min(h0, max_step)
+    order = 7.0 if method == METHOD_DOP853 else 4.0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / (order + 1.0))
+    return min(100.0 * h0, h1, t_span, max_step)
+
+
+# ---------------------------------------------------------------------------------------------
+# Guards.
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _guard_rate(g, x, f, p, gg):
+    """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
+    guard_grad(g, x, p, gg)
+    rate = 0.0
+    scale = 0.0
+    for i in range(N):
+        rate += gg[i] * f[i]
+        scale += abs(gg[i]) * abs(x[i])
+    return rate, scale
+
+
+@njit(cache=True)
+def _guard_tol(g, x, p, gg, rtol, atol):
+    """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
+    guard_grad(g, x, p, gg)
+    s = 0.0
+    for i in range(N):
+        s += abs(gg[i]) * (atol + rtol * abs(x[i]))
+    return s
+
+
+@njit(cache=True)
+def _sign(v):
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def _gamma_at(g, W, nf, theta, p):
+    xs = W[_YS]
+    if theta == 1.0:
+        for i in range(N):
+            xs[i] = W[_YNEW, i]
+    else:
+        dense_eval(W, nf, theta, N, xs)
+    return guard(g, xs[:N], p)
+
+
+@njit(cache=True)
+def _gamma_dtheta(g, W, nf, theta, p, gg):
+    """d gamma(x(theta))/d theta on the interpolant."""
+    xs = W[_YS]
+    dx = W[_YS2]
+    dense_eval(W, nf, theta, N, xs)
+    _dense_deriv(W, nf, theta, N, dx)
+    guard_grad(g, xs[:N], p, gg)
+    acc = 0.0
+    for i in range(N):
+        acc += gg[i] * dx[i]
+    return acc
+
+
+@njit(cache=True)
+def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
+    """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
+
+    Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174), safeguarded by
+    bisection whenever two iterations fail to halve the bracket. Returns (theta, gamma) on the far
+    (post-crossing) side b, so that the state there has crossed the guard.
+    """
+    side = 0
+    width_ref = b - a
+    it = 0
+    while b - a > tol_theta and it < 200:
+        it += 1
+        if it % 3 == 0 and b - a > 0.5 * width_ref:
+            c = 0.5 * (a + b)
+        else:
+            c = b - fb * (b - a) / (fb - fa)
+            if not (a < c < b):
+                c = 0.5 * (a + b)
+        if it % 3 == 0:
+            width_ref = b - a
+        fc = _gamma_at(g, W, nf, c, p)
+        if not math.isfinite(fc):
+            return c, fc
+        if fc == 0.0:
+            return c, 0.0
+        if _sign(fc) == _sign(fb):
+            b = c
+            fb = fc
+            if side == 1:
+                fa *= 0.5
+            side = 1
+        else:
+            a = c
+            fa = fc
+            if side == -1:
+                fb *= 0.5
+            side = -1
+    return b, _gamma_at(g, W, nf, b, p)
+
+
+@njit(cache=True)
+def _extremum(g, W, nf, a, b, p, gg):
+    """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
+    fa = _gamma_dtheta(g, W, nf, a, p, gg)
+    fb = _gamma_dtheta(g, W, nf, b, p, gg)
+    if fa == 0.0:
+        return a
+    if fb == 0.0 or _sign(fa) == _sign(fb):
+        return b
+    side = 0
+    it = 0
+    while b - a > 4.0 * _EPS and it < 200:
+        it += 1
+        if it % 3 == 0:
+            c = 0.5 * (a + b)
+        else:
+            c = b - fb * (b - a) / (fb - fa)
+            if not (a < c < b):
+                c = 0.5 * (a + b)
+        fc = _gamma_dtheta(g, W, nf, c, p, gg)
+        if fc == 0.0 or not math.isfinite(fc):
+            return c
+        if _sign(fc) == _sign(fb):
+            b = c
+            fb = fc
+            if side == 1:
+                fa *= 0.5
+            side = 1
+        else:
+            a = c
+            fa = fc
+            if side == -1:
+                fb *= 0.5
+            side = -1
+    return 0.5 * (a + b)
+
+
+@njit(cache=True)
+def _direction_ok(g, new_sign):
+    d = GUARD_DIRECTION[g]
+    return d == 0 or (d > 0 and new_sign > 0.0) or (d < 0 and new_sign < 0.0)
+
+
+@njit(cache=True)
+def _active_at(g, W, nf, theta, p):
+    xs = W[_YS]
+    if theta == 1.0:
+        for i in range(N):
+            xs[i] = W[_YNEW, i]
+    else:
+        dense_eval(W, nf, theta, N, xs)
+    return guard_active(g, xs[:N], p)
+
+
+@njit(cache=True)
+def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
+    """Look for the first event of guard g inside the accepted step.
+
+    Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
+    reference sign at the end of the step when nothing happened.
+    """
+    s_ref = GW[g, _G_SIGN]
+    noise = GW[g, _G_NOISE]
+    th_last = 0.0
+    f_last = GW[g, _G_VAL]
+    have_last = s_ref != 0.0 and abs(f_last) > noise and _sign(f_last) == s_ref
+    for j in range(1, nsamp + 1):
+        th = j / nsamp
+        fj = _gamma_at(g, W, nf, th, p)
+        if not math.isfinite(fj) or abs(fj) <= noise:
+            continue
+        sj = _sign(fj)
+        if s_ref == 0.0:
+            s_ref = sj
+            th_last = th
+            f_last = fj
+            have_last = True
+            continue
+        if sj == s_ref:
+            th_last = th
+            f_last = fj
+            have_last = True
+            continue
+        # sign change between the last definite point and this sample
+        if _direction_ok(g, sj):
+            if not have_last:
+                # the previous step ended within the rounding level of zero: the crossing is there
+                if _active_at(g, W, nf, 0.0, p):
+                    return 1, 0.0, sj
+            else:
+                thr, fr = _locate(g, W, nf, th_last, f_last, th, fj, p, tol_theta)
+                ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
+                                            or abs(fr) <= noise)
+                if ok and _active_at(g, W, nf, thr, p):
+                    # transversality: a crossing whose excursion beyond zero stays within the
+                    # integration tolerance is a graze, not an event
+                    rate = _gamma_dtheta(g, W, nf, thr, p, gg) / h
+                    curv = (gdot_end - GW[g, _G_DOT]) / h
+                    if rate * curv < 0.0:
+                        excursion = rate * rate / (2.0 * abs(curv))
+                        gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
+                        if excursion <= gtol:
+                            return 2, thr, sj
+                    return 1, thr, sj
+        s_ref = sj
+        th_last = th
+        f_last = fj
+        have_last = True
+    # no crossing found on the samples: look for an extremum towards zero (grazing, or a crossing
+    # pair that the samples straddled)
+    if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0 \
+            and _direction_ok(g, -s_ref):
+        the = _extremum(g, W, nf, 0.0, 1.0, p, gg)
+        fe = _gamma_at(g, W, nf, the, p)
+        if math.isfinite(fe):
+            if _sign(fe) == -s_ref and abs(fe) > noise:
+                # missed crossing pair: the first root lies in [0, the]
+                f0 = GW[g, _G_VAL]
+                if _sign(f0) == s_ref and abs(f0) > noise:
+                    thr, fr = _locate(g, W, nf, 0.0, f0, the, fe, p, tol_theta)
+                    if math.isfinite(fr) and _active_at(g, W, nf, thr, p):
+                        return 1, thr, -s_ref
+            else:
+                gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
+                if abs(fe) <= gtol and _active_at(g, W, nf, the, p):
+                    return 2, the, s_ref
+    return 0, 1.0, s_ref
+
+
+@njit(cache=True)
+def _step_cap(g, GW, gval, gdot, h):
+    """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
+
+    Quadratic model q(s) = gamma + gamma' s + c s^2/2 with c from the change of gamma' over the
+    last step. One predicted root s1 ahead: cap 2 s1 (the root falls mid-step); two roots ahead:
+    the vertex between them; no root but an extremum towards zero ahead: the vertex.
+    """
+    if GW[g, _G_SIGN] == 0.0 or abs(gval) <= GW[g, _G_NOISE]:
+        return math.inf
+    c = (gdot - GW[g, _G_DOT]) / h
+    if not math.isfinite(c):
+        return math.inf
+    a2 = 0.5 * c
+    if abs(a2) * abs(gval) <= 1e-12 * gdot * gdot or a2 == 0.0:
+        # (nearly) linear
+        if gval * gdot < 0.0:
+            return 2.0 * (-gval / gdot)
+        return math.inf
+    disc = gdot * gdot - 4.0 * a2 * gval
+    if disc >= 0.0:
+        sq = math.sqrt(disc)
+        # numerically stable roots
+        qq = -0.5 * (gdot + (sq if gdot >= 0.0 else -sq))
+        r1 = qq / a2
+        r2 = gval / qq if qq != 0.0 else math.inf
+        lo = min(r1, r2)
+        hi = max(r1, r2)
+        if lo > 0.0:
+            return 0.5 * (lo + hi)
+        if hi > 0.0:
+            return 2.0 * hi
+        return math.inf
+    sv = -gdot / c
+    if sv > 0.0 and gval * gdot < 0.0:
+        return sv
+    return math.inf
+
+
+@njit(cache=True)
+def _store(out_t, out_y, n_out, t, x):
+    out_t[n_out] = t
+    for i in range(N):
+        out_y[n_out, i] = x[i]
+    return n_out + 1
+
+
+@njit(cache=True)
+def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, max_steps, fresh,
+            W, J, GW, gg, info, out_t, out_y):
+    """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
+
+    Parameters (all positional, numba types fixed by the Python wrapper)
+    ----------
+    m : int, mode.  t0, t_end : float.  p : (NP,) parameters.  rtol, atol, max_step : float.
+    h_init : float, first step (<= 0: automatic, Hairer-Norsett-Wanner II.4).
+    method : METHOD_DOP853 or METHOD_RK45.  var : bool, integrate X' = DF X along (D = N + N*N).
+    nsamp : int, interpolant samples per step scanned for guard sign changes (1..MAX_SAMPLES).
+    max_steps : int, step budget of this call.  fresh : bool, a new segment (False: resume after
+    SEG_BUFFER_FULL / SEG_MAX_STEPS with the same GW).
+    W, J, GW, gg, info : work arrays from :func:`make_workspace`; W[_Y, :D] holds the initial
+    state on entry and the final state on exit (x_minus at an event).
+    out_t (cap,), out_y (cap, N) : sample buffer (cap = 0 disables it); info[INFO_NOUT] holds the
+    number of samples already stored on entry and on exit.
+
+    Returns one of the SEG_* codes; info[INFO_T] is the final time, info[INFO_GUARD] the guard.
+
+    Notes
+    -----
+    Events (see the module docstring of hybavg.simulate for the user-level rules): every step's
+    interpolant is sampled at theta = j/nsamp; a sign change of a guard between two samples whose
+    values exceed its rounding level is a crossing; it counts if it is in the guard's direction,
+    if the located root is a root (|gamma| there at most _POLE_RATIO times the bracket values, so
+    a pole is rejected whatever the guard's scale) and if the guard's region holds at the root.
+    The earliest event of all guards of the mode wins; at equal times the guard listed first
+    (lowest global index) wins. A guard whose value is within rounding of zero at the start has no
+    reference sign until it leaves zero, so leaving the guard is never an event. The next step
+    is capped so that a predicted zero of any guard falls inside it (`_step_cap`).
+    """
+    D = N + N * N if var else N
+    fsal = 12 if method == METHOD_DOP853 else 6
+    nst = 12 if method == METHOD_DOP853 else 6
+    expo = -1.0 / 8.0 if method == METHOD_DOP853 else -1.0 / 5.0
+    nsamp = max(1, min(nsamp, MAX_SAMPLES))
+    cap = out_t.shape[0]
+    n_out = int(info[INFO_NOUT])
+    nsteps = 0
+    nrej = 0
+    nfev = 0
+    t = t0
+    code = SEG_T_END
+    info[INFO_GUARD] = -1.0
+    info[INFO_AUX] = 0.0
+    info[INFO_AUX_T] = t0
+    y = W[_Y]
+    ynew = W[_YNEW]
+
+    rhs(m, y, p, var, W[0], J)
+    nfev += 1
+    if not (_all_finite(W[0], D) and _all_finite(y, D)):
+        info[INFO_T] = t
+        info[INFO_NFEV] = nfev
+        info[INFO_NOUT] = n_out
+        return SEG_FLOW_NONFINITE
+    if PHASE_INDEX >= 0 and not W[0, PHASE_INDEX] > 0.0:
+        info[INFO_T] = t
+        info[INFO_AUX] = W[0, PHASE_INDEX]
+        info[INFO_AUX_T] = t
+        info[INFO_NFEV] = nfev
+        info[INFO_NOUT] = n_out
+        return SEG_PHASE_RATE
+
+    has_guards = False
+    for g in range(NG):
+        if GUARD_MODE[g] != m:
+            continue
+        has_guards = True
+        gv = guard(g, y[:N], p)
+        rate, scale = _guard_rate(g, y[:N], W[0], p, gg)
+        GW[g, _G_VAL] = gv
+        GW[g, _G_DOT] = rate
+        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
+        if fresh:
+            if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
+                GW[g, _G_SIGN] = _sign(gv)
+            else:
+                GW[g, _G_SIGN] = 0.0
+    if fresh and cap > 0 and n_out < cap:
+        n_out = _store(out_t, out_y, n_out, t, y)
+
+    if t >= t_end:
+        info[INFO_T] = t
+        info[INFO_H] = h_init
+        info[INFO_NFEV] = nfev
+        info[INFO_NOUT] = n_out
+        return SEG_T_END
+    if h_init > 0.0:
+        h = h_init
+    else:
+        h = _initial_step(method, m, p, var, W, J, D, rtol, atol, t_end - t, max_step)
+        nfev += 1
+    if has_guards:
+        for g in range(NG):
+            if GUARD_MODE[g] == m:
+                c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
+                if c0 < h:
+                    h = c0
+
+    while True:
+        if t >= t_end:
+            code = SEG_T_END
+            break
+        if nsteps >= max_steps:
+            code = SEG_MAX_STEPS
+            break
+        if cap > 0 and n_out + nsamp + 1 > cap:
+            code = SEG_BUFFER_FULL
+            break
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        if h > max_step:
+            h = max_step
+        if h < min_step:
+            h = min_step
+        rejected = False
+        nonfinite = False
+        accepted = False
+        hh = h
+        t_new = t
+        h_next = h
+        while True:
+            if h < min_step:
+                break
+            t_new = t + h
+            if t_new > t_end:
+                t_new = t_end
+            hh = t_new - t
+            _stages(method, m, hh, p, var, W, J, D)
+            nfev += nst
+            err = _error_norm(method, hh, rtol, atol, W, D)
+            if not math.isfinite(err):
+                nonfinite = True
+                rejected = True
+                nrej += 1
+                h = hh * _MIN_FACTOR
+                continue
+            if err < 1.0:
+                if err == 0.0:
+                    factor = _MAX_FACTOR
+                else:
+                    factor = min(_MAX_FACTOR, _SAFETY * err ** expo)
+                if rejected:
+                    factor = min(1.0, factor)
+                h_next = hh * factor
+                accepted = True
+                break
+            h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
+            rejected = True
+            nrej += 1
+        if not accepted:
+            code = SEG_FLOW_NONFINITE if nonfinite else SEG_STEP_TOO_SMALL
+            info[INFO_AUX_T] = t
+            break
+        nsteps += 1
+
+        nf = 0
+        if has_guards or cap > 0:
+            nf = _dense_coefficients(method, m, hh, p, var, W, J, D)
+            if method == METHOD_DOP853:
+                nfev += 3
+
+        ev_kind = 0
+        ev_theta = 2.0
+        ev_g = -1
+        if has_guards:
+            tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
+            for g in range(NG):
+                if GUARD_MODE[g] != m:
+                    continue
+                gend = guard(g, ynew[:N], p)
+                rate_end, scale_end = _guard_rate(g, ynew[:N], W[fsal], p, gg)
+                kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
+                                           tol_theta)
+                if kind != 0 and th < ev_theta:
+                    ev_kind = kind
+                    ev_theta = th
+                    ev_g = g
+                capg = _step_cap(g, GW, gend, rate_end, hh)
+                if capg < h_next:
+                    h_next = capg
+                GW[g, _G_SIGN] = ns
+                GW[g, _G_VAL] = gend
+                GW[g, _G_DOT] = rate_end
+                GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
+
+        if PHASE_INDEX >= 0:
+            lim = ev_theta if ev_kind != 0 else 1.0
+            bad = -1
+            for s in range(nst + 1):
+                c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
+                if c_s <= lim and not W[s, PHASE_INDEX] > 0.0:
+                    bad = s
+                    break
+            if bad < 0 and method == METHOD_DOP853 and nf > 0:
+                for s in range(13, 16):
+                    if _D8_C[s] <= lim and not W[s, PHASE_INDEX] > 0.0:
+                        bad = s
+                        break
+            if bad >= 0:
+                c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
+                info[INFO_AUX] = W[bad, PHASE_INDEX]
+                info[INFO_AUX_T] = t + c_s * hh
+                code = SEG_PHASE_RATE
+                break
+
+        if ev_kind != 0:
+            xs = W[_YS]
+            if cap > 0:
+                for j in range(1, nsamp + 1):
+                    th = j / nsamp
+                    if th >= ev_theta:
+                        break
+                    dense_eval(W, nf, th, N, xs)
+                    n_out = _store(out_t, out_y, n_out, t + th * hh, xs)
+            if ev_theta >= 1.0:
+                t_ev = t_new
+                for i in range(D):
+                    xs[i] = ynew[i]
+            else:
+                t_ev = t + ev_theta * hh
+                dense_eval(W, nf, ev_theta, D, xs)
+            if cap > 0:
+                n_out = _store(out_t, out_y, n_out, t_ev, xs)
+            for i in range(D):
+                y[i] = xs[i]
+            t = t_ev
+            info[INFO_GUARD] = ev_g
+            code = SEG_EVENT if ev_kind == 1 else SEG_GRAZING
+            h = h_next
+            break
+
+        if cap > 0:
+            xs = W[_YS]
+            for j in range(1, nsamp):
+                th = j / nsamp
+                dense_eval(W, nf, th, N, xs)
+                n_out = _store(out_t, out_y, n_out, t + th * hh, xs)
+            n_out = _store(out_t, out_y, n_out, t_new, ynew)
+        t = t_new
+        for i in range(D):
+            y[i] = ynew[i]
+            W[0, i] = W[fsal, i]
+        h = h_next
+
+    info[INFO_T] = t
+    info[INFO_H] = h
+    info[INFO_NSTEPS] = nsteps
+    info[INFO_NREJECT] = nrej
+    info[INFO_NFEV] = nfev
+    info[INFO_NOUT] = n_out
+    return code
+
+
+@njit(cache=True)
+def apply_reset(g, x, p, out):
+    """out[:N] = R_g(x); returns False when the result is not finite."""
+    reset(g, x[:N], p, out[:N])
+    return _all_finite(out, N)
+
+
+@njit(cache=True)
+def saltation_jacobian(m, g, x, X, p, out):
+    """Jacobian of the event-to-event map across guard g of mode m at the event state x.
+
+    out = DR_g(x) (I - F Dgamma / (Dgamma . F)) X, with F = F_m(x) and X the flow's state-transition
+    matrix up to the event (Aizerman & Gantmacher's saltation correction; e.g. Burden, Revzen &
+    Sastry, IEEE TAC 60 (2015), eq. (20)). Returns Dgamma . F (zero or tiny: grazing).
+    """
+    f = np.empty(N)
+    gg = np.empty(N)
+    tmp = np.empty((N, N))
+    RJ = np.empty((N, N))
+    flow(m, x[:N], p, f)
+    guard_grad(g, x[:N], p, gg)
+    denom = 0.0
+    for i in range(N):
+        denom += gg[i] * f[i]
+    for j in range(N):
+        gx = 0.0
+        for k in range(N):
+            gx += gg[k] * X[k, j]
+        for i in range(N):
+            tmp[i, j] = X[i, j] - f[i] * gx / denom
+    reset_jac(g, x[:N], p, RJ)
+    for i in range(N):
+        for j in range(N):
+            acc = 0.0
+            for k in range(N):
+                acc += RJ[i, k] * tmp[k, j]
+            out[i, j] = acc
+    return denom
+
+
+@njit(cache=True)
+def flow_eval(m, x, p, out):
+    """out = F_m(x) (convenience for Python callers)."""
+    flow(m, x[:N], p, out[:N])
+
+
+@njit(cache=True)
+def guard_eval(g, x, p):
+    """gamma_g(x) (convenience for Python callers)."""
+    return guard(g, x[:N], p)

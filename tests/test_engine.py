@@ -1,0 +1,276 @@
+"""Tests of the compiled engine (hybavg._kernels) on hand-written model headers.
+
+Every model here is built by tests/_kernel_harness.py (header + kernel text, as the code generator
+does), compiled once per session and disk-cached.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.stats import linregress
+
+from hybavg import _kernels as K
+from hybavg.simulate import Status, simulate
+
+from ._kernel_harness import GuardSpec, ModeSpec, harness_model
+
+IDENT2 = ["x[0]", "x[1]"]
+
+
+# ----------------------------------------------------------------------------------- models
+@pytest.fixture(scope="session")
+def osc():
+    """x'' = -x with guard x - p[0] (either), identity reset; plus a no-guard mode."""
+    return harness_model(2, {"c": 1.0}, [
+        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]],
+                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=IDENT2, direction=0,
+                                   name="level")], name="osc"),
+        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], name="free"),
+    ], ("x", "v"))
+
+
+@pytest.fixture(scope="session")
+def osc_dirs():
+    """x'' = -x with three guards on the same level: rising, falling, either (in that order)."""
+    gs = [GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=IDENT2, direction=d, name=nm)
+          for d, nm in ((1, "rise"), (-1, "fall"))]
+    return harness_model(2, {"c": 1.0}, [
+        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], guards=gs[:1], name="r"),
+        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], guards=gs[1:], name="f"),
+    ], ("x", "v"))
+
+
+@pytest.fixture(scope="session")
+def cubic():
+    """x' = 1, y' = 3x^2 + 12x - 4 (y = (x+6)(x+2)(x-2) from (-8, -120)); guard s*y, either."""
+    return harness_model(2, {"s": 1.0}, [
+        ModeSpec(flow=["1.0", "3.0*x[0]**2 + 12.0*x[0] - 4.0"],
+                 jac=[["0.0", "0.0"], ["6.0*x[0] + 12.0", "0.0"]],
+                 guards=[GuardSpec(expr="p[0]*x[1]", grad=["0.0", "p[0]"], reset=IDENT2, direction=0,
+                                   name="y0")]),
+    ], ("x", "y"))
+
+
+@pytest.fixture(scope="session")
+def line2():
+    """x' = 1 with two rising guards x - p[0] and x - p[1] (listing order = parameter order)."""
+    return harness_model(1, {"a": 0.5, "b": 0.5000001}, [
+        ModeSpec(flow=["1.0"], jac=[["0.0"]],
+                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0"], reset=["x[0]"], direction=1, name="A"),
+                         GuardSpec(expr="x[0] - p[1]", grad=["1.0"], reset=["x[0]"], direction=1, name="B")]),
+    ], ("x",))
+
+
+@pytest.fixture(scope="session")
+def tanline():
+    """x' = 1, y' = 0; guard s*tan(x) (either): a pole at pi/2, a root at pi; and guard y (stays 0)."""
+    return harness_model(2, {"s": 1.0}, [
+        ModeSpec(flow=["1.0", "0.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
+                 guards=[GuardSpec(expr="p[0]*math.tan(x[0])", grad=["p[0]/math.cos(x[0])**2", "0.0"],
+                                   reset=IDENT2, direction=0, name="tan"),
+                         GuardSpec(expr="x[1]", grad=["0.0", "1.0"], reset=IDENT2, direction=0,
+                                   name="flat")]),
+    ], ("x", "y"))
+
+
+# ----------------------------------------------------------------------------------- tableaux
+def test_dop853_tableau_matches_published_coefficients():
+    from scipy.integrate._ivp import dop853_coefficients as ref
+
+    np.testing.assert_array_equal(K._D8_C, ref.C)
+    np.testing.assert_array_equal(K._D8_A, ref.A)
+    np.testing.assert_array_equal(K._D8_E3, ref.E3)
+    np.testing.assert_array_equal(K._D8_E5, ref.E5)
+    np.testing.assert_array_equal(K._D8_D, ref.D)
+
+
+@pytest.mark.parametrize("A, C, ns", [(K._D8_A, K._D8_C, 16), (K._D5_A, K._D5_C, 7)])
+def test_row_sums_equal_nodes(A, C, ns):
+    np.testing.assert_allclose(A[:ns, :ns].sum(axis=1), C[:ns], atol=1e-14)
+
+
+def test_weights_and_error_estimators_are_consistent():
+    assert abs(K._D8_B.sum() - 1.0) < 1e-14
+    assert abs(K._D5_B.sum() - 1.0) < 1e-15
+    # error estimators are differences of two consistent weight sets: they sum to 0
+    assert abs(K._D5_E.sum()) < 1e-16
+    assert abs(K._D8_E5.sum()) < 1e-14
+    assert abs(K._D8_E3.sum()) < 1e-14
+    # order conditions sum b_i c_i^(q-1) = 1/q for the 8th-order weights (q <= 8)
+    for q in range(1, 9):
+        assert abs(np.dot(K._D8_B, K._D8_C[:12] ** (q - 1)) - 1.0 / q) < 1e-13
+    for q in range(1, 6):
+        assert abs(np.dot(K._D5_B, K._D5_C[:6] ** (q - 1)) - 1.0 / q) < 1e-15
+
+
+def test_rk45_dense_output_equals_scipy_interpolant():
+    """Hairer's contd5 form equals scipy's RK45 P-matrix interpolant on random stage data."""
+    from scipy.integrate._ivp.rk import RK45
+
+    rng = np.random.default_rng(1)
+    Kst = rng.normal(size=(7, 3))
+    h = 0.3
+    y0 = rng.normal(size=3)
+    y1 = y0 + h * (K._D5_B @ Kst[:6])
+    dy = y1 - y0
+    bspl = h * Kst[0] - dy
+    F = np.array([dy, bspl, dy - h * Kst[6] - bspl, h * (K._D5_DENSE @ Kst)])
+    for th in (0.0, 0.17, 0.5, 0.83, 1.0):
+        acc = np.zeros(3)
+        for r in range(3, -1, -1):
+            acc = (acc + F[r]) * (th if r % 2 == 0 else 1 - th)
+        ours = y0 + acc
+        ref = y0 + h * Kst.T @ (RK45.P @ th ** np.arange(1, 5))
+        np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-14)
+
+
+# ----------------------------------------------------------------------------------- accuracy
+@pytest.mark.parametrize("method, order", [("DOP853", 8), ("RK45", 5)])
+def test_convergence_order(osc, method, order):
+    """Fixed steps (huge tolerances, max_step = h): the global error slope is the method's order."""
+    T = 8.0
+    hs, errs = [], []
+    ns = (8, 16, 32) if order == 8 else (32, 64, 128, 256)   # h = T/n exact in binary
+    for n in ns:
+        h = T / n
+        tr = simulate(osc, [1.0, 0.0], mode="free", t_max=T, rtol=1e6, atol=1e6, max_step=h,
+                      first_step=h, method=method)
+        assert tr.n_steps == n
+        err = abs(tr.x_final[0] - math.cos(T)) + abs(tr.x_final[1] + math.sin(T))
+        print(method, n, err)
+        hs.append(h)
+        errs.append(err)
+    slope = linregress(np.log(hs), np.log(errs)).slope
+    assert abs(slope - order) < 0.5, (slope, errs)
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9, 1e-12])
+def test_same_steps_as_scipy_dop853(osc, rtol):
+    atol = rtol * 1e-3
+    T = 20.0
+    tr = simulate(osc, [1.0, 0.0], mode="free", t_max=T, rtol=rtol, atol=atol)
+    ref = solve_ivp(lambda t, y: [y[1], -y[0]], (0, T), [1.0, 0.0], method="DOP853", rtol=rtol, atol=atol)
+    assert tr.n_steps == len(ref.t) - 1
+    assert tr.n_rejected == 0 or tr.n_steps > 0
+    np.testing.assert_allclose(tr.x_final, ref.y[:, -1], rtol=0, atol=1e-12)
+    assert abs(tr.x_final[0] - math.cos(T)) < 50 * rtol
+
+
+def test_dense_samples_are_accurate(osc):
+    tr = simulate(osc, [1.0, 0.0], mode="free", t_max=20.0, rtol=1e-10, atol=1e-13, samples_per_step=8)
+    err = np.max(np.abs(tr.x[:, 0] - np.cos(tr.t)))
+    assert err < 1e-8
+    assert len(tr.t) == 8 * tr.n_steps + 1
+
+
+def test_variational_equation_is_the_rotation(osc):
+    mod = osc.module
+    W, J, GW, gg, info = mod.make_workspace(True)
+    W[K._Y, :2] = [1.0, 0.0]
+    W[K._Y, 2:] = [1.0, 0.0, 0.0, 1.0]
+    p = osc.params_array()
+    code = mod.segment(1, 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, True, 4, 10000, True,
+                       W, J, GW, gg, info, np.empty(0), np.empty((0, 2)))
+    assert code == K.SEG_T_END
+    X = W[K._Y, 2:].reshape(2, 2)
+    c, s = math.cos(3.0), math.sin(3.0)
+    np.testing.assert_allclose(X, [[c, s], [-s, c]], atol=1e-10)
+
+
+def test_saltation_jacobian_of_a_linear_flow_through_a_plane():
+    """x' = (1, 1), guard x0 - 1, reset R(x) = (0, x1): Phi's derivative wrt x0 moves the hit time."""
+    mdl = harness_model(2, {"c": 1.0}, [
+        ModeSpec(flow=["1.0", "1.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
+                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=["0.0", "x[1]"],
+                                   reset_jac=[["0.0", "0.0"], ["0.0", "1.0"]], direction=1)]),
+    ], ("x", "y"))
+    out = np.zeros((2, 2))
+    denom = mdl.module.saltation_jacobian(0, 0, np.array([1.0, 0.5]), np.eye(2), mdl.params_array(), out)
+    assert denom == 1.0
+    # map (x0, y0) -> y at x = 1 is y0 + 1 - x0: row 2 is (-1, 1); x after reset is 0
+    np.testing.assert_allclose(out, [[0.0, 0.0], [-1.0, 1.0]], atol=1e-15)
+
+
+# ----------------------------------------------------------------------------------- events
+def test_cubic_three_roots_default_settings(cubic):
+    tr = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0)
+    xs = [e.x_minus[0] for e in tr.events]
+    np.testing.assert_allclose(xs, [-6.0, -2.0, 2.0], atol=1e-10)
+    np.testing.assert_allclose(tr.event_times, [2.0, 6.0, 10.0], atol=1e-10)
+    assert tr.status is Status.T_MAX
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e8])
+def test_guard_rescaling_leaves_event_times(cubic, scale):
+    ref = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0)
+    tr = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0, params={"s": scale})
+    assert tr.n_events == ref.n_events == 3
+    np.testing.assert_allclose(tr.event_times, ref.event_times, rtol=0, atol=1e-10)
+
+
+def test_near_grazing_pair_both_found(osc):
+    c = 1.0 - 1e-6
+    tr = simulate(osc, {"x": -1.0, "v": 0.0}, t_max=5.0, params={"c": c})
+    d = math.acos(c)
+    np.testing.assert_allclose(tr.event_times, [math.pi - d, math.pi + d], atol=1e-9)
+    assert tr.status is Status.T_MAX
+
+
+def test_exact_touch_is_grazing(osc):
+    tr = simulate(osc, {"x": -1.0, "v": 0.0}, t_max=5.0, params={"c": 1.0})
+    assert tr.status is Status.GRAZING
+    assert tr.n_events == 0
+    assert abs(tr.t_final - math.pi) < 1e-4
+    assert tr.grazing_guard == "level"
+    assert "grazing" in tr.message
+
+
+def test_start_on_guard_moving_away(osc):
+    # x = 0, v = 1 sits on the guard x - 0 (either); the next crossing is at t = pi
+    tr = simulate(osc, {"x": 0.0, "v": 1.0}, t_max=4.0, params={"c": 0.0})
+    np.testing.assert_allclose(tr.event_times, [math.pi], atol=1e-10)
+
+
+def test_direction_is_respected(osc_dirs):
+    # x = -cos t crosses 0.5 rising at acos(-0.5) = 2pi/3 and falling at 4pi/3
+    tr = simulate(osc_dirs, {"x": -1.0, "v": 0.0}, mode="r", t_max=3.0, params={"c": 0.5})
+    np.testing.assert_allclose(tr.event_times, [2 * math.pi / 3], atol=1e-10)
+    tr = simulate(osc_dirs, {"x": -1.0, "v": 0.0}, mode="f", t_max=5.0, params={"c": 0.5})
+    np.testing.assert_allclose(tr.event_times, [4 * math.pi / 3], atol=1e-10)
+
+
+@pytest.mark.parametrize("a, b", [(0.5, 0.5000001), (0.5000001, 0.5)])
+def test_earliest_of_two_guards_in_one_forced_step_wins(line2, a, b):
+    tr = simulate(line2, [0.0], t_max=2.0, params={"a": a, "b": b}, first_step=1.0, max_events=1)
+    assert tr.n_steps == 1
+    assert tr.events[0].guard == ("A" if a < b else "B")
+    assert abs(tr.events[0].t - 0.5) < 1e-15
+
+
+def test_equal_times_lowest_index_wins(line2):
+    tr = simulate(line2, [0.0], t_max=2.0, params={"a": 0.5, "b": 0.5}, first_step=1.0, max_events=1)
+    assert tr.events[0].guard == "A"
+
+
+def test_pole_is_not_an_event(tanline):
+    for s in (1.0, 1e-8, 1e8):
+        tr = simulate(tanline, {"x": 0.1, "y": 0.0}, t_max=3.5, params={"s": s}, max_events=1)
+        assert tr.n_events == 1
+        assert tr.events[0].guard == "tan"
+        assert abs(tr.events[0].t - (math.pi - 0.1)) < 1e-10
+
+
+def test_guard_that_stays_zero_never_fires(tanline):
+    tr = simulate(tanline, {"x": 3.2, "y": 0.0}, t_max=1.0)   # tan has no zero in (3.2, 4.2)
+    assert tr.n_events == 0
+    assert tr.status is Status.T_MAX
+
+
+def test_linear_flow_step_growth_does_not_skip_guards(line2):
+    # tenfold step growth on an exactly integrated flow: the guard cap keeps the crossing
+    tr = simulate(line2, [0.0], t_max=1e6, params={"a": 5e5, "b": 7e5}, max_events=5)
+    np.testing.assert_allclose(tr.event_times, [5e5, 7e5], rtol=4e-15)
