@@ -1,0 +1,461 @@
+"""Compiled return-map kernels: one cycle through the guards, its exact Jacobian, Newton, batches.
+
+The text below the marker line is appended to every generated model module (see
+:mod:`hybavg._codegen`), after the engine kernels of ``_kernels.py``; there the model functions
+``flow``, ``flow_jac``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac`` and the
+constants ``N``, ``NG``, ``GUARD_MODE``, ``GUARD_TARGET``, ``GUARD_DIRECTION`` are globals. Above the
+marker are stand-ins so that this file imports and lints on its own; they are never used.
+Every global defined below the marker starts with ``rm_`` or ``RM_`` so that it cannot clash with
+the engine's names.
+
+Mathematics
+-----------
+Each flow segment is the engine's :func:`hybavg._kernels.segment` (DOP853 with its dense output,
+guard-crossing detection by direction and 'where' region, root location on the interpolant, the
+phase-rate check of averageable models), with the variational equation dX/dt = DF(x) X alongside
+when the Jacobian is wanted. The cycle starts on the section, resets at every event and stops at
+the section guard (after its reset for the reset-image section, before it for the guard section).
+
+Saltation: with tau(x0) defined by gamma(Phi(tau(x0), x0)) = 0, differentiating (the paper's eq.
+(TTI) at a point of the orbit rather than at t = 0) gives, as in eq. (gradTTI),
+Dtau = -Dgamma Phi_x / (Dgamma . F), with F and Dgamma at the event point x^- before the reset.
+Hence D x^- = F Dtau + Phi_x = (I - F Dgamma / (Dgamma . F)) Phi_x and, through the reset,
+D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x. At t = 0 (Phi_x = I) restricted to the slow
+columns this is the paper's eq. (npDRgeneral). The chain rule composes these factors over the
+events of one cycle (the Remark "Multiple hybrid modes": the product of the DR_bar_i).
+
+Charts: on the reset-image section {x1 = 0} (Def. 1(v)(a)) the coordinates are the slow states and
+Dx/dx2 is the embedding; on a guard section {gamma = 0} one state x_j is solved from gamma = 0 by
+Newton's method, and Dx/du has the columns e_c - e_j (dgamma/dx_c) / (dgamma/dx_j), tangent to the
+guard; the projected Jacobian at the end lies in ker Dgamma, so reading off the coordinate rows is
+the derivative in the chart.
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# ---------------------------------------------------------------- stand-ins (never used)
+from hybavg._kernels import (  # noqa: F401
+    _Y,
+    GUARD_TARGET,
+    INFO_GUARD,
+    INFO_NOUT,
+    INFO_NSTEPS,
+    INFO_T,
+    METHOD_DOP853,
+    SEG_EVENT,
+    SEG_FLOW_NONFINITE,
+    SEG_GRAZING,
+    SEG_MAX_STEPS,
+    SEG_PHASE_RATE,
+    SEG_T_END,
+    N,
+    flow,
+    guard,
+    guard_active,
+    guard_grad,
+    make_workspace,
+    reset,
+    reset_jac,
+    segment,
+)
+
+# ==== KERNEL BEGIN ====
+# (math, np, njit and prange come from the engine text above this one in the generated module)
+# ---------------------------------------------------------------- return-map kernels (hybavg/_kernels_rmap.py)
+# status codes (mirrored by hybavg.return_map.Status)
+RM_OK = 0
+RM_GUARD_NOT_REACHED = 1
+RM_MAX_STEPS = 2
+RM_FLOW_NONFINITE = 3
+RM_RESET_NONFINITE = 4
+RM_STEP_UNDERFLOW = 5
+RM_MAX_EVENTS = 6
+RM_SECTION_START = 7
+RM_OFF_SECTION = 8
+RM_EVENT_LOCATION = 9
+RM_PHASE_RATE = 10
+RM_TANGENTIAL = 11
+RM_NEWTON_MAXITER = 20
+RM_NEWTON_STAGNATED = 21
+RM_NEWTON_SINGULAR = 22
+RM_NEWTON_DIVERGED = 23
+
+# integer configuration vector (icfg) layout
+RM_I_KIND = 0        # 0: section = reset image of the section guard; 1: section = the guard itself
+RM_I_GUARD = 1       # global index of the section guard
+RM_I_ELIM = 2        # kind 1: state solved from gamma = 0; kind 0: the phase state
+RM_I_MAXSTEPS = 3
+RM_I_MAXEVENTS = 4
+RM_I_NC = 5          # number of section coordinates
+RM_I_COORDS = 6      # icfg[6 : 6 + nc] state indices of the coordinates
+# float configuration vector (fcfg) layout
+RM_F_RTOL = 0
+RM_F_ATOL = 1
+RM_F_MAXTIME = 2
+RM_F_PHASE = 3       # kind 0: value of the phase on the section (Def. 1(v)(a): 0)
+RM_F_MAXSTEP = 4
+
+RM_EPS = 2.220446049250313e-16
+RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
+
+
+@njit(cache=True)
+def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
+    """Evaluate the return map at section coordinates u.
+
+    out_u[:] = P(u); out_J[:, :] = DP(u) when want_jac; out_x[:] = the full state where the cycle
+    ends (after the section guard's reset for kind 0, before it for kind 1); info[0] = flow time,
+    info[1] = number of steps, info[2] = number of events. Returns a status code (RM_OK on success).
+
+    Each flow segment is the engine's ``segment`` (DOP853, dense output, event location, phase-rate
+    check), with the variational equation when want_jac; X is carried as N x N with the section
+    derivative in its first nc columns.
+    """
+    n = N
+    kind = icfg[RM_I_KIND]
+    gs = icfg[RM_I_GUARD]
+    jel = icfg[RM_I_ELIM]
+    max_steps = icfg[RM_I_MAXSTEPS]
+    max_events = icfg[RM_I_MAXEVENTS]
+    nc = icfg[RM_I_NC]
+    rtol = fcfg[RM_F_RTOL]
+    atol = fcfg[RM_F_ATOL]
+    max_time = fcfg[RM_F_MAXTIME]
+    max_step = fcfg[RM_F_MAXSTEP]
+    # run-time (not literal) values, so that segment is the same specialisation simulate() uses
+    zero = nc - nc
+    meth = zero + METHOD_DOP853
+    nsamp = zero + RM_NSAMP
+    fresh = nc >= 0
+    W, J, GW, gg, sinfo = make_workspace(want_jac)
+    out_t = np.zeros(0)
+    out_y = np.zeros((0, n))
+    x = np.empty(n)
+    X = np.zeros((n, n))
+    Xs = np.zeros((n, n))
+    xo = np.empty(n)
+    DR = np.empty((n, n))
+    grad = np.empty(n)
+    fx = np.empty(n)
+    info[0] = 0.0
+    info[1] = 0.0
+    info[2] = 0.0
+    for i in range(n):
+        x[i] = xref[i]
+    for c in range(nc):
+        x[icfg[RM_I_COORDS + c]] = u[c]
+    # ------------------------------------------------------------ place the start point
+    if kind == 0:
+        # Def. 1(v)(a): the reset image of the section guard is {x1 = const}; chart x2 -> (c, x2)
+        x[jel] = fcfg[RM_F_PHASE]
+        for c in range(nc):
+            X[icfg[RM_I_COORDS + c], c] = 1.0
+    else:
+        # chart u -> x(u) on gamma_gs = 0: solve for x_jel by Newton from the reference value
+        ok = False
+        for _it in range(60):
+            gv = guard(gs, x, p)
+            guard_grad(gs, x, p, grad)
+            if not (math.isfinite(gv) and math.isfinite(grad[jel])) or grad[jel] == 0.0:
+                break
+            dxj = gv / grad[jel]
+            x[jel] -= dxj
+            if gv == 0.0 or abs(dxj) <= 4.0 * RM_EPS * abs(x[jel]):
+                ok = True
+                break
+        if not ok or not guard_active(gs, x, p):
+            for i in range(n):
+                out_x[i] = x[i]
+            return RM_SECTION_START
+        # Dx/du: column c is e_{coord c} - e_jel (dgamma/dx_coord) / (dgamma/dx_jel), tangent to G;
+        # then through the section's reset: X0 = DR_gs Dx/du
+        guard_grad(gs, x, p, grad)
+        reset(gs, x, p, xo)
+        for i in range(n):
+            if not math.isfinite(xo[i]):
+                for i2 in range(n):
+                    out_x[i2] = x[i2]
+                return RM_RESET_NONFINITE
+        reset_jac(gs, x, p, DR)
+        for c in range(nc):
+            jc = icfg[RM_I_COORDS + c]
+            s = -grad[jc] / grad[jel]
+            for i in range(n):
+                X[i, c] = DR[i, jc] + DR[i, jel] * s
+        for i in range(n):
+            x[i] = xo[i]
+    m = GUARD_TARGET[gs]
+    # ------------------------------------------------------------ flow through the guards
+    t = 0.0
+    nsteps = 0
+    nevents = 0
+    status = RM_GUARD_NOT_REACHED
+    while True:
+        for i in range(n):
+            W[_Y, i] = x[i]
+        if want_jac:
+            for i in range(n):
+                for j in range(n):
+                    W[_Y, n + i * n + j] = X[i, j]
+        sinfo[INFO_NOUT] = 0.0
+        code = segment(m, t, max_time, p, rtol, atol, max_step, -1.0, meth, want_jac, nsamp,
+                       max_steps - nsteps, fresh, W, J, GW, gg, sinfo, out_t, out_y)
+        t = sinfo[INFO_T]
+        nsteps += int(sinfo[INFO_NSTEPS])
+        for i in range(n):
+            x[i] = W[_Y, i]
+        if code != SEG_EVENT:
+            if code == SEG_T_END:
+                status = RM_GUARD_NOT_REACHED
+            elif code == SEG_MAX_STEPS:
+                status = RM_MAX_STEPS
+            elif code == SEG_FLOW_NONFINITE:
+                status = RM_FLOW_NONFINITE
+            elif code == SEG_PHASE_RATE:
+                status = RM_PHASE_RATE
+            elif code == SEG_GRAZING:
+                status = RM_TANGENTIAL
+            else:
+                status = RM_STEP_UNDERFLOW
+            break
+        g = int(sinfo[INFO_GUARD])
+        nevents += 1
+        if want_jac:
+            for i in range(n):
+                for j in range(n):
+                    Xs[i, j] = W[_Y, n + i * n + j]
+            # saltation, eq. (gradTTI): X <- (I - F Dgamma / (Dgamma . F)) X, F and Dgamma at x^-
+            flow(m, x, p, fx)
+            guard_grad(g, x, p, grad)
+            den = 0.0
+            for i in range(n):
+                den += grad[i] * fx[i]
+            if not (math.isfinite(den) and den != 0.0):
+                status = RM_TANGENTIAL
+                break
+            for k in range(nc):
+                w = 0.0
+                for i in range(n):
+                    w += grad[i] * Xs[i, k]
+                w /= den
+                for i in range(n):
+                    Xs[i, k] -= fx[i] * w
+        if g == gs and kind == 1:
+            # the cycle ends on the section guard itself, before its reset
+            if want_jac:
+                for i in range(n):
+                    for k in range(nc):
+                        X[i, k] = Xs[i, k]
+            status = RM_OK
+            break
+        # reset; D(R o Phi) = DR (I - F Dgamma/(Dgamma . F)) Phi_x, eq. (npDRgeneral)
+        reset(g, x, p, xo)
+        bad = False
+        for i in range(n):
+            if not math.isfinite(xo[i]):
+                bad = True
+        if bad:
+            status = RM_RESET_NONFINITE
+            break
+        if want_jac:
+            reset_jac(g, x, p, DR)
+            for i in range(n):
+                for k in range(nc):
+                    s = 0.0
+                    for l in range(n):
+                        s += DR[i, l] * Xs[l, k]
+                    X[i, k] = s
+        for i in range(n):
+            x[i] = xo[i]
+        if g == gs:
+            status = RM_OK
+            break
+        if nevents >= max_events:
+            status = RM_MAX_EVENTS
+            break
+        m = GUARD_TARGET[g]
+    info[0] = t
+    info[1] = nsteps
+    info[2] = nevents
+    for i in range(n):
+        out_x[i] = x[i]
+    if status != RM_OK:
+        return status
+    if kind == 0 and abs(x[jel] - fcfg[RM_F_PHASE]) > 1e-9 * (1.0 + abs(fcfg[RM_F_PHASE])):
+        return RM_OFF_SECTION
+    for c in range(nc):
+        out_u[c] = x[icfg[RM_I_COORDS + c]]
+        if want_jac:
+            for k in range(nc):
+                out_J[c, k] = X[icfg[RM_I_COORDS + c], k]
+    return RM_OK
+
+
+@njit(cache=True)
+def rm_solve(A, b, out):
+    """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
+    n = b.shape[0]
+    M = A.copy()
+    r = b.copy()
+    for k in range(n):
+        piv = k
+        big = abs(M[k, k])
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > big:
+                big = abs(M[i, k])
+                piv = i
+        if not (big > 1e-300) or not math.isfinite(big):
+            return False
+        if piv != k:
+            for j in range(n):
+                tmp = M[k, j]
+                M[k, j] = M[piv, j]
+                M[piv, j] = tmp
+            tmp = r[k]
+            r[k] = r[piv]
+            r[piv] = tmp
+        for i in range(k + 1, n):
+            f = M[i, k] / M[k, k]
+            for j in range(k, n):
+                M[i, j] -= f * M[k, j]
+            r[i] -= f * r[k]
+    for i in range(n - 1, -1, -1):
+        s = r[i]
+        for j in range(i + 1, n):
+            s -= M[i, j] * out[j]
+        out[i] = s / M[i, i]
+        if not math.isfinite(out[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def rm_norm(v):
+    s = 0.0
+    for i in range(v.shape[0]):
+        s = max(s, abs(v[i]))
+    return s
+
+
+@njit(cache=True)
+def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
+    """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
+
+    Converged when |P(u) - u|_inf <= tol max(1, |u|_inf). A full Newton step is taken when it
+    reduces the residual; otherwise the step is halved (up to 30 times; a trial point where the map
+    fails counts as no reduction). info: [iterations, residual, flow time, inner status, steps,
+    events]. Returns a status code; on RM_OK out_u, out_J, out_x belong to the converged point.
+    """
+    nc = u0.shape[0]
+    u = u0.copy()
+    r = np.empty(nc)
+    Jm = np.empty((nc, nc))
+    ut = np.empty(nc)
+    rt = np.empty(nc)
+    Jt = np.empty((nc, nc))
+    xt = np.empty(N)
+    A = np.empty((nc, nc))
+    res = np.empty(nc)
+    dvec = np.empty(nc)
+    inf_ = np.zeros(3)
+    inf_t = np.zeros(3)
+    info[0] = 0.0
+    info[1] = math.inf
+    info[3] = 0.0
+    jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle twice)
+    st = rm_cycle(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_)
+    if st != RM_OK:
+        info[3] = st
+        return st
+    for i in range(nc):
+        res[i] = r[i] - u[i]
+    nres = rm_norm(res)
+    it = 0
+    status = RM_NEWTON_MAXITER
+    while True:
+        info[1] = nres
+        if nres <= tol * max(1.0, rm_norm(u)):
+            status = RM_OK
+            break
+        if it >= maxiter:
+            status = RM_NEWTON_MAXITER
+            break
+        it += 1
+        for i in range(nc):
+            for j in range(nc):
+                A[i, j] = Jm[i, j] - (1.0 if i == j else 0.0)
+            rt[i] = -res[i]
+        if not rm_solve(A, rt, dvec):
+            status = RM_NEWTON_SINGULAR
+            break
+        lam = 1.0
+        accepted = False
+        last_st = RM_OK
+        for _h in range(31):
+            for i in range(nc):
+                ut[i] = u[i] + lam * dvec[i]
+            st = rm_cycle(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t)
+            if st == RM_OK:
+                nt = 0.0
+                for i in range(nc):
+                    nt = max(nt, abs(rt[i] - ut[i]))
+                if nt < nres or nt <= tol * max(1.0, rm_norm(ut)):
+                    accepted = True
+                    nres = nt
+                    for i in range(nc):
+                        u[i] = ut[i]
+                        res[i] = rt[i] - ut[i]
+                        for j in range(nc):
+                            Jm[i, j] = Jt[i, j]
+                    for i in range(N):
+                        out_x[i] = xt[i]
+                    for i in range(3):
+                        inf_[i] = inf_t[i]
+                    break
+            else:
+                last_st = st
+            lam *= 0.5
+        if not accepted:
+            info[3] = last_st
+            status = last_st if last_st != RM_OK else RM_NEWTON_STAGNATED
+            break
+        if not math.isfinite(nres) or rm_norm(u) > 1e300:
+            status = RM_NEWTON_DIVERGED
+            break
+    info[0] = it
+    info[1] = nres
+    info[2] = inf_[0]
+    info[4] = inf_[1]
+    info[5] = inf_[2]
+    for i in range(nc):
+        out_u[i] = u[i]
+        for j in range(nc):
+            out_J[i, j] = Jm[i, j]
+    return status
+
+
+@njit(cache=True)
+def rm_map_one(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
+    """Single evaluation (the same code path as one entry of rm_map_batch)."""
+    return rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
+
+
+@njit(cache=True, parallel=True)
+def rm_map_batch(U, PP, icfg, fcfg, xref, want_jac, out_U, out_J, out_X, out_info, out_status):
+    """Evaluate the map at M points in parallel: U (M, nc), PP (M, NP) -> out_* indexed by point."""
+    M = U.shape[0]
+    for q in prange(M):
+        out_status[q] = rm_cycle(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
+                                 out_info[q])
+
+
+@njit(cache=True, parallel=True)
+def rm_newton_batch(U0, PP, icfg, fcfg, xref, tol, maxiter, out_U, out_J, out_X, out_info, out_status):
+    """Fixed points from M guesses / parameter sets in parallel (the same kernel as rm_newton)."""
+    M = U0.shape[0]
+    for q in prange(M):
+        out_status[q] = rm_newton(U0[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
+                                  out_X[q], out_info[q])

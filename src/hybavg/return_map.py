@@ -1,0 +1,746 @@
+r"""True (flow-and-reset) return maps of hybrid systems: evaluation, exact Jacobians, fixed points.
+
+This is the Poincare map of eq. (equiv) of De, Burden & Koditschek, "A Hybrid Dynamical Extension of
+Averaging", the quantity whose linearisation Thm. 1 approximates by D P_bar = D R_bar (I + eps x1* D f_bar).
+
+Sections
+--------
+*Reset image* (default for a model with averaging data): the section is {x1 = 0}, the image of the
+reset (Def. 1(v)(a), pi_1 R = 0), in the slow coordinates x2. ``P(x2) = pi_2 R(Phi(tau, (0, x2)))``
+flows from (0, x2) *until the guard* fires (not for a fixed time: PAPER_NOTES 4, the phase rate is
+1 + eps F1, not 1), resets, and, with several guards or modes, goes on through the guards in the order
+they fire until the section guard (by default the last guard declared) has fired and reset.
+
+*Guard* (``section=NAME``, any model): the section is the guard surface gamma = 0 itself; the map
+goes from the guard (apply its reset, flow through the other events) to the next firing of the same
+guard, before its reset. Its coordinates are all states but one, ``x_j``, which is solved from
+gamma(x) = 0 (Def. 1(iv) guarantees D1 gamma != 0, so for a model with averaging data ``x_j`` is the
+phase; otherwise the state with the largest |d gamma/dx_j| at the reference point, or the one state
+``coords`` leaves out).
+
+Jacobian
+--------
+``P.jacobian`` integrates the variational equation dX/dt = DF X with the flow and applies at every
+event the saltation (event-time) correction derived from eq. (gradTTI),
+D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x with F and Dgamma at the event state before the
+reset; at t = 0 restricted to the slow directions this is eq. (npDRgeneral). On the reset-image
+section the start chart is the embedding x2 -> (0, x2) and the result is read off pi_2; on a guard
+section the start chart has the tangent columns e_c - e_j (d gamma/dx_c)/(d gamma/dx_j) and the end
+is the projected Jacobian (I - F Dgamma/(Dgamma . F)) X, which is tangent to the guard, read off the
+coordinate rows. The result is exact up to the integration tolerance (see
+:mod:`hybavg._kernels_rmap`).
+
+Examples
+--------
+>>> import hybavg
+>>> P = hybavg.return_map("hopper")
+>>> fp = P.fixed_point()
+>>> round(float(fp.x2[0]), 12)          # a* = k / beta
+0.04
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import sympy as sp
+
+from .errors import (
+    DomainError,
+    FixedPointError,
+    ModelError,
+    ParameterError,
+    ReturnMapError,
+    SectionError,
+    SectionNotReachedError,
+)
+
+if TYPE_CHECKING:
+    from ._codegen import CompiledModel
+    from .model import HybridSystem
+
+__all__ = ["BatchResult", "FixedPoint", "ReturnMap", "ReturnMapResult", "Status", "return_map"]
+
+
+class Status(enum.IntEnum):
+    """Outcome of one return-map evaluation or fixed-point search (codes of ``_kernels_rmap``)."""
+
+    OK = 0
+    GUARD_NOT_REACHED = 1
+    MAX_STEPS = 2
+    FLOW_NONFINITE = 3
+    RESET_NONFINITE = 4
+    STEP_UNDERFLOW = 5
+    MAX_EVENTS = 6
+    SECTION_START = 7
+    OFF_SECTION = 8
+    EVENT_LOCATION = 9
+    PHASE_RATE = 10
+    TANGENTIAL = 11
+    NEWTON_MAXITER = 20
+    NEWTON_STAGNATED = 21
+    NEWTON_SINGULAR = 22
+    NEWTON_DIVERGED = 23
+
+    @property
+    def message(self) -> str:
+        """A sentence saying what happened."""
+        return _MESSAGES[self]
+
+    @property
+    def reason(self) -> str:
+        """Short category: 'ok', 'guard not reached', 'left the domain', 'off the section',
+        'grazing', 'diverged' or 'singular'."""
+        return _REASONS[self]
+
+
+_MESSAGES = {
+    Status.OK: "success",
+    Status.GUARD_NOT_REACHED: "the section guard was not reached within max_time",
+    Status.MAX_STEPS: "the section guard was not reached within max_steps integration steps",
+    Status.FLOW_NONFINITE: "the vector field became non-finite (the orbit left the model's domain)",
+    Status.RESET_NONFINITE: "a reset gave a non-finite state (the orbit left the reset's domain)",
+    Status.STEP_UNDERFLOW: "the step size underflowed (singular or non-smooth vector field)",
+    Status.MAX_EVENTS: "more than max_events resets before the section guard fired",
+    Status.SECTION_START: "the point cannot be placed on the section (gamma = 0 not solvable there, or "
+                          "outside the guard's 'where' region)",
+    Status.OFF_SECTION: "the cycle does not end on the section x1 = 0 (pi_1 R is not 0, Def. 1(v)(a))",
+    Status.EVENT_LOCATION: "an event could not be located",
+    Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; PAPER_NOTES 6)",
+    Status.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
+    Status.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
+    Status.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
+                             "noise above tol?)",
+    Status.NEWTON_SINGULAR: "DP - I is singular (a unit multiplier): Newton's step is undefined",
+    Status.NEWTON_DIVERGED: "Newton's method diverged",
+}
+
+_REASONS = {
+    Status.OK: "ok",
+    Status.GUARD_NOT_REACHED: "guard not reached",
+    Status.MAX_STEPS: "guard not reached",
+    Status.MAX_EVENTS: "guard not reached",
+    Status.FLOW_NONFINITE: "left the domain",
+    Status.RESET_NONFINITE: "left the domain",
+    Status.STEP_UNDERFLOW: "left the domain",
+    Status.PHASE_RATE: "left the domain",
+    Status.SECTION_START: "off the section",
+    Status.OFF_SECTION: "off the section",
+    Status.EVENT_LOCATION: "grazing",
+    Status.TANGENTIAL: "grazing",
+    Status.NEWTON_MAXITER: "diverged",
+    Status.NEWTON_STAGNATED: "diverged",
+    Status.NEWTON_DIVERGED: "diverged",
+    Status.NEWTON_SINGULAR: "singular",
+}
+
+
+def _map_error(status: Status, where: str) -> ReturnMapError:
+    """The exception for a failed evaluation."""
+    msg = f"{where}: {status.message}"
+    if status.reason == "guard not reached":
+        return SectionNotReachedError(msg)
+    if status.reason == "left the domain":
+        return DomainError(msg)
+    if status.reason == "off the section":
+        return SectionError(msg)
+    return ReturnMapError(msg)
+
+
+# ---------------------------------------------------------------------------------- results
+def _fmt(v: np.ndarray) -> str:
+    return np.array2string(np.asarray(v), precision=12, separator=", ")
+
+
+@dataclass(frozen=True)
+class ReturnMapResult:
+    """One evaluation of a return map (see :meth:`ReturnMap.evaluate`).
+
+    Attributes
+    ----------
+    x2 : ndarray (nc,)
+        The point on the section (section coordinates).
+    x2_next : ndarray (nc,)
+        P(x2) (NaN when the evaluation failed).
+    jacobian : ndarray (nc, nc) or None
+        DP(x2), when requested.
+    flow_time : float
+        Time of flight of the cycle (up to the failure, if any).
+    x_end : ndarray (N,)
+        The full state where the cycle ended (after the section reset for a reset-image section,
+        before it for a guard section; where it stopped on failure).
+    status : Status
+    steps, events : int
+        Accepted integration steps and resets of the cycle.
+    """
+
+    x2: np.ndarray
+    x2_next: np.ndarray
+    jacobian: np.ndarray | None
+    flow_time: float
+    x_end: np.ndarray
+    status: Status
+    steps: int
+    events: int
+
+    @property
+    def success(self) -> bool:
+        """True when the cycle reached the section."""
+        return self.status == Status.OK
+
+    @property
+    def message(self) -> str:
+        """What happened, in words."""
+        return self.status.message
+
+
+@dataclass(frozen=True)
+class FixedPoint:
+    """A fixed point of a return map, with its linearisation.
+
+    Attributes
+    ----------
+    x2 : ndarray (nc,)
+        The fixed point in section coordinates; ``as_dict()`` names them.
+    jacobian : ndarray (nc, nc)
+        DP(x2) (variational equations with the saltation correction).
+    eigenvalues : ndarray (nc,) complex
+        The multipliers, eigenvalues of ``jacobian``.
+    flow_time : float
+        Period of the orbit (time of one cycle).
+    residual : float
+        |P(x2) - x2|_inf at the returned point.
+    iterations : int
+        Newton iterations.
+    coords : tuple of str
+        Names of the section coordinates.
+    section : str
+        The section guard; ``on`` is 'reset' or 'guard' (see :func:`return_map`).
+    state : ndarray (N,)
+        The full state on the section at the fixed point (before the section reset for 'guard').
+    params : dict
+        Parameter values used.
+    model : str
+        The model's name.
+    """
+
+    x2: np.ndarray
+    jacobian: np.ndarray
+    eigenvalues: np.ndarray
+    flow_time: float
+    residual: float
+    iterations: int
+    coords: tuple[str, ...]
+    section: str
+    on: str
+    state: np.ndarray
+    params: dict[str, float]
+    model: str
+    steps: int = 0
+    events: int = 0
+    status: Status = Status.OK
+
+    @property
+    def success(self) -> bool:
+        """Always True: a failed search raises :class:`~hybavg.errors.FixedPointError`."""
+        return self.status == Status.OK
+
+    @property
+    def message(self) -> str:
+        """What happened, in words."""
+        return f"converged in {self.iterations} Newton iteration(s), residual {self.residual:.3g}"
+
+    @property
+    def spectral_radius(self) -> float:
+        """Largest modulus of the multipliers."""
+        return float(np.max(np.abs(self.eigenvalues))) if self.eigenvalues.size else 0.0
+
+    @property
+    def stable(self) -> bool:
+        """True when every multiplier lies strictly inside the unit circle."""
+        return self.spectral_radius < 1.0
+
+    def as_dict(self) -> dict[str, float]:
+        """The fixed point as coordinate name -> value."""
+        return {c: float(v) for c, v in zip(self.coords, self.x2, strict=True)}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe summary (arrays become lists, complex numbers [re, im])."""
+        return {
+            "model": self.model,
+            "params": dict(self.params),
+            "section": self.section,
+            "on": self.on,
+            "coords": list(self.coords),
+            "fixed_point": self.as_dict(),
+            "state": [float(v) for v in self.state],
+            "jacobian": [[float(v) for v in row] for row in self.jacobian],
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in self.eigenvalues],
+            "spectral_radius": self.spectral_radius,
+            "stable": self.stable,
+            "flow_time": float(self.flow_time),
+            "iterations": int(self.iterations),
+            "residual": float(self.residual),
+        }
+
+    def __repr__(self) -> str:
+        return (f"FixedPoint({self.as_dict()!r}, eigenvalues={_fmt(self.eigenvalues)}, "
+                f"flow_time={self.flow_time!r}, residual={self.residual:.3g}, iterations={self.iterations})")
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Many evaluations of one return map (see :meth:`ReturnMap.batch`).
+
+    Attributes
+    ----------
+    points : ndarray (M, nc)
+    params : ndarray (M, NP)
+        Parameter vectors (declaration order, ``param_names``).
+    values : ndarray (M, nc)
+        P at each point (NaN where the evaluation failed).
+    jacobians : ndarray (M, nc, nc) or None
+    flow_time : ndarray (M,)
+    x_end : ndarray (M, N)
+    status : ndarray (M,) of int
+        :class:`Status` codes.
+    param_names : tuple of str
+    """
+
+    points: np.ndarray
+    params: np.ndarray
+    values: np.ndarray
+    jacobians: np.ndarray | None
+    flow_time: np.ndarray
+    x_end: np.ndarray
+    status: np.ndarray
+    param_names: tuple[str, ...]
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of the successful evaluations."""
+        return self.status == Status.OK
+
+    @property
+    def success(self) -> bool:
+        """True when every evaluation succeeded."""
+        return bool(np.all(self.ok))
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+# ---------------------------------------------------------------------------------- the map
+_I_SIZE = 6  # icfg header length (RM_I_COORDS in _kernels_rmap)
+
+
+@dataclass(frozen=True, eq=False)
+class ReturnMap:
+    """The return map of a hybrid system on a section; build it with :func:`return_map`.
+
+    Calling ``P(x2)`` evaluates the map; see also :meth:`evaluate`, :meth:`jacobian`,
+    :meth:`fixed_point` and :meth:`batch`. The object is immutable; :meth:`with_params` gives a new
+    map with other parameter values.
+    """
+
+    system: HybridSystem
+    section: str
+    on: str
+    coords: tuple[str, ...]
+    eliminated: str
+    params: Mapping[str, float]
+    reference: np.ndarray
+    rtol: float
+    atol: float
+    max_time: float
+    max_step: float
+    max_steps: int
+    max_events: int
+    _compiled: CompiledModel = field(repr=False)
+    _icfg: np.ndarray = field(repr=False)
+    _fcfg: np.ndarray = field(repr=False)
+    _p: np.ndarray = field(repr=False)
+    _options: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def dimension(self) -> int:
+        """Number of section coordinates."""
+        return len(self.coords)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Parameter names in declaration order (the columns of batch parameter arrays)."""
+        return self._compiled.param_names
+
+    def with_params(self, **values: float) -> ReturnMap:
+        """The same map with some parameter values replaced (defaults that depend on the parameters,
+        such as the reference point x* and max_time, are recomputed unless they were given)."""
+        return return_map(self.system, self.section, list(self.coords), on=self.on,
+                          params={**dict(self.params), **values}, **self._options)
+
+    def _point(self, x2: Any, what: str = "x2") -> np.ndarray:
+        if isinstance(x2, Mapping):
+            missing = [c for c in self.coords if c not in x2]
+            extra = [k for k in x2 if k not in self.coords]
+            if missing or extra:
+                raise ReturnMapError(f"{what} must give the section coordinates {list(self.coords)}"
+                                     + (f"; missing {missing}" if missing else "")
+                                     + (f"; unknown {extra}" if extra else ""))
+            u = np.array([float(x2[c]) for c in self.coords], dtype=np.float64)
+        else:
+            u = np.atleast_1d(np.asarray(x2, dtype=np.float64)).copy()
+        if u.shape != (self.dimension,):
+            raise ReturnMapError(f"{what} must have shape ({self.dimension},) (coordinates "
+                                 f"{', '.join(self.coords)}), got {np.shape(x2)}")
+        if not np.all(np.isfinite(u)):
+            raise ReturnMapError(f"{what} must be finite, got {u}")
+        return np.ascontiguousarray(u)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, x2: Any, *, jacobian: bool = False) -> ReturnMapResult:
+        """Evaluate P (and DP) at x2 without raising on failure; see :class:`ReturnMapResult`."""
+        u = self._point(x2)
+        nc = self.dimension
+        mod = self._compiled.module
+        out_u = np.full(nc, np.nan)
+        out_J = np.full((nc, nc), np.nan)
+        out_x = np.full(len(self.reference), np.nan)
+        info = np.zeros(3)
+        st = Status(int(mod.rm_map_one(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
+                                       out_u, out_J, out_x, info)))
+        if st != Status.OK:
+            out_u[:] = np.nan
+            out_J[:] = np.nan
+        return ReturnMapResult(x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
+                               flow_time=float(info[0]), x_end=out_x, status=st, steps=int(info[1]),
+                               events=int(info[2]))
+
+    def __call__(self, x2: Any) -> np.ndarray:
+        """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
+        res = self.evaluate(x2)
+        if not res.success:
+            raise _map_error(res.status, f"return map of {self.system.name!r} at {self._named(res.x2)}")
+        return res.x2_next
+
+    def jacobian(self, x2: Any) -> np.ndarray:
+        """DP(x2) from the variational equations with the saltation correction at each event."""
+        res = self.evaluate(x2, jacobian=True)
+        if not res.success:
+            raise _map_error(res.status, f"Jacobian of the return map of {self.system.name!r} at "
+                                         f"{self._named(res.x2)}")
+        assert res.jacobian is not None
+        return res.jacobian
+
+    def _named(self, u: np.ndarray) -> str:
+        return ", ".join(f"{c}={v:.12g}" for c, v in zip(self.coords, u, strict=True))
+
+    # ------------------------------------------------------------------ fixed points
+    def default_guess(self) -> np.ndarray:
+        """The reference point's coordinates (by default the averaging fixed point x2*)."""
+        idx = [self._compiled.state_index(c) for c in self.coords]
+        return self.reference[idx].copy()
+
+    def fixed_point(self, guess: Any = None, tol: float = 1e-12, *, maxiter: int = 50) -> FixedPoint:
+        """A fixed point of P by Newton's method with the exact Jacobian (damped when needed).
+
+        Parameters
+        ----------
+        guess : array-like or mapping, optional
+            Start (section coordinates); default :meth:`default_guess` (x2* of the averaging data).
+        tol : float
+            Converged when |P(x2) - x2|_inf <= tol max(1, |x2|_inf).
+        maxiter : int
+            Newton iterations allowed; each tries the full step, then halves it (up to 30 times)
+            until the residual decreases.
+
+        Raises
+        ------
+        FixedPointError
+            With ``reason`` 'diverged', 'left the domain', 'guard not reached', 'off the section',
+            'grazing' or 'singular', and ``status`` (a :class:`Status`).
+        """
+        if not (tol > 0 and math.isfinite(tol)):
+            raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
+        u0 = self._point(self.default_guess() if guess is None else guess, "guess")
+        nc = self.dimension
+        mod = self._compiled.module
+        out_u = np.full(nc, np.nan)
+        out_J = np.full((nc, nc), np.nan)
+        out_x = np.full(len(self.reference), np.nan)
+        info = np.zeros(6)
+        st = Status(int(mod.rm_newton(u0, self._p, self._icfg, self._fcfg, self.reference, float(tol),
+                                      int(maxiter), out_u, out_J, out_x, info)))
+        if st != Status.OK:
+            inner = Status(int(info[3])) if int(info[3]) else st
+            what = (f"fixed point of the return map of {self.system.name!r} from "
+                    f"{self._named(u0)}")
+            if int(info[0]) == 0 and inner.reason not in ("diverged", "singular"):
+                detail = f"the map fails at the guess: {inner.message}"
+            elif st in (Status.NEWTON_MAXITER, Status.NEWTON_STAGNATED, Status.NEWTON_DIVERGED,
+                        Status.NEWTON_SINGULAR):
+                detail = f"{st.message} (after {int(info[0])} iteration(s), residual {info[1]:.3g})"
+            else:
+                detail = (f"Newton's iterates left the map's domain ({inner.message}); "
+                          f"after {int(info[0])} iteration(s), residual {info[1]:.3g}")
+            exc = FixedPointError(f"{what}: {inner.reason}: {detail}")
+            exc.reason = inner.reason  # type: ignore[attr-defined]
+            exc.status = inner  # type: ignore[attr-defined]
+            raise exc
+        return FixedPoint(
+            x2=out_u, jacobian=out_J, eigenvalues=np.linalg.eigvals(out_J).astype(complex),
+            flow_time=float(info[2]), residual=float(info[1]), iterations=int(info[0]),
+            coords=self.coords, section=self.section, on=self.on, state=out_x, params=dict(self.params),
+            model=self.system.name, steps=int(info[4]), events=int(info[5]))
+
+    # ------------------------------------------------------------------ batches
+    def batch(self, points: Any, params: Any = None, *, jacobian: bool = False) -> BatchResult:
+        """Evaluate P (and DP) at many points and/or parameter sets in one parallel compiled call.
+
+        Parameters
+        ----------
+        points : array-like (M, nc) or (nc,)
+            Section points; one point is broadcast against M parameter sets.
+        params : None, mapping or array-like
+            None: this map's parameters. A mapping name -> value or (M,) array overrides those
+            parameters (the others keep this map's values). An array (NP,) or (M, NP) gives full
+            parameter vectors in declaration order (:attr:`param_names`).
+        jacobian : bool
+            Also compute DP at every point.
+
+        Returns
+        -------
+        BatchResult
+            Failures are reported per point in ``status`` (no exception). Each entry is computed
+            by the same compiled code as :meth:`evaluate`, so the results are identical bit for bit.
+        """
+        nc = self.dimension
+        U = np.asarray(points, dtype=np.float64)
+        if U.ndim == 1 and nc == 1 and U.shape[0] != 1:
+            U = U[:, None]
+        U = np.atleast_2d(U)
+        if U.ndim != 2 or U.shape[1] != nc:
+            raise ReturnMapError(f"points must have shape (M, {nc}), got {np.shape(points)}")
+        PP = self._param_matrix(params)
+        M = max(U.shape[0], PP.shape[0])
+        if U.shape[0] not in (1, M) or PP.shape[0] not in (1, M):
+            raise ReturnMapError(f"{U.shape[0]} points and {PP.shape[0]} parameter sets do not broadcast")
+        U = np.ascontiguousarray(np.broadcast_to(U, (M, nc)))
+        PP = np.ascontiguousarray(np.broadcast_to(PP, (M, PP.shape[1])))
+        if not np.all(np.isfinite(U)):
+            raise ReturnMapError("points must be finite")
+        n = len(self.reference)
+        out_U = np.full((M, nc), np.nan)
+        out_J = np.full((M, nc, nc), np.nan)
+        out_X = np.full((M, n), np.nan)
+        out_info = np.zeros((M, 3))
+        out_status = np.zeros(M, dtype=np.int64)
+        if M:
+            self._compiled.module.rm_map_batch(U, PP, self._icfg, self._fcfg, self.reference, bool(jacobian),
+                                               out_U, out_J, out_X, out_info, out_status)
+        bad = out_status != Status.OK
+        out_U[bad] = np.nan
+        out_J[bad] = np.nan
+        return BatchResult(points=U, params=PP, values=out_U, jacobians=out_J if jacobian else None,
+                           flow_time=out_info[:, 0].copy(), x_end=out_X, status=out_status,
+                           param_names=self.param_names)
+
+    def _param_matrix(self, params: Any) -> np.ndarray:
+        names = self.param_names
+        if params is None:
+            return self._p[None, :].copy()
+        if isinstance(params, Mapping):
+            unknown = [k for k in params if k not in names]
+            if unknown:
+                raise ParameterError(f"unknown parameter(s) {unknown} (parameters: {', '.join(names)})")
+            cols = {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in params.items()}
+            lens = {len(v) for v in cols.values()} - {1}
+            if len(lens) > 1:
+                raise ReturnMapError(f"parameter arrays have different lengths {sorted(lens)}")
+            M = lens.pop() if lens else 1
+            PP = np.tile(self._p, (M, 1))
+            for k, v in cols.items():
+                if v.ndim != 1:
+                    raise ReturnMapError(f"parameter {k!r} must be a scalar or a 1-D array")
+                PP[:, names.index(k)] = v
+        else:
+            PP = np.atleast_2d(np.asarray(params, dtype=np.float64))
+            if PP.ndim != 2 or PP.shape[1] != len(names):
+                raise ReturnMapError(f"params must have shape (M, {len(names)}) (parameters "
+                                     f"{', '.join(names)}), got {np.shape(params)}")
+        if not np.all(np.isfinite(PP)):
+            raise ParameterError("parameter values must be finite")
+        return np.ascontiguousarray(PP)
+
+    def __repr__(self) -> str:
+        return (f"ReturnMap(model={self.system.name!r}, section={self.section!r}, on={self.on!r}, "
+                f"coords={self.coords!r}, params={dict(self.params)!r})")
+
+
+# ---------------------------------------------------------------------------------- factory
+def _averaging_point(system: HybridSystem, values: Mapping[str, float]) -> dict[str, float]:
+    """x* of the averaging data, evaluated at the parameter values."""
+    assert system.averaging is not None
+    subs = {system.symbol(k): sp.Float(v, 30) for k, v in values.items()}
+    out = {}
+    for name, expr in system.averaging.fixed_point.items():
+        val = sp.N(system.expand(expr).xreplace(subs), 30)
+        try:
+            out[name] = float(val)
+        except TypeError:
+            raise ModelError(f"averaging fixed point {name} = {expr} is not real at these parameters") from None
+    return out
+
+
+def return_map(model: Any, section: str | None = None, coords: Sequence[str] | str | None = None, *,
+               on: str | None = None, params: Mapping[str, float] | None = None,
+               reference: Mapping[str, float] | None = None, rtol: float = 1e-12, atol: float = 1e-14,
+               max_time: float | None = None, max_step: float = math.inf, max_steps: int = 100_000,
+               max_events: int = 1000) -> ReturnMap:
+    """The return map of a hybrid system on a section.
+
+    Parameters
+    ----------
+    model : HybridSystem or str
+        A system, a built-in model name or a model-file path (:func:`hybavg.load_model`).
+    section : str, optional
+        The section guard. Default: the last guard declared, with ``on='reset'`` (the model needs
+        averaging data).
+    coords : sequence of str or comma-separated str, optional
+        Section coordinates. ``on='reset'``: an ordering of the slow states (default: as declared).
+        ``on='guard'``: all states but one; the one left out is solved from gamma = 0 (default: the
+        phase for a model with averaging data, else the state with the largest |d gamma/dx_j| at
+        the reference point).
+    on : {'reset', 'guard'}, optional
+        'reset': the section is the reset image {x1 = 0} of the section guard (Def. 1(v)(a)), in the
+        slow coordinates; the cycle ends after that guard's reset. 'guard': the section is the guard
+        surface itself and the cycle ends when the guard fires again, before its reset. Default:
+        'reset' without ``section``, 'guard' with it.
+    params : mapping, optional
+        Parameter values replacing the model's.
+    reference : mapping state -> value, optional
+        Values of the states that are not coordinates (and Newton's start for the solved state on a
+        guard section); default: the averaging fixed point x*, or 0 for a model without one. Its
+        coordinates are the default guess of :meth:`ReturnMap.fixed_point`.
+    rtol, atol : float
+        Integration tolerances (DOP853; the error is controlled on the state and the variational
+        matrix together).
+    max_time : float, optional
+        Longest cycle allowed before the guard counts as not reached; default 100 nominal cycle
+        times x1*/F1(x*) for a model with averaging data, else 1000 time units.
+    max_step : float
+        Largest integration step.
+    max_steps, max_events : int
+        Step and reset budgets of one cycle.
+
+    Raises
+    ------
+    ReturnMapError
+        When the section or coordinates do not fit the model.
+    """
+    from .model import HybridSystem
+    from .modelfile import load_model
+
+    options = {"reference": dict(reference) if reference else None, "rtol": rtol, "atol": atol,
+               "max_time": max_time, "max_step": max_step, "max_steps": max_steps, "max_events": max_events}
+    system = model if isinstance(model, HybridSystem) else load_model(model)
+    if params:
+        system = system.with_params(**params)
+    compiled = system.compile()
+    states = compiled.state_names
+    n = len(states)
+    guards = compiled.guard_names
+    if not guards:
+        raise ReturnMapError(f"model {system.name!r} has no guards: it has no return map")
+    if isinstance(coords, str):
+        coords = [c.strip() for c in coords.split(",") if c.strip()]
+    if on is None:
+        on = "reset" if section is None else "guard"
+    if on not in ("reset", "guard"):
+        raise ReturnMapError(f"on must be 'reset' or 'guard', got {on!r}")
+    if section is None:
+        section = guards[-1]
+    if section not in guards:
+        raise ReturnMapError(f"no guard {section!r} in {system.name!r} (guards: {', '.join(guards)})")
+    gs = compiled.guard_index(section)
+    values = dict(system.params)
+    p = compiled.params_array(**values)
+    avg = system.averaging
+    xstar = _averaging_point(system, values) if avg is not None else None
+    ref = np.zeros(n)
+    if xstar is not None:
+        ref[:] = [xstar[s] for s in states]
+    if reference:
+        for k, v in reference.items():
+            ref[compiled.state_index(k)] = float(v)
+    if coords is not None:
+        coords = tuple(coords)
+        for c in coords:
+            compiled.state_index(c)
+        if len(set(coords)) != len(coords):
+            raise ReturnMapError(f"coords {list(coords)} name a state twice")
+    mod = compiled.functions
+    if on == "reset":
+        if avg is None:
+            raise ReturnMapError(f"model {system.name!r} has no averaging data, so its reset image has no "
+                                 "chart x1 = 0: name a guard (section=..., on='guard')")
+        phase = avg.phase
+        slow = tuple(avg.slow)
+        if coords is None:
+            coords = slow
+        elif sorted(coords) != sorted(slow):
+            raise ReturnMapError(f"on the reset image the coordinates are the slow states {list(slow)}; "
+                                 f"got {list(coords)}")
+        elim = phase
+    else:
+        if coords is None:
+            if avg is not None:
+                elim = avg.phase
+            else:
+                grad = np.zeros(n)
+                mod.guard_grad(gs, ref, p, grad)
+                if not np.all(np.isfinite(grad)) or not np.any(grad):
+                    raise ReturnMapError(f"guard {section!r} has a zero or non-finite gradient at the reference "
+                                         f"point {dict(zip(states, ref, strict=True))}: give coords")
+                elim = states[int(np.argmax(np.abs(grad)))]
+            coords = tuple(s for s in states if s != elim)
+        else:
+            left = [s for s in states if s not in coords]
+            if len(left) != 1:
+                raise ReturnMapError(f"on a guard section the coordinates are all states but one (solved from "
+                                     f"gamma = 0); got {list(coords)} of {list(states)}")
+            elim = left[0]
+    if not (rtol > 0 and atol > 0):
+        raise ReturnMapError(f"rtol and atol must be positive, got {rtol}, {atol}")
+    if max_time is None:
+        if xstar is not None:
+            x = ref.copy()
+            out = np.zeros(n)
+            iphase = compiled.state_index(avg.phase)  # type: ignore[union-attr]
+            mod.flow(compiled.mode_index(system.guard_mode(section).name), x, p, out)
+            rate = float(out[iphase])
+            x1s = xstar[avg.phase]  # type: ignore[union-attr]
+            max_time = 100.0 * abs(x1s) / rate if rate > 0 and x1s != 0 else 1000.0
+        else:
+            max_time = 1000.0
+    if not (max_time > 0) or not (max_step > 0):
+        raise ReturnMapError(f"max_time and max_step must be positive, got {max_time}, {max_step}")
+    icfg = np.zeros(_I_SIZE + len(coords), dtype=np.int64)
+    icfg[0] = 0 if on == "reset" else 1
+    icfg[1] = gs
+    icfg[2] = compiled.state_index(elim)
+    icfg[3] = int(max_steps)
+    icfg[4] = int(max_events)
+    icfg[5] = len(coords)
+    icfg[_I_SIZE:] = [compiled.state_index(c) for c in coords]
+    fcfg = np.array([rtol, atol, float(max_time), 0.0, float(max_step)], dtype=np.float64)
+    return ReturnMap(system=system, section=section, on=on, coords=tuple(coords), eliminated=elim,
+                     params=dict(values), reference=ref, rtol=float(rtol), atol=float(atol),
+                     max_time=float(max_time), max_step=float(max_step), max_steps=int(max_steps),
+                     max_events=int(max_events), _compiled=compiled, _icfg=icfg, _fcfg=fcfg, _p=p,
+                     _options=options)
