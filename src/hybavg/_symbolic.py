@@ -2,15 +2,16 @@
 
 SymPy's ``integrate`` and ``simplify`` have no time limit of their own and can run for minutes on
 innocent-looking input. The analysis must never hang, so each potentially slow call runs in a daemon
-thread and is abandoned when its budget is spent; the caller then falls back to numerics and reports
-which method produced each result. An abandoned thread keeps running in the background until SymPy
-returns (it cannot be interrupted from Python); it is a daemon thread, so it never keeps the process
-alive. Cheap attempts come first (``manual=True`` integration, which either succeeds or gives up
-quickly) so that the budget is rarely reached.
+thread; when its budget is spent the caller stops waiting and falls back to numerics (reporting which
+method produced each result), and the thread is asked to stop by an asynchronous exception
+(``PyThreadState_SetAsyncExc``), which takes effect at its next Python bytecode, so abandoned work
+does not keep eating CPU. Cheap attempts come first (``manual=True`` integration, which either
+succeeds or gives up quickly) so that the budget is rarely reached.
 """
 
 from __future__ import annotations
 
+import ctypes
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -23,8 +24,15 @@ T = TypeVar("T")
 DEFAULT_BUDGET = 5.0
 
 
-class _Timeout(Exception):
-    pass
+class _Cancelled(BaseException):
+    """Raised asynchronously in a worker whose budget is spent (a BaseException: SymPy's
+    ``except Exception`` clauses do not swallow it)."""
+
+
+def _cancel(thread: threading.Thread) -> None:
+    if thread.ident is None or not thread.is_alive():
+        return
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(_Cancelled))
 
 
 def run_with_budget(fn: Callable[[], T], seconds: float) -> tuple[bool, T | None]:
@@ -33,31 +41,39 @@ def run_with_budget(fn: Callable[[], T], seconds: float) -> tuple[bool, T | None
 
     def target() -> None:
         try:
-            box["value"] = fn()
-        except Exception as exc:  # noqa: BLE001 - any SymPy failure means "fall back"
-            box["error"] = exc
+            try:
+                box["value"] = fn()
+            except Exception as exc:  # noqa: BLE001 - any SymPy failure means "fall back"
+                box["error"] = exc
+        except _Cancelled:
+            box["cancelled"] = True
 
     thread = threading.Thread(target=target, name="hybavg-sympy", daemon=True)
     thread.start()
     thread.join(seconds)
-    if thread.is_alive() or "value" not in box:
+    if thread.is_alive():
+        _cancel(thread)
+        return False, None
+    if "value" not in box:
         return False, None
     return True, box["value"]
 
 
-def simplify(expr: sp.Basic, seconds: float = DEFAULT_BUDGET) -> sp.Basic:
+def simplify(expr: sp.Basic, seconds: float | None = None) -> sp.Basic:
     """``sp.simplify(expr)`` if it finishes within the budget, else ``expr`` unchanged."""
+    seconds = DEFAULT_BUDGET if seconds is None else seconds
     ok, out = run_with_budget(lambda: sp.simplify(expr), seconds)
     return out if ok and out is not None else expr
 
 
-def simplify_matrix(m: sp.Matrix, seconds: float = DEFAULT_BUDGET) -> sp.Matrix:
+def simplify_matrix(m: sp.Matrix, seconds: float | None = None) -> sp.Matrix:
     """Entry-wise budgeted simplification of a matrix."""
     return m.applyfunc(lambda e: simplify(e, seconds))
 
 
-def is_zero(expr: sp.Basic, seconds: float = DEFAULT_BUDGET) -> bool | None:
+def is_zero(expr: sp.Basic, seconds: float | None = None) -> bool | None:
     """True / False when SymPy decides ``expr == 0`` within the budget, None when it cannot."""
+    seconds = DEFAULT_BUDGET if seconds is None else seconds
     if expr == 0:
         return True
     ok, out = run_with_budget(lambda: sp.simplify(expr), seconds)
@@ -71,13 +87,14 @@ def is_zero(expr: sp.Basic, seconds: float = DEFAULT_BUDGET) -> bool | None:
 
 
 def definite_integral(expr: sp.Expr, var: sp.Symbol, lower: sp.Expr, upper: sp.Expr,
-                      seconds: float = DEFAULT_BUDGET) -> tuple[sp.Expr | None, str]:
+                      seconds: float | None = None) -> tuple[sp.Expr | None, str]:
     """The integral of ``expr`` over ``var`` in [lower, upper], or ``(None, why)``.
 
     Tries, in this order, ``manual=True`` integration of the expanded integrand (fast, and enough for
     trigonometric polynomials) and SymPy's default algorithm with ``risch=False``; each attempt has
     the full budget. A result that still contains an unevaluated ``Integral`` counts as a failure.
     """
+    seconds = DEFAULT_BUDGET if seconds is None else seconds
     attempts: list[tuple[str, Callable[[], sp.Expr]]] = [
         ("sympy.integrate(manual=True)",
          lambda: sp.integrate(sp.expand(expr), (var, lower, upper), manual=True)),

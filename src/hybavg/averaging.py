@@ -76,6 +76,9 @@ ODE_RTOL = 1e-12       # solve_ivp tolerances for tau, R_bar and the reference t
 ODE_ATOL = 1e-14
 COMPLEX_STEP = 1e-20   # step of the complex-step derivative in eps (numeric fallback for S1)
 
+#: ``true_map(system, x2_guess) -> (x2_fixed_point, jacobian)`` of the true return map.
+TrueMap = Callable[[HybridSystem, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
 
 # ====================================================================== result objects
 def _mat(m: np.ndarray | None) -> list[list[float]] | None:
@@ -703,8 +706,9 @@ def _fbar_numeric(num: _Num, core: _Core, h: sp.Matrix, x2: Sequence[float], shi
         def integrand(s: float) -> float:
             arr = np.asarray(fn(num.point(s, x2)), dtype=float).reshape(n, -1)
             return float(arr[i, 0 if j is None else j])
-        val, _ = quad(integrand, shift, x1s, epsabs=1e-13, epsrel=1e-12, limit=200)
-        return val / L
+        # full_output: QUADPACK's roundoff message (harmless for integrands that vanish) is not a warning
+        out = quad(integrand, shift, x1s, epsabs=1e-13, epsrel=1e-12, limit=200, full_output=1)
+        return float(out[0]) / L
 
     fbar = np.array([comp(fh, i, None) for i in range(n)])
     Df = np.array([[comp(fD, i, j) for j in range(n)] for i in range(n)])
@@ -727,7 +731,7 @@ def _sample_phase_rate(num: _Num, core: _Core, shift: float, x1s: float, x2s: np
 
 
 def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str | None = None,
-            true_map: bool = False) -> AveragingReport:
+            true_map: bool | TrueMap = False) -> AveragingReport:
     r"""Check Def. 1, build R_bar and DR_bar, expand in eps, and give Thm. 1's and Cor. 1's conclusions.
 
     Parameters
@@ -738,9 +742,11 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
         Value of the model's eps parameter (default: the model's own value).
     guard : str, optional
         The guard through x* (default: the only guard, or the one with gamma(x*) = 0).
-    true_map : bool
+    true_map : bool or callable
         Also evaluate the true return map at this eps and report its eigenvalues and the gap
-        max |lambda_true - lambda_predicted| (see :func:`compare`).
+        max |lambda_true - lambda_predicted| (see :func:`compare`). A callable
+        ``true_map(system, x2_guess) -> (x2_fixed_point, jacobian)`` replaces the default
+        (``hybavg.return_map``).
 
     Returns
     -------
@@ -1014,9 +1020,12 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
             reason += (". Provided Def. 1 " + ", ".join(c.id for c in unknown)
                        + " holds (could not be checked)")
     true_eig = gap = None
-    if true_map and Df is not None:
-        _, J, _ = _true_fixed_point(system, x2s)
-        true_eig = np.linalg.eigvals(J)
+    if true_map is not False and true_map is not None and Df is not None:
+        if callable(true_map):
+            _, J = true_map(system, x2s)
+        else:
+            _, J, _ = _true_fixed_point(system, x2s)
+        true_eig = np.linalg.eigvals(np.atleast_2d(J))
         gap = _eig_distance(true_eig, pred)
     return AveragingReport(
         model=system.name, params=MappingProxyType(dict(system.params)), eps=eps_val, guard=g.name,
@@ -1160,15 +1169,25 @@ def _scipy_true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np
 
 
 def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
-    """(x2 fixed point, Jacobian, which implementation) of the true return map."""
-    try:
-        from .return_map import return_map as _rm  # issue 4
-    except ImportError:
-        _rm = None
-    if _rm is not None:
-        fp = _rm(system).fixed_point(guess=np.asarray(guess, dtype=float))
-        return np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float)), \
-            "hybavg.return_map"
+    """(x2 fixed point, Jacobian, which implementation) of the true return map.
+
+    ``hybavg.return_map`` (issue 4, compiled) on its reset-image section {x1 = 0}; hybavg's own SciPy
+    reference (:func:`_scipy_true_fixed_point`) where that does not apply: a model without a guard
+    (the phase circle) or with a phase shift pi_1 R = c != 0 (section {x1 = c}).
+    """
+    core = _core(system)
+    g0 = core.guards[0]
+    shift = _guard_sym(core, g0)["shift"]
+    own = g0.synthetic or shift != 0 or len(core.guards) > 1
+    if not own:
+        try:
+            from .return_map import return_map as _rm  # issue 4
+        except ImportError:  # pragma: no cover - return_map ships with hybavg
+            _rm = None
+        if _rm is not None:
+            fp = _rm(system).fixed_point(guess=np.asarray(guess, dtype=float))
+            return (np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float)),
+                    "hybavg.return_map")
     x2, J = _scipy_true_fixed_point(system, guess)
     return x2, J, "hybavg.averaging (SciPy reference)"
 
@@ -1217,9 +1236,6 @@ class Comparison:
     def plot(self, ax: Axes | None = None, **line_kw: Any) -> Axes:
         """Log-log error against eps with a slope-2 guide; see :func:`plot_comparison`."""
         return plot_comparison(self, ax=ax, **line_kw)
-
-
-TrueMap = Callable[[HybridSystem, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
