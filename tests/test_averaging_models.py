@@ -1,0 +1,182 @@
+"""The averaging analysis on test-only models: variable flow time (the tau correction of eq.
+(npDRgeneral)), and two slow states with a non-identity orthogonal S0 (Cor. 1's W with S0^T).
+
+Expected values are derived by hand in the comments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import hybavg
+from hybavg import stability
+from hybavg.averaging import _scipy_true_fixed_point, analyze, compare, reduced_reset, time_to_event
+
+# ---------------------------------------------------------------------------- variable flow time
+TILTED = """
+# Test model: phase th, slow (y1, y2); the guard is tilted in y and the reset depends on th, so the
+# time-to-event correction of eq. (npDRgeneral) matters.
+name = "tilted"
+[state]
+phase = "th"
+slow = ["y1", "y2"]
+[parameters]
+eps = 0.3
+[averaging]
+eps = "eps"
+fixed_point = { th = "1", y1 = "1", y2 = "0.5" }
+[flow]
+th = "1 + eps*0.2*y2*sin(2*pi*th)"
+y1 = "eps*(1 - y1 + 0.3*sin(2*pi*th)*y2)"
+y2 = "eps*(0.5 - y2 + 0.2*cos(2*pi*th)*y1**2)"
+[[guards]]
+name = "tilted"
+expr = "th - 1 - eps*(0.3*(y1 - 1) - 0.25*(y2 - 0.5) + (y1 - 1)*(y2 - 0.5))"
+direction = "rising"
+[guards.reset]
+th = "0"
+y1 = "y1 + 0.4*(th - 1)*y2"
+y2 = "y2 + 0.3*sin(th - 1)"
+"""
+
+
+@pytest.fixture(scope="module")
+def tilted() -> hybavg.HybridSystem:
+    return hybavg.modelfile.loads(TILTED, source="<tilted>")
+
+
+def _tilted_DRbar(eps: float) -> np.ndarray:
+    # At x* = (1, 1, 0.5): D_2 R = I, D_1 R_2 = (0.4 y2, 0.3 cos 0) = (0.2, 0.3), F(x*) = (1, 0, 0.2 eps),
+    # so DR.F = (0.2, 0.3 + 0.2 eps); D_2 gamma = -eps (0.3, -0.25), D gamma.F = 1 + 0.05 eps^2.
+    # eq. (npDRgeneral): DR_bar = I - (DR.F)(D_2 gamma)/(D gamma.F).
+    drf = np.array([0.2, 0.3 + 0.2 * eps])
+    d2g = -eps * np.array([0.3, -0.25])
+    return np.eye(2) - np.outer(drf, d2g) / (1 + 0.05 * eps**2)
+
+
+def test_tilted_DRbar_closed_form_and_tau_correction(tilted) -> None:
+    rep = analyze(tilted)
+    assert np.allclose(rep.DRbar, _tilted_DRbar(0.3), rtol=0, atol=1e-14)
+    # D_2 R = I: the correction (largest entry 0.3 (0.36)/(1.0045) = 0.0323) is all of DR_bar - I
+    assert np.max(np.abs(rep.DRbar - np.eye(2))) > 0.03
+    assert np.allclose(rep.S0, np.eye(2), atol=1e-15)
+    assert np.allclose(rep.S1, [[0.06, -0.05], [0.09, -0.075]], atol=1e-14)
+    assert np.allclose(rep.averaged_field.jacobian_at_fixed_point, -np.eye(2), atol=1e-14)
+    assert all(c.status == "pass" for c in rep.conditions)
+    # S0 = I: W = S1 - I, W + W^T = [[-1.88, 0.04], [0.04, -2.15]] < 0
+    assert rep.orthogonal_reset.negative_definite and rep.verdict == "stable"
+
+
+def test_tilted_DRbar_against_finite_differences(tilted) -> None:
+    rep = analyze(tilted)
+    x2s = np.array([1.0, 0.5])
+    h = 1e-5
+    fd = np.empty((2, 2))
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd[:, j] = (reduced_reset(tilted, x2s + e) - reduced_reset(tilted, x2s - e)) / (2 * h)
+    assert np.max(np.abs(fd - rep.DRbar)) < 1e-7
+    # tau takes both signs around x2*: forward and backward flow to the guard (PAPER_NOTES 4)
+    taus = [time_to_event(tilted, x2s + d) for d in ([0.1, 0.0], [-0.1, 0.0])]
+    assert taus[0] * taus[1] < 0
+    assert time_to_event(tilted, x2s) == 0.0
+    # R_bar(x2*) = x2* (Def. 1(v)(b) with tau = 0)
+    assert np.allclose(reduced_reset(tilted, x2s), x2s, atol=1e-15)
+
+
+def test_hopper_DRbar_against_finite_differences() -> None:
+    # The tan guard at eps = 2: DR_bar = 1 - eps g beta^2/(k omega^3) = 0.96076 (eq. npDRgeneral)
+    hopper = hybavg.load_model("hopper")
+    a = 0.04
+    h = 1e-6
+    fd = (reduced_reset(hopper, [a + h])[0] - reduced_reset(hopper, [a - h])[0]) / (2 * h)
+    assert fd == pytest.approx(1 - 2 * 9.81 * 100 / (0.4 * 50**3), abs=1e-7)
+    assert time_to_event(hopper, [a + 0.001]) * time_to_event(hopper, [a - 0.001]) < 0
+
+
+# ---------------------------------------------------------------------------- orthogonal S0 = J
+def rotation(s: float) -> hybavg.HybridSystem:
+    """Two slow states, reset (u, v) -> (1 + s eps) J (u, v), J the quarter turn (no symmetric part).
+
+    DR_bar = (1 + s eps) J: S0 = J, S1 = s J. f_bar = -(u, v)/2 (the cos/sin couplings average out),
+    x1* = 1. W = S0^T S1 + x1* Df_bar = (s - 1/2) I, while the printed S0 S1 + x1* Df_bar = (-s - 1/2) I.
+    """
+    return hybavg.hybrid_system(
+        name=f"rotation{s:+g}", states=["th", "u", "v"], params={"eps": 0.05, "s": s},
+        flow={"th": "1 + eps*0.3*u*sin(2*pi*th)",
+              "u": "eps*(-0.5*u + cos(2*pi*th)*v)",
+              "v": "eps*(-0.5*v + sin(2*pi*th)*u)"},
+        guards=[hybavg.Guard(name="turn", expr="th - 1", direction="rising",
+                             reset={"th": "0", "u": "-(1 + s*eps)*v", "v": "(1 + s*eps)*u"})],
+        averaging={"phase": "th", "slow": ["u", "v"], "eps": "eps",
+                   "fixed_point": {"th": "1", "u": "0", "v": "0"}})
+
+
+J = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+@pytest.mark.parametrize("s, verdict", [(1.0, "unstable"), (-1.0, "stable")])
+def test_rotation_W_uses_S0_transpose(s: float, verdict: str) -> None:
+    system = rotation(s)
+    rep = analyze(system)
+    assert np.allclose(rep.S0, J, atol=1e-15) and np.allclose(rep.S1, s * J, atol=1e-15)
+    assert rep.orthogonal_reset.applies
+    assert np.allclose(rep.orthogonal_reset.W, (s - 0.5) * np.eye(2), atol=1e-14)
+    assert np.allclose(rep.orthogonal_reset.W_printed, (-s - 0.5) * np.eye(2), atol=1e-14)
+    assert rep.verdict == verdict
+    assert rep.orthogonal_reset.negative_definite == (verdict == "stable")
+    # the truth agrees with the S0^T form at small eps (and not with the printed one)
+    _, Jt = _scipy_true_fixed_point(system.with_params(eps=0.01), np.zeros(2))
+    rho = np.max(np.abs(np.linalg.eigvals(Jt)))
+    assert (rho < 1) == (verdict == "stable")
+    assert rho == pytest.approx(1 + 0.01 * (s - 0.5), abs=2e-3 * 0.01 * 10)
+
+
+def test_rotation_prediction_is_second_order() -> None:
+    eps = np.geomspace(0.005, 0.05, 5)
+    cmp = compare(rotation(1.0), eps, true_map=_scipy_true_fixed_point)
+    assert cmp.method == "user-supplied true map"
+    assert 1.8 <= cmp.slope <= 2.2
+    for t, p in zip(cmp.true_eigenvalues, cmp.predicted_eigenvalues, strict=True):
+        assert len(t) == 2 and np.all(np.abs(t.imag) > 0.9)    # a rotation: +-i (1 + O(eps))
+        assert len(p) == 2
+    assert np.all(cmp.error < 2 * cmp.eps**2)
+    assert np.allclose(np.array(cmp.true_fixed_points), 0.0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- stability rules
+def test_verdict_S0_off_the_unit_circle() -> None:
+    z = np.zeros((1, 1))
+    assert stability.leading_order_verdict(np.array([[0.5]]), z, z, 1.0).verdict == "stable"
+    v = stability.leading_order_verdict(np.array([[2.0]]), z, np.array([[-5.0]]), 1.0)
+    assert v.verdict == "unstable" and v.rule == "S0"
+
+
+def test_verdict_zero_rate_is_inconclusive() -> None:
+    v = stability.leading_order_verdict(np.eye(1), np.array([[1.0]]), np.array([[-1.0]]), 1.0)
+    assert v.verdict == "inconclusive" and v.rule == "orthogonal"
+
+
+def test_verdict_general_non_orthogonal_S0() -> None:
+    # S0 = diag(1, 0.5) is not orthogonal; on mu = 1 the rate is (X^-1 A1 X)_11 = S1_11 + x1* Df_11.
+    S0 = np.diag([1.0, 0.5])
+    S1 = np.array([[0.3, 7.0], [1.0, 2.0]])
+    v = stability.leading_order_verdict(S0, S1, -np.eye(2), 1.0)
+    assert v.rule == "general" and v.verdict == "stable" and v.rates == pytest.approx((-0.7,))
+    v = stability.leading_order_verdict(S0, S1, -0.2 * np.eye(2), 1.0)
+    assert v.verdict == "unstable" and v.rates == pytest.approx((0.1,))
+
+
+def test_jordan_block_and_singular_values() -> None:
+    ok, alg, geo, _ = stability.unit_eigenvalue_blocks(np.array([[1.0, 1.0], [0.0, 1.0]]))
+    assert not ok and (alg, geo) == (2, 1)
+    ok, alg, geo, _ = stability.unit_eigenvalue_blocks(np.eye(2))
+    assert ok and (alg, geo) == (2, 2)
+    inv, smin, tol = stability.invertibility(np.array([[1.0, 1.0], [1.0, 1.0 + 1e-12]]))
+    assert not inv and smin < tol
+    assert stability.is_orthogonal(J)[0] and not stability.is_orthogonal(2 * J)[0]
+    assert math.isclose(stability.orthogonality_defect(2 * J), 3.0)
