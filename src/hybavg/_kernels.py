@@ -351,10 +351,14 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True)
 def rhs(m, y, p, var, out, J):
-    """out = F_m(y[:N]); with ``var`` also out[N:] = vec(DF_m(x) X)."""
-    flow(m, y[:N], p, out[:N])
+    """out = F_m(y[:N]); with ``var`` also out[N:] = vec(DF_m(x) X).
+
+    The model functions index only x[0 .. N-1] and out[0 .. N-1], so the (longer) augmented arrays
+    are passed without slicing: a slice costs more than the flow itself on small models.
+    """
+    flow(m, y, p, out)
     if var:
-        flow_jac(m, y[:N], p, J)
+        flow_jac(m, y, p, J)
         for i in range(N):
             for j in range(N):
                 acc = 0.0
@@ -392,39 +396,69 @@ def make_workspace(var):
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True)
+def _lincomb(W, C, row, ncoef, y, h, out, lo, hi):
+    """out[i] = y[i] + h * sum_j C[row, j] W[j, i] for lo <= i < hi (zero coefficients skipped)."""
+    for i in range(lo, hi):
+        out[i] = 0.0
+    for j in range(ncoef):
+        c = C[row, j]
+        if c != 0.0:
+            for i in range(lo, hi):
+                out[i] += c * W[j, i]
+    for i in range(lo, hi):
+        out[i] = y[i] + h * out[i]
+
+
+@njit(cache=True)
 def _stages(method, m, h, p, var, W, J, D):
     y = W[_Y]
     ytmp = W[_YTMP]
     ynew = W[_YNEW]
+    # loops over the state run to the compile-time constant N (unrolled by LLVM); the variational
+    # components N .. D-1 separately
     if method == METHOD_DOP853:
         for s in range(1, 12):
-            for i in range(D):
-                acc = 0.0
-                for j in range(s):
-                    acc += _D8_A[s, j] * W[j, i]
-                ytmp[i] = y[i] + h * acc
+            _lincomb(W, _D8_A, s, s, y, h, ytmp, 0, N)
+            if var:
+                _lincomb(W, _D8_A, s, s, y, h, ytmp, N, D)
             rhs(m, ytmp, p, var, W[s], J)
-        for i in range(D):
-            acc = 0.0
-            for j in range(12):
-                acc += _D8_B[j] * W[j, i]
-            ynew[i] = y[i] + h * acc
+        _lincomb(W, _D8_A, 12, 12, y, h, ynew, 0, N)
+        if var:
+            _lincomb(W, _D8_A, 12, 12, y, h, ynew, N, D)
         rhs(m, ynew, p, var, W[12], J)
         return 12
     for s in range(1, 6):
-        for i in range(D):
-            acc = 0.0
-            for j in range(s):
-                acc += _D5_A[s, j] * W[j, i]
-            ytmp[i] = y[i] + h * acc
+        _lincomb(W, _D5_A, s, s, y, h, ytmp, 0, N)
+        if var:
+            _lincomb(W, _D5_A, s, s, y, h, ytmp, N, D)
         rhs(m, ytmp, p, var, W[s], J)
-    for i in range(D):
-        acc = 0.0
-        for j in range(6):
-            acc += _D5_B[j] * W[j, i]
-        ynew[i] = y[i] + h * acc
+    _lincomb(W, _D5_A, 6, 6, y, h, ynew, 0, N)
+    if var:
+        _lincomb(W, _D5_A, 6, 6, y, h, ynew, N, D)
     rhs(m, ynew, p, var, W[6], J)
     return 6
+
+
+@njit(cache=True)
+def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
+    e5 = 0.0
+    e3 = 0.0
+    for i in range(lo, hi):
+        sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+        a5 = 0.0
+        a3 = 0.0
+        if method == METHOD_DOP853:
+            for j in range(13):
+                a5 += _D8_E5[j] * W[j, i]
+                a3 += _D8_E3[j] * W[j, i]
+        else:
+            for j in range(7):
+                a5 += _D5_E[j] * W[j, i]
+        a5 /= sc
+        a3 /= sc
+        e5 += a5 * a5
+        e3 += a3 * a3
+    return e5, e3
 
 
 @njit(cache=True)
@@ -432,32 +466,49 @@ def _error_norm(method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     y = W[_Y]
     ynew = W[_YNEW]
+    e5, e3 = _error_sums(W, y, ynew, rtol, atol, 0, N, method)
+    if D > N:
+        f5, f3 = _error_sums(W, y, ynew, rtol, atol, N, D, method)
+        e5 += f5
+        e3 += f3
     if method == METHOD_DOP853:
-        e5 = 0.0
-        e3 = 0.0
-        for i in range(D):
-            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-            a5 = 0.0
-            a3 = 0.0
-            for j in range(13):
-                a5 += _D8_E5[j] * W[j, i]
-                a3 += _D8_E3[j] * W[j, i]
-            a5 /= sc
-            a3 /= sc
-            e5 += a5 * a5
-            e3 += a3 * a3
         if e5 == 0.0 and e3 == 0.0:
             return 0.0
         return abs(h) * e5 / math.sqrt((e5 + 0.01 * e3) * D)
-    e = 0.0
-    for i in range(D):
-        sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-        a = 0.0
+    return abs(h) * math.sqrt(e5 / D)
+
+
+@njit(cache=True)
+def _dense_rows(W, h, lo, hi, method):
+    y = W[_Y]
+    ynew = W[_YNEW]
+    if method == METHOD_DOP853:
+        for i in range(lo, hi):
+            dy = ynew[i] - y[i]
+            W[_F0, i] = dy
+            W[_F0 + 1, i] = h * W[0, i] - dy
+            W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
+        for r in range(4):
+            for i in range(lo, hi):
+                W[_F0 + 3 + r, i] = 0.0
+            for j in range(16):
+                c = _D8_D[r, j]
+                if c != 0.0:
+                    for i in range(lo, hi):
+                        W[_F0 + 3 + r, i] += c * W[j, i]
+            for i in range(lo, hi):
+                W[_F0 + 3 + r, i] *= h
+        return
+    for i in range(lo, hi):
+        dy = ynew[i] - y[i]
+        bspl = h * W[0, i] - dy
+        W[_F0, i] = dy
+        W[_F0 + 1, i] = bspl
+        W[_F0 + 2, i] = dy - h * W[6, i] - bspl
+        acc = 0.0
         for j in range(7):
-            a += _D5_E[j] * W[j, i]
-        a = h * a / sc
-        e += a * a
-    return math.sqrt(e / D)
+            acc += _D5_DENSE[j] * W[j, i]
+        W[_F0 + 3, i] = h * acc
 
 
 @njit(cache=True)
@@ -468,38 +519,17 @@ def _dense_coefficients(method, m, h, p, var, W, J, D):
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
     y = W[_Y]
-    ynew = W[_YNEW]
     if method == METHOD_DOP853:
         ytmp = W[_YTMP]
         for s in range(13, 16):
-            for i in range(D):
-                acc = 0.0
-                for j in range(s):
-                    acc += _D8_A[s, j] * W[j, i]
-                ytmp[i] = y[i] + h * acc
+            _lincomb(W, _D8_A, s, s, y, h, ytmp, 0, N)
+            if var:
+                _lincomb(W, _D8_A, s, s, y, h, ytmp, N, D)
             rhs(m, ytmp, p, var, W[s], J)
-        for i in range(D):
-            dy = ynew[i] - y[i]
-            W[_F0, i] = dy
-            W[_F0 + 1, i] = h * W[0, i] - dy
-            W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
-            for r in range(4):
-                acc = 0.0
-                for j in range(16):
-                    acc += _D8_D[r, j] * W[j, i]
-                W[_F0 + 3 + r, i] = h * acc
-        return 7
-    for i in range(D):
-        dy = ynew[i] - y[i]
-        bspl = h * W[0, i] - dy
-        W[_F0, i] = dy
-        W[_F0 + 1, i] = bspl
-        W[_F0 + 2, i] = dy - h * W[6, i] - bspl
-        acc = 0.0
-        for j in range(7):
-            acc += _D5_DENSE[j] * W[j, i]
-        W[_F0 + 3, i] = h * acc
-    return 4
+    _dense_rows(W, h, 0, N, method)
+    if var:
+        _dense_rows(W, h, N, D, method)
+    return 7 if method == METHOD_DOP853 else 4
 
 
 @njit(cache=True)
@@ -612,7 +642,7 @@ def _gamma_at(g, W, nf, theta, p):
             xs[i] = W[_YNEW, i]
     else:
         dense_eval(W, nf, theta, N, xs)
-    return guard(g, xs[:N], p)
+    return guard(g, xs, p)
 
 
 @njit(cache=True)
@@ -622,7 +652,7 @@ def _gamma_dtheta(g, W, nf, theta, p, gg):
     dx = W[_YS2]
     dense_eval(W, nf, theta, N, xs)
     _dense_deriv(W, nf, theta, N, dx)
-    guard_grad(g, xs[:N], p, gg)
+    guard_grad(g, xs, p, gg)
     acc = 0.0
     for i in range(N):
         acc += gg[i] * dx[i]
@@ -721,7 +751,7 @@ def _active_at(g, W, nf, theta, p):
             xs[i] = W[_YNEW, i]
     else:
         dense_eval(W, nf, theta, N, xs)
-    return guard_active(g, xs[:N], p)
+    return guard_active(g, xs, p)
 
 
 @njit(cache=True)
@@ -916,8 +946,8 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
         if GUARD_MODE[g] != m:
             continue
         has_guards = True
-        gv = guard(g, y[:N], p)
-        rate, scale = _guard_rate(g, y[:N], W[0], p, gg)
+        gv = guard(g, y, p)
+        rate, scale = _guard_rate(g, y, W[0], p, gg)
         GW[g, _G_VAL] = gv
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
@@ -1017,8 +1047,8 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
             for g in range(NG):
                 if GUARD_MODE[g] != m:
                     continue
-                gend = guard(g, ynew[:N], p)
-                rate_end, scale_end = _guard_rate(g, ynew[:N], W[fsal], p, gg)
+                gend = guard(g, ynew, p)
+                rate_end, scale_end = _guard_rate(g, ynew, W[fsal], p, gg)
                 kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
                                            tol_theta)
                 if kind != 0 and th < ev_theta:
@@ -1120,8 +1150,8 @@ def saltation_jacobian(m, g, x, X, p, out):
     gg = np.empty(N)
     tmp = np.empty((N, N))
     RJ = np.empty((N, N))
-    flow(m, x[:N], p, f)
-    guard_grad(g, x[:N], p, gg)
+    flow(m, x, p, f)
+    guard_grad(g, x, p, gg)
     denom = 0.0
     for i in range(N):
         denom += gg[i] * f[i]
@@ -1131,7 +1161,7 @@ def saltation_jacobian(m, g, x, X, p, out):
             gx += gg[k] * X[k, j]
         for i in range(N):
             tmp[i, j] = X[i, j] - f[i] * gx / denom
-    reset_jac(g, x[:N], p, RJ)
+    reset_jac(g, x, p, RJ)
     for i in range(N):
         for j in range(N):
             acc = 0.0
@@ -1150,4 +1180,4 @@ def flow_eval(m, x, p, out):
 @njit(cache=True)
 def guard_eval(g, x, p):
     """gamma_g(x) (convenience for Python callers)."""
-    return guard(g, x[:N], p)
+    return guard(g, x, p)
