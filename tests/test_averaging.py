@@ -232,17 +232,23 @@ def test_wrong_crossing_direction_fails_iv() -> None:
     assert rep.condition("iv").status == "fail" and "fires on falling" in rep.condition("iv").detail
 
 
-def test_several_modes_unsupported() -> None:
-    modes = [hybavg.Mode(name="a", flow={"x1": "1", "x2": "-eps*x2"},
-                         guards=(hybavg.Guard(name="ab", expr="x1 - 1", direction="rising",
-                                              reset={"x1": "0", "x2": "x2"}, target="b"),)),
-             hybavg.Mode(name="b", flow={"x1": "1", "x2": "-eps*x2"},
-                         guards=(hybavg.Guard(name="ba", expr="x1 - 1", direction="rising",
-                                              reset={"x1": "0", "x2": "x2"}, target="a"),))]
-    system = hybavg.hybrid_system(name="two", states=["x1", "x2"], params={"eps": 0.1}, modes=modes,
-                                  averaging={"phase": "x1", "slow": ["x2"], "eps": "eps",
-                                             "fixed_point": {"x1": "1", "x2": "0"}})
-    with pytest.raises(UnsupportedModelError, match="modes"):
+def test_modes_that_do_not_form_a_cycle_are_unsupported() -> None:
+    def guard(name, target, expr="x1 - 1"):
+        return hybavg.Guard(name=name, expr=expr, direction="rising", reset={"x1": "0", "x2": "x2"}, target=target)
+
+    flow = {"x1": "1", "x2": "-eps*x2"}
+    avg = {"phase": "x1", "slow": ["x2"], "eps": "eps", "fixed_point": {"x1": "1", "x2": "0"}}
+    two_guards = [hybavg.Mode(name="a", flow=flow, guards=(guard("ab", "b"), guard("aa", "a", "x1 - 2"))),
+                  hybavg.Mode(name="b", flow=flow, guards=(guard("ba", "a"),))]
+    system = hybavg.hybrid_system(name="two", states=["x1", "x2"], params={"eps": 0.1}, modes=two_guards,
+                                  averaging=avg)
+    with pytest.raises(UnsupportedModelError, match="one guard per mode"):
+        analyze(system)
+    no_return = [hybavg.Mode(name="a", flow=flow, guards=(guard("ab", "b"),)),
+                 hybavg.Mode(name="b", flow=flow, guards=(guard("bb", "b"),))]
+    system = hybavg.hybrid_system(name="two", states=["x1", "x2"], params={"eps": 0.1}, modes=no_return,
+                                  averaging=avg)
+    with pytest.raises(UnsupportedModelError, match="do not lead back"):
         analyze(system)
 
 

@@ -180,3 +180,87 @@ def test_jordan_block_and_singular_values() -> None:
     assert not inv and smin < tol
     assert stability.is_orthogonal(J)[0] and not stability.is_orthogonal(2 * J)[0]
     assert math.isclose(stability.orthogonality_defect(2 * J), 3.0)
+
+
+# ---------------------------------------------------------------------------- several modes
+def two_mode(s: float = 1.0) -> hybavg.HybridSystem:
+    """Remark "Multiple hybrid modes": a -> b -> a in one space, a quarter-turn reset after each mode.
+
+    Mode a: phase rate 1, f_bar_a = diag(-0.5, -0.3), guard th = 1, R_a(u, v) = (-(1 + s eps) v, u).
+    Mode b: phase rate 2 (divided out: F/2), f_bar_b = [[-1/2, 1/pi], [0, -1/10]] (the average of
+    sin(pi th) over [0, 1/2] is 2/pi, halved by the phase rate), guard th = 1/2,
+    R_b(u, v) = (-v, (1 + eps) u).
+    """
+    modes = [
+        hybavg.Mode(name="a", flow={"th": "1 + eps*0.3*u*sin(2*pi*th)", "u": "eps*(-0.5*u + cos(2*pi*th)*v)",
+                                    "v": "eps*(-0.3*v + sin(2*pi*th)*u)"},
+                    guards=(hybavg.Guard(name="ab", expr="th - 1", direction="rising",
+                                         reset={"th": "0", "u": "-(1 + s*eps)*v", "v": "u"}, target="b"),)),
+        hybavg.Mode(name="b", flow={"th": "2 + eps*u*cos(pi*th)", "u": "eps*(-u + v*sin(pi*th))",
+                                    "v": "eps*(-0.2*v)"},
+                    guards=(hybavg.Guard(name="ba", expr="th - 0.5", direction="rising",
+                                         reset={"th": "0", "u": "-v", "v": "(1 + eps)*u"}, target="a"),)),
+    ]
+    return hybavg.hybrid_system(name="two-mode", states=["th", "u", "v"], params={"eps": 0.05, "s": s},
+                                modes=modes, averaging={"phase": "th", "slow": ["u", "v"], "eps": "eps",
+                                                        "fixed_point": {"th": "1", "u": "0", "v": "0"}})
+
+
+def _two_mode_reference(system: hybavg.HybridSystem, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Independent reference for two_mode(): both flows by solve_ivp to th = 1 and th = 1/2, the resets
+    by hand, the Jacobian by central differences (the map is linear in (u, v), the fixed point is 0)."""
+    from scipy.integrate import solve_ivp
+
+    eps, s = system.params["eps"], system.params["s"]
+
+    def fa(t, x):
+        th, u, v = x
+        return [1 + eps * 0.3 * u * math.sin(2 * math.pi * th), eps * (-0.5 * u + math.cos(2 * math.pi * th) * v),
+                eps * (-0.3 * v + math.sin(2 * math.pi * th) * u)]
+
+    def fb(t, x):
+        th, u, v = x
+        return [2 + eps * u * math.cos(math.pi * th), eps * (-u + v * math.sin(math.pi * th)), eps * (-0.2 * v)]
+
+    def leg(f, x0, th_end):
+        ev = lambda t, x: x[0] - th_end  # noqa: E731
+        ev.terminal, ev.direction = True, 1
+        return solve_ivp(f, (0, 10), x0, events=ev, method="DOP853", rtol=1e-13, atol=1e-15).y_events[0][0]
+
+    def P(y):
+        _, u, v = leg(fa, [0.0, *y], 1.0)
+        _, u, v = leg(fb, [0.0, -(1 + s * eps) * v, u], 0.5)
+        return np.array([-v, (1 + eps) * u])
+
+    h = 1e-6
+    Jm = np.column_stack([(P(h * e) - P(-h * e)) / (2 * h) for e in np.eye(2)])
+    return np.zeros(2), Jm
+
+
+def test_two_mode_cycle_composition() -> None:
+    system = two_mode()
+    rep = analyze(system)
+    assert all(c.status == "pass" for c in rep.conditions), [c for c in rep.conditions if c.status != "pass"]
+    eps = 0.05
+    DRa = np.array([[0, -(1 + eps)], [1, 0]])
+    DRb = np.array([[0, -1], [1 + eps, 0]])
+    Dfa = np.diag([-0.5, -0.3])
+    Dfb = np.array([[-0.5, 1 / math.pi], [0, -0.1]])
+    want = DRb @ (np.eye(2) + eps * 0.5 * Dfb) @ DRa @ (np.eye(2) + eps * 1.0 * Dfa)
+    assert np.allclose(rep.DPbar, want, rtol=0, atol=1e-14)
+    assert np.allclose(rep.S0, -np.eye(2), atol=1e-15)
+    modes = rep.to_dict()["averaged_field"]["modes"]
+    assert [m["mode"] for m in modes] == ["a", "b"]
+    assert modes[1]["phase_period"] == pytest.approx(0.5) and modes[1]["phase_rate"] == "2"
+    assert np.allclose(modes[1]["jacobian_at_fixed_point"], Dfb, atol=1e-14)
+    # A1 = S0_b (S1_a + S0_a Df_a) + (S1_b + 0.5 S0_b Df_b) S0_a, W = S0^T A1 = -A1 has eigenvalues
+    # -0.55 and 1.45: |lambda| = 1 + 1.45 eps for one multiplier, so unstable
+    assert np.allclose(sorted(np.linalg.eigvals(rep.orthogonal_reset.W).real), [-0.55, 1.45], atol=1e-12)
+    assert rep.verdict == "unstable"
+
+
+def test_two_mode_prediction_is_second_order() -> None:
+    cmp = compare(two_mode(), [0.005, 0.01, 0.02, 0.04], true_map=_two_mode_reference)
+    assert 1.8 <= cmp.slope <= 2.2
+    rho = [np.max(np.abs(t)) for t in cmp.true_eigenvalues]
+    assert all(r > 1 for r in rho)            # the truth agrees with the verdict

@@ -117,6 +117,10 @@ def format_report(rep: AveragingReport) -> str:
     lines.append(f"averageable: {'yes' if rep.averageable else 'no'}")
     af = rep.averaged_field
     lines.append("")
+    for m in af.modes:
+        lines.append(f"mode {m['mode']} (guard {m['guard']}): x* = {m['fixed_point']}, phase rate {m['phase_rate']}, "
+                     f"period {m['phase_period']:.8g}; f_bar = {', '.join(m['expr'] or ['(numeric)'])} "
+                     f"[{m['method']}]; DR_bar = {m['DRbar']}")
     if af.phase_rate is not None and af.phase_rate != 1:
         lines.append(f"phase time: F divided by the nominal phase rate omega = {sp.sstr(af.phase_rate)}")
     lines.append(f"f_bar(x2) = {_expr_text(af.expr)}   [{af.method}]")
@@ -126,11 +130,14 @@ def format_report(rep: AveragingReport) -> str:
     lines.append(f"DR_bar(x2*) = {_expr_text(rep.DRbar_expr)} = {_num_text(rep.DRbar)}   (eq. npDRgeneral)")
     lines.append(f"S0 = {_expr_text(rep.S0_expr)} = {_num_text(rep.S0)}")
     lines.append(f"S1 = {_expr_text(rep.S1_expr)} = {_num_text(rep.S1)}   [{rep.taylor_method}]")
-    lines.append(f"DP_bar = DR_bar (I + eps x1* Df_bar) = {_num_text(rep.DPbar)} at eps = {rep.eps:g}; "
+    multi = bool(af.modes)
+    dp = "prod_i DR_bar_i (I + eps L_i Df_bar_i)" if multi else "DR_bar (I + eps x1* Df_bar)"
+    lines.append(f"DP_bar = {dp} = {_num_text(rep.DPbar)} at eps = {rep.eps:g}; "
                  f"eigenvalues {_eig_text(rep.predicted_eigenvalues)}")
     o = rep.orthogonal_reset
     lines.append(f"S0 orthogonal: {'yes' if o.applies else 'no'}")
-    lines.append(f"W = S0^T S1 + x1* Df_bar = {_expr_text(o.W_expr)} = {_num_text(o.W)}")
+    wdef = "S0^T A1 (A1: first-order term of DP_bar)" if multi else "S0^T S1 + x1* Df_bar"
+    lines.append(f"W = {wdef} = {_expr_text(o.W_expr)} = {_num_text(o.W)}")
     if o.W is not None and o.W_printed is not None and not np.allclose(o.W, o.W_printed):
         lines.append(f"  (the paper's printed W = S0 S1 + x1* Df_bar would give {_num_text(o.W_printed)}; "
                      "the proof of Cor. 1 needs S0^T)")

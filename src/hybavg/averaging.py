@@ -141,10 +141,11 @@ class AveragedField:
     phase_rate: sp.Expr | None            # omega = F_1|_{eps=0}, divided out (PAPER_NOTES 2)
     phase_period: float                   # x1* - c
     phase_shift: float                    # c = pi_1 R (0 unless shifted)
+    modes: tuple[Mapping[str, Any], ...] = ()   # several modes: one entry per mode of the cycle
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe form."""
-        return {
+        """JSON-safe form (with ``modes``, one entry per mode, for a multi-mode cycle)."""
+        out = {
             "expr": None if self.expr is None else [sp.sstr(e) for e in self.expr],
             "method": self.method,
             "jacobian_at_fixed_point": _mat(self.jacobian_at_fixed_point),
@@ -152,6 +153,9 @@ class AveragedField:
             "phase_period": _jsonable(self.phase_period),
             "phase_shift": _jsonable(self.phase_shift),
         }
+        if self.modes:
+            out["modes"] = [_jsonable(dict(m)) for m in self.modes]
+        return out
 
 
 @dataclass(frozen=True)
@@ -302,11 +306,8 @@ def _core(system: HybridSystem) -> _Core:
         raise NoAveragingDataError(
             f"model {system.name!r} has no averaging data: give [state] phase/slow and [averaging] eps and "
             "fixed_point (Def. 1 needs the phase x1, the slow states x2, eps and x*)")
-    if len(system.modes) != 1:
-        raise UnsupportedModelError(
-            f"model {system.name!r} has {len(system.modes)} modes; the analysis handles one mode (Def. 1). "
-            "Several guards in one mode are handled; several modes (Remark 'Multiple hybrid modes') are not "
-            "supported yet")
+    if len(system.modes) != 1:  # pragma: no cover - analyze() splits cycles into single modes first
+        raise UnsupportedModelError(f"model {system.name!r} has {len(system.modes)} modes")
     # Parameters with positive (negative) values become positive (negative) symbols, so that SymPy can
     # simplify e.g. sqrt((k/beta)**2) = k/beta; the closed forms are valid for that sign pattern only
     # and are mapped back to the model's real symbols in the report.
@@ -570,6 +571,14 @@ def _prepare(model: HybridSystem | str, eps: float | None) -> HybridSystem:
     return model
 
 
+def _x2_star(system: HybridSystem) -> np.ndarray:
+    """x2* of the averaging data at the system's parameter values."""
+    avg = system.averaging
+    assert avg is not None
+    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    return np.array([float(sp.N(system.expand(avg.fixed_point[s]).xreplace(subs), 17)) for s in avg.slow])
+
+
 def _choose_guard(core: _Core, num_for: Callable[[_GuardSym], _Num], xs: np.ndarray) -> tuple[_GuardSym, str]:
     guards = core.guards
     if len(guards) == 1:
@@ -773,6 +782,8 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
     >>> rep.verdict
     'stable'
     """
+    if len(_prepare(model, None).modes) > 1:
+        return _analyze_cycle(_prepare(model, eps), true_map=true_map)
     system, core, g, num, note = _setup(model, eps, guard)
     gs = _guard_sym(core, g)
     notes: list[str] = [note] if note else []
@@ -1175,17 +1186,22 @@ def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarr
     reference (:func:`_scipy_true_fixed_point`) where that does not apply: a model without a guard
     (the phase circle) or with a phase shift pi_1 R = c != 0 (section {x1 = c}).
     """
-    core = _core(system)
-    g0 = core.guards[0]
-    shift = _guard_sym(core, g0)["shift"]
-    own = g0.synthetic or shift != 0 or len(core.guards) > 1
+    section = None
+    if len(system.modes) > 1:
+        section = _mode_cycle(system)[-1][1].name
+        own = False
+    else:
+        core = _core(system)
+        g0 = core.guards[0]
+        own = g0.synthetic or _guard_sym(core, g0)["shift"] != 0
     if not own:
         try:
             from .return_map import return_map as _rm  # issue 4
         except ImportError:  # pragma: no cover - return_map ships with hybavg
             _rm = None
         if _rm is not None:
-            fp = _rm(system).fixed_point(guess=np.asarray(guess, dtype=float))
+            rm = _rm(system) if section is None else _rm(system, section, on="reset")
+            fp = rm.fixed_point(guess=np.asarray(guess, dtype=float))
             return (np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float)),
                     "hybavg.return_map")
     x2, J = _scipy_true_fixed_point(system, guess)
@@ -1271,9 +1287,7 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
         if rep.predicted_eigenvalues is None:
             raise AnalysisError(f"no prediction for {system.name!r}: {rep.reason}")
         sys_e = system.with_params(**{system.averaging.eps: float(e)})  # type: ignore[union-attr]
-        ce = _core(sys_e)
-        guess = np.array([float(sp.N(v.xreplace({ce.psyms[k]: x for k, x in sys_e.params.items()})))
-                          for v in ce.x2s])
+        guess = _x2_star(sys_e)
         if true_map is not None:
             x2f, J = true_map(sys_e, guess)
         else:
@@ -1327,3 +1341,250 @@ def plot_comparison(result: Comparison, *, ax: Axes | None = None, **line_kw: An
     ax.legend()
     return ax
 
+
+
+# ====================================================================== several modes (Remark "Multiple hybrid modes")
+def _mode_cycle(system: HybridSystem) -> list[tuple[Any, Any]]:
+    """The cycle of (mode, guard) from the first mode through each mode's single guard back to it."""
+    start = system.modes[0]
+    cycle: list[tuple[Any, Any]] = []
+    m = start
+    seen: set[str] = set()
+    while True:
+        if len(m.guards) != 1:
+            raise UnsupportedModelError(
+                f"mode {m.name!r} of {system.name!r} has {len(m.guards)} guards; the multi-mode analysis "
+                "(Remark 'Multiple hybrid modes') needs one guard per mode, forming a cycle")
+        g = m.guards[0]
+        cycle.append((m, g))
+        seen.add(m.name)
+        m = system.mode(g.target)
+        if m.name == start.name:
+            return cycle
+        if m.name in seen:
+            raise UnsupportedModelError(f"the guards of {system.name!r} do not lead back to the first mode "
+                                        f"{start.name!r}")
+
+
+def _first_guard_root(system: HybridSystem, guard: Any, x2: Sequence[float], start: float, period: float,
+                      eps_name: str) -> float:
+    """x1*_i: the first phase s > start where the eps = 0 guard gamma_i(s, x2*_i) = 0 is crossed in its
+    direction inside its region (the nominal eps = 0 flow moves the phase only)."""
+    from scipy.optimize import brentq
+
+    avg = system.averaging
+    assert avg is not None
+    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    subs[system.symbol(eps_name)] = sp.Integer(0)
+    X = system.state_symbols
+    ip = system.states.index(avg.phase)
+    islow = [system.states.index(q) for q in avg.slow]
+    gam = _lam([X], system.expand(guard.expr).xreplace(subs))
+    margins = []
+    for w in guard.where:
+        e = (w.lhs - w.rhs) if isinstance(w, sp.StrictGreaterThan | sp.GreaterThan) else (w.rhs - w.lhs)
+        margins.append(_lam([X], system.expand(e).xreplace(subs)))
+    sign = {"rising": 1, "falling": -1, "either": 0}[guard.direction]
+
+    def point(x1: float) -> np.ndarray:
+        x = np.zeros(len(X))
+        x[ip] = x1
+        x[islow] = x2
+        return x
+
+    def val(x1: float) -> float:
+        with np.errstate(all="ignore"):
+            return float(gam(point(x1)))
+
+    grid = np.linspace(start, start + 4 * max(abs(period), 1.0), 4001)
+    prev = val(float(grid[0]))
+    for a, b in zip(grid[:-1], grid[1:], strict=True):
+        cur = val(float(b))
+        ok_sign = (sign >= 0 and prev < 0 <= cur) or (sign <= 0 and prev > 0 >= cur)
+        if ok_sign and np.isfinite(prev) and np.isfinite(cur):
+            root = brentq(val, float(a), float(b), xtol=1e-15, rtol=4 * np.finfo(float).eps)
+            if all(float(m(point(root))) > 0 for m in margins):
+                return float(root)
+        prev = cur
+    raise GuardNotReachedError(f"guard {guard.name!r} is not reached by the eps = 0 flow from phase "
+                               f"{start:g} (slow state {list(x2)})")
+
+
+def _analyze_cycle(system: HybridSystem, *, true_map: bool | TrueMap = False) -> AveragingReport:
+    """Remark "Multiple hybrid modes": modes m_1 -> ... -> m_N -> m_1 in one space, one guard each.
+
+    Convention: the averaging fixed point x* = (x1*, x2*) lies on the guard leaving the first mode.
+    Mode i starts at the phase c_i = pi_1 R_{i-1} (a constant) with x2*_i = pi_2 R_{i-1}(x*_{i-1}) at
+    eps = 0, and x1*_i is where the eps = 0 flow from (c_i, x2*_i) meets guard i. Each mode is analysed
+    as a single-mode system (its own Def. 1(i)-(iv), f_bar_i over [c_i, x1*_i], DR_bar_i by eq.
+    (npDRgeneral)); then (Remark) the composition R_N o ... o R_1 must satisfy Def. 1(v) and the
+    product DR_bar_N ... DR_bar_1 Def. 1(vi). The averaged return map is the composition of
+    R_bar_i o Q_bar_i, so (Thm. 1 per mode) DP_bar = prod_i DR_bar_i (I + eps L_i Df_bar_i),
+    L_i = x1*_i - c_i, whose eps-expansion is S0 + eps A1 with S0 = S0_N ... S0_1 and
+    A1 = sum_j (S0_N..S0_{j+1}) (S1_j + L_j S0_j Df_bar_j) (S0_{j-1}..S0_1); W = S0^T A1.
+    """
+    from .model import Guard, hybrid_system
+
+    avg = system.averaging
+    assert avg is not None
+    cycle = _mode_cycle(system)
+    eps_val = float(system.params[avg.eps])
+    n = len(avg.slow)
+    subs0 = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    subs0[system.symbol(avg.eps)] = sp.Integer(0)
+    ip = system.states.index(avg.phase)
+    islow = [system.states.index(q) for q in avg.slow]
+    x1s = float(sp.N(system.expand(avg.fixed_point[avg.phase]).xreplace(subs0)))
+    x2s0 = _x2_star(system)
+    fp_exprs: dict[str, Any] = dict(avg.fixed_point)
+    prev_reset = cycle[-1][1].reset
+    reports: list[AveragingReport] = []
+    points: list[tuple[float, np.ndarray]] = []
+    x2 = x2s0
+    for i, (mode, g) in enumerate(cycle):
+        start_phase = prev_reset[ip]
+        if i > 0:
+            c_num = float(sp.N(system.expand(start_phase).xreplace(subs0))) \
+                if not (system.expand(start_phase).free_symbols & set(system.state_symbols)) else 0.0
+            x1 = _first_guard_root(system, g, x2, c_num, x1s, avg.eps)
+            fp_exprs = {avg.phase: sp.Float(x1, 17), **{q: sp.Float(v, 17) for q, v in zip(avg.slow, x2, strict=True)}}
+        else:
+            x1 = x1s
+        points.append((x1, np.array(x2)))
+        # the single-mode system of mode i: its flow, its guard with the reset's phase replaced by the
+        # start phase of mode i (so that f_bar_i integrates over [c_i, x1*_i]); pi_2 R_i unchanged
+        reset = {q: (start_phase if j == ip else g.reset[j]) for j, q in enumerate(system.states)}
+        sub = hybrid_system(
+            name=f"{system.name}[{mode.name}]", states=list(system.states), params=dict(system.params),
+            definitions=dict(system.definitions), flow=dict(zip(system.states, mode.flow, strict=True)),
+            guards=[Guard(name=g.name, expr=g.expr, direction=g.direction, reset=reset, where=list(g.where))],
+            averaging={"phase": avg.phase, "slow": list(avg.slow), "eps": avg.eps, "fixed_point": fp_exprs})
+        reports.append(analyze(sub))
+        # x2*_{i+1} = pi_2 R_i(x*_i) at eps = 0
+        xs = {system.state_symbols[ip]: sp.Float(x1, 17)}
+        xs.update({system.state_symbols[j]: sp.Float(v, 17) for j, v in zip(islow, x2, strict=True)})
+        x2 = np.array([float(sp.N(system.expand(g.reset[j]).xreplace(subs0).xreplace(xs))) for j in islow])
+        prev_reset = g.reset
+
+    # ---- conditions: per mode for (i)-(v)(a), composed for (v)(b) and (vi)
+    conds: list[Condition] = []
+    for cid in ("i", "ii", "iii", "iv", "v_a"):
+        parts = [(m.name, r.condition(cid)) for (m, _), r in zip(cycle, reports, strict=True)]
+        statuses = [c.status for _, c in parts]
+        status = "fail" if "fail" in statuses else ("unknown" if "unknown" in statuses else "pass")
+        conds.append(Condition(cid, status, "; ".join(f"mode {name}: {c.detail}" for name, c in parts),
+                               {name: dict(c.values) for name, c in parts},
+                               max((c.tolerance or 0.0) for _, c in parts)))
+    # (v)(b) for the composition: back to x2* after the last reset (at the model's eps)
+    mN, gN = cycle[-1]
+    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    x1N, x2N = points[-1]
+    xs = {system.state_symbols[ip]: sp.Float(x1N, 17)}
+    xs.update({system.state_symbols[j]: sp.Float(v, 17) for j, v in zip(islow, x2N, strict=True)})
+    back = np.array([float(sp.N(system.expand(gN.reset[j]).xreplace(subs).xreplace(xs))) for j in islow])
+    tol_vb = RTOL * max(1.0, float(np.linalg.norm(x2s0)))
+    dvb = float(np.max(np.abs(back - x2s0))) if n else 0.0
+    conds.append(Condition("v_b", "pass" if dvb <= tol_vb else "fail",
+                           f"pi_2 (R_N o ... o R_1)(x*) - x2* = {_fmt_mat(back - x2s0)} (through "
+                           + " -> ".join(f"{m.name} at x1* = {_fmt(p[0])}, x2* = {_fmt_mat(p[1])}"
+                                         for (m, _), p in zip(cycle, points, strict=True)) + ")",
+                           {"back": back.tolist(), "x2_star": x2s0.tolist()}, tol_vb))
+    S0s = [r.S0 for r in reports]
+    S1s = [r.S1 for r in reports]
+    DRs = [r.DRbar for r in reports]
+    Dfs = [r.averaged_field.jacobian_at_fixed_point for r in reports]
+    Ls = [r.averaged_field.phase_period for r in reports]
+
+    def prod(ms: Sequence[np.ndarray]) -> np.ndarray:
+        out = np.eye(n)
+        for m in ms:          # ms in cycle order; later modes act on the left
+            out = m @ out
+        return out
+
+    S0 = prod(S0s)
+    DRbar = prod(DRs)
+    S1 = sum((prod(S0s[j + 1:]) @ S1s[j] @ prod(S0s[:j]) for j in range(len(cycle))), np.zeros((n, n)))
+    have_f = all(d is not None for d in Dfs)
+    A1 = None
+    if have_f:
+        A1 = sum((prod(S0s[j + 1:]) @ (S1s[j] + Ls[j] * S0s[j] @ Dfs[j]) @ prod(S0s[:j])
+                  for j in range(len(cycle))), np.zeros((n, n)))
+    ok_a, smin, tol_a = stability.invertibility(S0)
+    # footnote to eq. (DRtaylor) per mode: each S0_i constant in x2 makes the product constant
+    const = all(float(r.condition("vi_a").values.get("S0_variation", math.nan)) <= 1e-6 for r in reports)
+    const_detail = "; ".join(
+        f"mode {m.name}: S0_{m.name} = {_fmt_mat(r.S0)}, variation in x2 "
+        f"{_fmt(float(r.condition('vi_a').values.get('S0_variation', math.nan)))}"
+        for (m, _), r in zip(cycle, reports, strict=True))
+    conds.append(Condition("vi_a", "pass" if ok_a and const else "fail",
+                           f"S0 = S0_N ... S0_1 = {_fmt_mat(S0)}, sigma_min = {_fmt(smin)}; {const_detail}",
+                           {"sigma_min": smin}, tol_a))
+    ok_b, alg, geo, tol_b = stability.unit_eigenvalue_blocks(S0)
+    conds.append(Condition("vi_b", "pass" if ok_b else "fail",
+                           f"eigenvalue 1 of S0: algebraic multiplicity {alg}, geometric {geo}",
+                           {"algebraic": alg, "geometric": geo}, tol_b))
+    if A1 is not None:
+        ok_c, smin_c, _ = stability.invertibility(A1)
+        tol_c = RTOL * max(1.0, float(np.linalg.norm(A1, 2)))
+        ok_c = smin_c > tol_c
+        conds.append(Condition("vi_c", "pass" if ok_c else "fail",
+                               f"first-order term A1 = sum_j S0..(S1_j + L_j S0_j Df_bar_j)..S0 = {_fmt_mat(A1)}, "
+                               f"sigma_min = {_fmt(smin_c)}" + ("" if ok_c else " (singular)"),
+                               {"matrix": A1.tolist(), "sigma_min": smin_c}, tol_c))
+    else:
+        conds.append(Condition("vi_c", "unknown", "Df_bar is not available in every mode"))
+    conditions = tuple(conds)
+    averageable = all(c.status == "pass" for c in conditions)
+    DPbar = pred = W = Wp = eig_sym = negdef = None
+    if have_f:
+        DPbar = prod([DRs[i] @ (np.eye(n) + eps_val * Ls[i] * Dfs[i]) for i in range(len(cycle))])
+        pred = np.linalg.eigvals(DPbar)
+        W = S0.T @ A1
+        Wp = S0 @ A1
+        negdef, eig_sym, _ = stability.negative_definite(W)
+    ortho, _, _ = stability.is_orthogonal(S0)
+    failed = [c for c in conditions if c.status == "fail"]
+    if failed:
+        verdict = "inconclusive"
+        reason = ("Def. 1 fails, so Thm. 1 does not apply: "
+                  + "; ".join(f"({c.id.replace('_', ')(')}) {c.detail}" for c in failed))
+    elif A1 is None:
+        verdict, reason = "inconclusive", "f_bar could not be computed in every mode"
+    else:
+        v = stability.leading_order_verdict(S0, A1, np.zeros((n, n)), 0.0)
+        verdict = v.verdict
+        reason = (f"{len(cycle)} modes (Remark 'Multiple hybrid modes'): DP_bar = prod_i DR_bar_i (I + eps L_i "
+                  f"Df_bar_i) = S0 + eps A1 + O(eps^2); "
+                  + v.reason.replace("(W = S0^T S1 + x1* Df_bar)", "(W = S0^T A1)")
+                  .replace("A1 = S1 + x1* S0 Df_bar", "A1 as above"))
+        if v.rule == "orthogonal" and negdef is not None:
+            reason += f". Cor. 1's certificate W + W^T negative definite: {'yes' if negdef else 'no'}"
+    true_eig = gap = None
+    if true_map is not False and true_map is not None and pred is not None:
+        if callable(true_map):
+            _, Jt = true_map(system, x2s0)
+        else:
+            _, Jt, _ = _true_fixed_point(system, x2s0)
+        true_eig = np.linalg.eigvals(np.atleast_2d(Jt))
+        gap = _eig_distance(true_eig, pred)
+    per_mode = tuple({
+        "mode": m.name, "guard": g.name,
+        "expr": None if r.averaged_field.expr is None else [sp.sstr(e) for e in r.averaged_field.expr],
+        "method": r.averaged_field.method, "jacobian_at_fixed_point": _mat(r.averaged_field.jacobian_at_fixed_point),
+        "phase_rate": None if r.averaged_field.phase_rate is None else sp.sstr(r.averaged_field.phase_rate),
+        "phase_period": r.averaged_field.phase_period, "phase_start": r.averaged_field.phase_shift,
+        "fixed_point": [p[0], *p[1].tolist()], "DRbar": _mat(r.DRbar), "S0": _mat(r.S0), "S1": _mat(r.S1),
+    } for (m, g), r, p in zip(cycle, reports, points, strict=True))
+    return AveragingReport(
+        model=system.name, params=MappingProxyType(dict(system.params)), eps=eps_val,
+        guard=" -> ".join(g.name for _, g in cycle), conditions=conditions, averageable=averageable,
+        averaged_field=AveragedField(expr=None, method="per mode (see modes)", jacobian_at_fixed_point=None,
+                                     jacobian_expr=None, phase_rate=None, phase_period=float(sum(Ls)),
+                                     phase_shift=0.0, modes=per_mode),
+        DRbar=DRbar, S0=S0, S1=S1, DPbar=DPbar, predicted_eigenvalues=pred,
+        orthogonal_reset=OrthogonalReset(applies=bool(ortho), W=W, W_expr=None, negative_definite=negdef,
+                                         W_printed=Wp, eig_sym=eig_sym),
+        verdict=verdict, reason=reason, taylor_method="per mode: " + ", ".join(r.taylor_method for r in reports),
+        notes=(f"cycle of {len(cycle)} modes: " + " -> ".join(m.name for m, _ in cycle)
+               + "; x* lies on the guard leaving the first mode",),
+        true_eigenvalues=true_eig, gap=gap)
