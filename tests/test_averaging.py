@@ -300,3 +300,30 @@ def test_analyze_accepts_names_and_overrides_eps(hopper) -> None:
     assert rep.eps == 0.5 and rep.params["eps"] == 0.5
     assert rep.DRbar[0, 0] == pytest.approx(1 - 0.5 * 9.81 * 100 / (0.4 * 50**3), rel=1e-13)
     assert np.isclose(analyze(hopper.with_params(eps=0.5)).DPbar, rep.DPbar, rtol=1e-14, atol=0).all()
+
+
+def test_S0_varying_with_x2_fails_vi_a() -> None:
+    # R_2 = x2 + 0.1 x2^2 with constant flow time: DR_bar(x2) = 1 + 0.2 x2 at eps = 0, so S0 depends on
+    # x2 (against the footnote to eq. DRtaylor), although S0(x2* = 0) = 1.
+    rep = analyze(_simple(flow={"x1": "1", "x2": "-eps*x2"},
+                          guards=[hybavg.Guard(name="g", expr="x1 - 1", direction="rising",
+                                               reset={"x1": "0", "x2": "x2 + 0.1*x2**2"})],
+                          averaging={"phase": "x1", "slow": ["x2"], "eps": "eps",
+                                     "fixed_point": {"x1": "1", "x2": "0"}}))
+    vi_a = rep.condition("vi_a")
+    assert rep.S0[0, 0] == 1.0
+    assert vi_a.status == "fail" and "varies with x2" in vi_a.detail
+    assert vi_a.values["S0_variation"] == pytest.approx(0.2, rel=1e-6)
+    assert rep.verdict == "inconclusive"
+
+
+def test_complex_step_matches_the_series(hopper_report) -> None:
+    # the numeric fallback for S0, S1 (complex step in eps) against the symbolic eps-series
+    from hybavg.averaging import _complex_step, _core, _guard_sym, _Num
+
+    system = hybavg.load_model("hopper")
+    core = _core(system)
+    g = core.guards[0]
+    S0, S1 = _complex_step(core, _guard_sym(core, g), _Num(core, dict(system.params), g))
+    assert S0[0, 0] == pytest.approx(1.0, abs=1e-15)
+    assert S1[0, 0] == pytest.approx(hopper_report.S1[0, 0], rel=1e-13)

@@ -181,3 +181,10 @@ def test_format_report_mentions_printed_W_when_it_differs() -> None:
 
     text = format_report(analyze(rotation(1.0)))
     assert "printed W" in text and "verdict: UNSTABLE" in text
+
+
+def test_compare_fit_max_eps(hopper_cmp) -> None:
+    cmp = compare("hopper", [0.01, 0.02, 0.05, 0.1], fit_max_eps=0.03)
+    assert np.allclose(cmp.error, hopper_cmp.error, rtol=1e-9, atol=0)
+    slope2 = np.diff(np.log(cmp.error[:2])) / np.diff(np.log(cmp.eps[:2]))
+    assert cmp.slope == pytest.approx(float(slope2[0]), rel=1e-12)

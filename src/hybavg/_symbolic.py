@@ -20,8 +20,10 @@ import sympy as sp
 
 T = TypeVar("T")
 
-#: Default budget (seconds) for one integration or simplification.
+#: Default budget (seconds) for one integration attempt.
 DEFAULT_BUDGET = 5.0
+#: Default budget (seconds) for one simplification (a failed one only costs a less tidy closed form).
+SIMPLIFY_BUDGET = 2.0
 
 
 class _Cancelled(BaseException):
@@ -61,7 +63,7 @@ def run_with_budget(fn: Callable[[], T], seconds: float) -> tuple[bool, T | None
 
 def simplify(expr: sp.Basic, seconds: float | None = None) -> sp.Basic:
     """``sp.simplify(expr)`` if it finishes within the budget, else ``expr`` unchanged."""
-    seconds = DEFAULT_BUDGET if seconds is None else seconds
+    seconds = min(SIMPLIFY_BUDGET, DEFAULT_BUDGET) if seconds is None else seconds
     ok, out = run_with_budget(lambda: sp.simplify(expr), seconds)
     return out if ok and out is not None else expr
 
@@ -73,7 +75,7 @@ def simplify_matrix(m: sp.Matrix, seconds: float | None = None) -> sp.Matrix:
 
 def is_zero(expr: sp.Basic, seconds: float | None = None) -> bool | None:
     """True / False when SymPy decides ``expr == 0`` within the budget, None when it cannot."""
-    seconds = DEFAULT_BUDGET if seconds is None else seconds
+    seconds = min(SIMPLIFY_BUDGET, DEFAULT_BUDGET) if seconds is None else seconds
     if expr == 0:
         return True
     ok, out = run_with_budget(lambda: sp.simplify(expr), seconds)

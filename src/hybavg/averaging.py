@@ -930,7 +930,8 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
                 "symbolic_gamma_at_x_star": sp.sstr(gs["gamma_at_xs"])}
         conds["iv"] = Condition("iv", "fail" if probs else "pass",
                                 "; ".join(probs) if probs else
-                                f"gamma(x*) = {_fmt(gx)}{' (exactly)' if gs['gamma_at_xs'] == 0 else ''}, "
+                                (f"gamma(x*) = 0 exactly (numerically {_fmt(gx)})" if gs["gamma_at_xs"] == 0
+                                 else f"gamma(x*) = {_fmt(gx)}") + ", "
                                 f"D1 gamma(x*) = {_fmt(d1)} != 0, D gamma . F = {_fmt(DgF)} (guard {g.name!r})",
                                 vals, gtol)
     except (ArithmeticError, ValueError, TypeError) as exc:
@@ -1255,7 +1256,7 @@ class Comparison:
 
 
 def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
-            true_map: TrueMap | None = None) -> Comparison:
+            true_map: TrueMap | None = None, fit_max_eps: float | None = None) -> Comparison:
     """Thm. 1's predicted eigenvalues against the true return map's, at each eps.
 
     Parameters
@@ -1267,12 +1268,15 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
     true_map : callable, optional
         ``true_map(system, x2_guess) -> (x2_fixed_point, jacobian)``; default: the fixed point of
         ``hybavg.return_map(system)`` when that module exists, else hybavg's own SciPy reference.
+    fit_max_eps : float, optional
+        Fit the slope only over the points with eps <= fit_max_eps (default: all points).
 
     Returns
     -------
     Comparison
         ``error[k]`` = max |lambda_true - lambda_pred| (eigenvalues matched optimally) and the slope of
-        log(error) against log(eps) fitted over all points with error > 0 (theory: 2, Thm. 1).
+        log(error) against log(eps) fitted over the points with error > 0 (and eps <= fit_max_eps);
+        theory (Thm. 1): 2.
     """
     from scipy.stats import linregress
 
@@ -1299,6 +1303,8 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
         errs.append(_eig_distance(t, rep.predicted_eigenvalues))
     err = np.array(errs)
     good = (err > 0) & np.isfinite(err)
+    if fit_max_eps is not None:
+        good &= eps_arr <= float(fit_max_eps)
     slope = None
     if np.count_nonzero(good) >= 2:
         slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
