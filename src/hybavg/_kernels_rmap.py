@@ -78,6 +78,8 @@ RM_OFF_SECTION = 8
 RM_EVENT_LOCATION = 9
 RM_PHASE_RATE = 10
 RM_TANGENTIAL = 11
+RM_MODEL_RAISED = 12
+RM_VAR_OVERFLOW = 13
 RM_NEWTON_MAXITER = 20
 RM_NEWTON_STAGNATED = 21
 RM_NEWTON_SINGULAR = 22
@@ -114,7 +116,7 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     check), with the variational equation when want_jac; X is carried as N x N with the section
     derivative in its first nc columns.
     """
-    n = N
+    n = xref.shape[0]  # == N, but a run-time size: LLVM then does not unroll every loop (compile time)
     kind = icfg[RM_I_KIND]
     gs = icfg[RM_I_GUARD]
     jel = icfg[RM_I_ELIM]
@@ -214,6 +216,15 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
                 status = RM_MAX_STEPS
             elif code == SEG_FLOW_NONFINITE:
                 status = RM_FLOW_NONFINITE
+                if want_jac:
+                    # a finite state with a finite field: only the variational matrix overflowed
+                    flow(m, x, p, fx)
+                    okx = True
+                    for i in range(n):
+                        if not (math.isfinite(x[i]) and math.isfinite(fx[i])):
+                            okx = False
+                    if okx:
+                        status = RM_VAR_OVERFLOW
             elif code == SEG_PHASE_RATE:
                 status = RM_PHASE_RATE
             elif code == SEG_GRAZING:
@@ -295,6 +306,17 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
 
 
 @njit(cache=True)
+def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
+    """rm_cycle, with an exception raised by a model function (e.g. a float division by zero under
+    Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton iteration
+    or a whole parallel batch."""
+    try:
+        return rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
+    except Exception:  # noqa: BLE001
+        return RM_MODEL_RAISED
+
+
+@njit(cache=True)
 def rm_solve(A, b, out):
     """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
     n = b.shape[0]
@@ -356,7 +378,8 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     ut = np.empty(nc)
     rt = np.empty(nc)
     Jt = np.empty((nc, nc))
-    xt = np.empty(N)
+    n = xref.shape[0]
+    xt = np.empty(n)
     A = np.empty((nc, nc))
     res = np.empty(nc)
     dvec = np.empty(nc)
@@ -366,7 +389,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     info[1] = math.inf
     info[3] = 0.0
     jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle twice)
-    st = rm_cycle(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_)
+    st = rm_cycle_safe(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_)
     if st != RM_OK:
         info[3] = st
         return st
@@ -397,7 +420,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
         for _h in range(31):
             for i in range(nc):
                 ut[i] = u[i] + lam * dvec[i]
-            st = rm_cycle(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t)
+            st = rm_cycle_safe(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t)
             if st == RM_OK:
                 nt = 0.0
                 for i in range(nc):
@@ -410,7 +433,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
                         res[i] = rt[i] - ut[i]
                         for j in range(nc):
                             Jm[i, j] = Jt[i, j]
-                    for i in range(N):
+                    for i in range(n):
                         out_x[i] = xt[i]
                     for i in range(3):
                         inf_[i] = inf_t[i]
@@ -440,7 +463,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
 @njit(cache=True)
 def rm_map_one(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """Single evaluation (the same code path as one entry of rm_map_batch)."""
-    return rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
+    return rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
 
 
 @njit(cache=True, parallel=True)
@@ -448,7 +471,7 @@ def rm_map_batch(U, PP, icfg, fcfg, xref, want_jac, out_U, out_J, out_X, out_inf
     """Evaluate the map at M points in parallel: U (M, nc), PP (M, NP) -> out_* indexed by point."""
     M = U.shape[0]
     for q in prange(M):
-        out_status[q] = rm_cycle(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
+        out_status[q] = rm_cycle_safe(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
                                  out_info[q])
 
 

@@ -82,6 +82,8 @@ class Status(enum.IntEnum):
     EVENT_LOCATION = 9
     PHASE_RATE = 10
     TANGENTIAL = 11
+    MODEL_RAISED = 12
+    VAR_OVERFLOW = 13
     NEWTON_MAXITER = 20
     NEWTON_STAGNATED = 21
     NEWTON_SINGULAR = 22
@@ -113,6 +115,10 @@ _MESSAGES = {
     Status.EVENT_LOCATION: "an event could not be located",
     Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; PAPER_NOTES 6)",
     Status.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
+    Status.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
+                         "the model's domain",
+    Status.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
+                         "(an unstable orbit that does not return?)",
     Status.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
     Status.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
                              "noise above tol?)",
@@ -125,10 +131,12 @@ _REASONS = {
     Status.GUARD_NOT_REACHED: "guard not reached",
     Status.MAX_STEPS: "guard not reached",
     Status.MAX_EVENTS: "guard not reached",
+    Status.VAR_OVERFLOW: "guard not reached",
     Status.FLOW_NONFINITE: "left the domain",
     Status.RESET_NONFINITE: "left the domain",
     Status.STEP_UNDERFLOW: "left the domain",
     Status.PHASE_RATE: "left the domain",
+    Status.MODEL_RAISED: "left the domain",
     Status.SECTION_START: "off the section",
     Status.OFF_SECTION: "off the section",
     Status.EVENT_LOCATION: "grazing",
