@@ -26,6 +26,9 @@ import hybavg
 from hybavg.simulate import simulate
 
 
+MIN = False
+
+
 def median_time(fn, repeat: int, number: int) -> float:
     times = []
     for _ in range(repeat):
@@ -33,7 +36,7 @@ def median_time(fn, repeat: int, number: int) -> float:
         for _ in range(number):
             fn()
         times.append((time.perf_counter() - t0) / number)
-    return statistics.median(times)
+    return min(times) if MIN else statistics.median(times)
 
 
 def main() -> None:

@@ -22,59 +22,54 @@ IDENT2 = ["x[0]", "x[1]"]
 
 
 # ----------------------------------------------------------------------------------- models
-@pytest.fixture(scope="session")
-def osc():
-    """x'' = -x with guard x - p[0] (either), identity reset; plus a no-guard mode."""
-    return harness_model(2, {"c": 1.0}, [
-        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]],
-                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=IDENT2, direction=0,
-                                   name="level")], name="osc"),
-        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], name="free"),
-    ], ("x", "v"))
+# One harness model with many modes (each mode is one test system), so the suite compiles the
+# engine once. States (x, y); parameters c, s, a, b.
+OSC = (["x[1]", "-x[0]"], [["0.0", "1.0"], ["-1.0", "0.0"]])
+
+
+def _level(direction, name):
+    return GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=IDENT2, direction=direction, name=name)
 
 
 @pytest.fixture(scope="session")
-def osc_dirs():
-    """x'' = -x with three guards on the same level: rising, falling, either (in that order)."""
-    gs = [GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=IDENT2, direction=d, name=nm)
-          for d, nm in ((1, "rise"), (-1, "fall"))]
-    return harness_model(2, {"c": 1.0}, [
-        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], guards=gs[:1], name="r"),
-        ModeSpec(flow=["x[1]", "-x[0]"], jac=[["0.0", "1.0"], ["-1.0", "0.0"]], guards=gs[1:], name="f"),
-    ], ("x", "v"))
-
-
-@pytest.fixture(scope="session")
-def cubic():
-    """x' = 1, y' = 3x^2 + 12x - 4 (y = (x+6)(x+2)(x-2) from (-8, -120)); guard s*y, either."""
-    return harness_model(2, {"s": 1.0}, [
+def eng():
+    modes = [
+        # x'' = -x with guard x - c: either / none / rising / falling
+        ModeSpec(*OSC, guards=[_level(0, "level")], name="osc"),
+        ModeSpec(*OSC, name="free"),
+        ModeSpec(*OSC, guards=[_level(1, "rise")], name="r"),
+        ModeSpec(*OSC, guards=[_level(-1, "fall")], name="f"),
+        # x' = 1, y' = 3x^2 + 12x - 4, i.e. y = (x+6)(x+2)(x-2) from (-8, -120); guard s*y, either
         ModeSpec(flow=["1.0", "3.0*x[0]**2 + 12.0*x[0] - 4.0"],
                  jac=[["0.0", "0.0"], ["6.0*x[0] + 12.0", "0.0"]],
-                 guards=[GuardSpec(expr="p[0]*x[1]", grad=["0.0", "p[0]"], reset=IDENT2, direction=0,
-                                   name="y0")]),
-    ], ("x", "y"))
-
-
-@pytest.fixture(scope="session")
-def line2():
-    """x' = 1 with two rising guards x - p[0] and x - p[1] (listing order = parameter order)."""
-    return harness_model(1, {"a": 0.5, "b": 0.5000001}, [
-        ModeSpec(flow=["1.0"], jac=[["0.0"]],
-                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0"], reset=["x[0]"], direction=1, name="A"),
-                         GuardSpec(expr="x[0] - p[1]", grad=["1.0"], reset=["x[0]"], direction=1, name="B")]),
-    ], ("x",))
-
-
-@pytest.fixture(scope="session")
-def tanline():
-    """x' = 1, y' = 0; guard s*tan(x) (either): a pole at pi/2, a root at pi; and guard y (stays 0)."""
-    return harness_model(2, {"s": 1.0}, [
+                 guards=[GuardSpec(expr="p[1]*x[1]", grad=["0.0", "p[1]"], reset=IDENT2, direction=0,
+                                   name="y0")], name="cubic"),
+        # x' = 1 with two rising guards x - a (listed first) and x - b
         ModeSpec(flow=["1.0", "0.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
-                 guards=[GuardSpec(expr="p[0]*math.tan(x[0])", grad=["p[0]/math.cos(x[0])**2", "0.0"],
+                 guards=[GuardSpec(expr="x[0] - p[2]", grad=["1.0", "0.0"], reset=IDENT2, direction=1,
+                                   name="A"),
+                         GuardSpec(expr="x[0] - p[3]", grad=["1.0", "0.0"], reset=IDENT2, direction=1,
+                                   name="B")], name="line2"),
+        # x' = 1, y' = 0; guard s*tan(x) (either): a pole at pi/2, a root at pi; guard y (stays 0)
+        ModeSpec(flow=["1.0", "0.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
+                 guards=[GuardSpec(expr="p[1]*math.tan(x[0])", grad=["p[1]/math.cos(x[0])**2", "0.0"],
                                    reset=IDENT2, direction=0, name="tan"),
                          GuardSpec(expr="x[1]", grad=["0.0", "1.0"], reset=IDENT2, direction=0,
-                                   name="flat")]),
-    ], ("x", "y"))
+                                   name="flat")], name="tan"),
+        # x' = (1, 1); guard x - c rising; reset (0, y)
+        ModeSpec(flow=["1.0", "1.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
+                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=["0.0", "x[1]"],
+                                   reset_jac=[["0.0", "0.0"], ["0.0", "1.0"]], direction=1, name="plane")],
+                 name="plane"),
+    ]
+    for i, md in enumerate(modes):
+        for g in md.guards:
+            g.to = i
+    return harness_model(2, {"c": 1.0, "s": 1.0, "a": 0.5, "b": 0.5000001}, modes, ("x", "y"))
+
+
+def _mode(model, name):
+    return model.mode_names.index(name)
 
 
 # ----------------------------------------------------------------------------------- tableaux
@@ -130,14 +125,14 @@ def test_rk45_dense_output_equals_scipy_interpolant():
 
 # ----------------------------------------------------------------------------------- accuracy
 @pytest.mark.parametrize("method, order", [("DOP853", 8), ("RK45", 5)])
-def test_convergence_order(osc, method, order):
+def test_convergence_order(eng, method, order):
     """Fixed steps (huge tolerances, max_step = h): the global error slope is the method's order."""
     T = 8.0
     hs, errs = [], []
     ns = (8, 16, 32) if order == 8 else (32, 64, 128, 256)   # h = T/n exact in binary
     for n in ns:
         h = T / n
-        tr = simulate(osc, [1.0, 0.0], mode="free", t_max=T, rtol=1e6, atol=1e6, max_step=h,
+        tr = simulate(eng, [1.0, 0.0], mode="free", t_max=T, rtol=1e6, atol=1e6, max_step=h,
                       first_step=h, method=method)
         assert tr.n_steps == n
         err = abs(tr.x_final[0] - math.cos(T)) + abs(tr.x_final[1] + math.sin(T))
@@ -149,10 +144,10 @@ def test_convergence_order(osc, method, order):
 
 
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9, 1e-12])
-def test_same_steps_as_scipy_dop853(osc, rtol):
+def test_same_steps_as_scipy_dop853(eng, rtol):
     atol = rtol * 1e-3
     T = 20.0
-    tr = simulate(osc, [1.0, 0.0], mode="free", t_max=T, rtol=rtol, atol=atol)
+    tr = simulate(eng, [1.0, 0.0], mode="free", t_max=T, rtol=rtol, atol=atol)
     ref = solve_ivp(lambda t, y: [y[1], -y[0]], (0, T), [1.0, 0.0], method="DOP853", rtol=rtol, atol=atol)
     assert tr.n_steps == len(ref.t) - 1
     assert tr.n_rejected == 0 or tr.n_steps > 0
@@ -160,20 +155,20 @@ def test_same_steps_as_scipy_dop853(osc, rtol):
     assert abs(tr.x_final[0] - math.cos(T)) < 50 * rtol
 
 
-def test_dense_samples_are_accurate(osc):
-    tr = simulate(osc, [1.0, 0.0], mode="free", t_max=20.0, rtol=1e-10, atol=1e-13, samples_per_step=8)
+def test_dense_samples_are_accurate(eng):
+    tr = simulate(eng, [1.0, 0.0], mode="free", t_max=20.0, rtol=1e-10, atol=1e-13, samples_per_step=8)
     err = np.max(np.abs(tr.x[:, 0] - np.cos(tr.t)))
     assert err < 1e-8
     assert len(tr.t) == 8 * tr.n_steps + 1
 
 
-def test_variational_equation_is_the_rotation(osc):
-    mod = osc.module
+def test_variational_equation_is_the_rotation(eng):
+    mod = eng.module
     W, J, GW, gg, info = mod.make_workspace(True)
     W[K._Y, :2] = [1.0, 0.0]
     W[K._Y, 2:] = [1.0, 0.0, 0.0, 1.0]
-    p = osc.params_array()
-    code = mod.segment(1, 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, True, 4, 10000, True,
+    p = eng.params_array()
+    code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, True, 4, 10000, True,
                        W, J, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     X = W[K._Y, 2:].reshape(2, 2)
@@ -181,23 +176,19 @@ def test_variational_equation_is_the_rotation(osc):
     np.testing.assert_allclose(X, [[c, s], [-s, c]], atol=1e-10)
 
 
-def test_saltation_jacobian_of_a_linear_flow_through_a_plane():
-    """x' = (1, 1), guard x0 - 1, reset R(x) = (0, x1): Phi's derivative wrt x0 moves the hit time."""
-    mdl = harness_model(2, {"c": 1.0}, [
-        ModeSpec(flow=["1.0", "1.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
-                 guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=["0.0", "x[1]"],
-                                   reset_jac=[["0.0", "0.0"], ["0.0", "1.0"]], direction=1)]),
-    ], ("x", "y"))
+def test_saltation_jacobian_of_a_linear_flow_through_a_plane(eng):
+    """x' = (1, 1), guard x - 1, reset R(x) = (0, y): the map (x0, y0) -> y at x = 1 is y0 + 1 - x0."""
     out = np.zeros((2, 2))
-    denom = mdl.module.saltation_jacobian(0, 0, np.array([1.0, 0.5]), np.eye(2), mdl.params_array(), out)
+    g = eng.guard_names.index("plane")
+    denom = eng.module.saltation_jacobian(_mode(eng, "plane"), g, np.array([1.0, 0.5]), np.eye(2),
+                                          eng.params_array(), out)
     assert denom == 1.0
-    # map (x0, y0) -> y at x = 1 is y0 + 1 - x0: row 2 is (-1, 1); x after reset is 0
     np.testing.assert_allclose(out, [[0.0, 0.0], [-1.0, 1.0]], atol=1e-15)
 
 
 # ----------------------------------------------------------------------------------- events
-def test_cubic_three_roots_default_settings(cubic):
-    tr = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0)
+def test_cubic_three_roots_default_settings(eng):
+    tr = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0)
     xs = [e.x_minus[0] for e in tr.events]
     np.testing.assert_allclose(xs, [-6.0, -2.0, 2.0], atol=1e-10)
     np.testing.assert_allclose(tr.event_times, [2.0, 6.0, 10.0], atol=1e-10)
@@ -205,23 +196,23 @@ def test_cubic_three_roots_default_settings(cubic):
 
 
 @pytest.mark.parametrize("scale", [1e-8, 1e8])
-def test_guard_rescaling_leaves_event_times(cubic, scale):
-    ref = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0)
-    tr = simulate(cubic, {"x": -8.0, "y": -120.0}, t_max=20.0, params={"s": scale})
+def test_guard_rescaling_leaves_event_times(eng, scale):
+    ref = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0)
+    tr = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0, params={"s": scale})
     assert tr.n_events == ref.n_events == 3
     np.testing.assert_allclose(tr.event_times, ref.event_times, rtol=0, atol=1e-10)
 
 
-def test_near_grazing_pair_both_found(osc):
+def test_near_grazing_pair_both_found(eng):
     c = 1.0 - 1e-6
-    tr = simulate(osc, {"x": -1.0, "v": 0.0}, t_max=5.0, params={"c": c})
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=5.0, params={"c": c})
     d = math.acos(c)
     np.testing.assert_allclose(tr.event_times, [math.pi - d, math.pi + d], atol=1e-9)
     assert tr.status is Status.T_MAX
 
 
-def test_exact_touch_is_grazing(osc):
-    tr = simulate(osc, {"x": -1.0, "v": 0.0}, t_max=5.0, params={"c": 1.0})
+def test_exact_touch_is_grazing(eng):
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=5.0, params={"c": 1.0})
     assert tr.status is Status.GRAZING
     assert tr.n_events == 0
     assert abs(tr.t_final - math.pi) < 1e-4
@@ -229,48 +220,48 @@ def test_exact_touch_is_grazing(osc):
     assert "grazing" in tr.message
 
 
-def test_start_on_guard_moving_away(osc):
+def test_start_on_guard_moving_away(eng):
     # x = 0, v = 1 sits on the guard x - 0 (either); the next crossing is at t = pi
-    tr = simulate(osc, {"x": 0.0, "v": 1.0}, t_max=4.0, params={"c": 0.0})
+    tr = simulate(eng, {"x": 0.0, "y": 1.0}, mode="osc", t_max=4.0, params={"c": 0.0})
     np.testing.assert_allclose(tr.event_times, [math.pi], atol=1e-10)
 
 
-def test_direction_is_respected(osc_dirs):
+def test_direction_is_respected(eng):
     # x = -cos t crosses 0.5 rising at acos(-0.5) = 2pi/3 and falling at 4pi/3
-    tr = simulate(osc_dirs, {"x": -1.0, "v": 0.0}, mode="r", t_max=3.0, params={"c": 0.5})
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="r", t_max=3.0, params={"c": 0.5})
     np.testing.assert_allclose(tr.event_times, [2 * math.pi / 3], atol=1e-10)
-    tr = simulate(osc_dirs, {"x": -1.0, "v": 0.0}, mode="f", t_max=5.0, params={"c": 0.5})
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="f", t_max=5.0, params={"c": 0.5})
     np.testing.assert_allclose(tr.event_times, [4 * math.pi / 3], atol=1e-10)
 
 
 @pytest.mark.parametrize("a, b", [(0.5, 0.5000001), (0.5000001, 0.5)])
-def test_earliest_of_two_guards_in_one_forced_step_wins(line2, a, b):
-    tr = simulate(line2, [0.0], t_max=2.0, params={"a": a, "b": b}, first_step=1.0, max_events=1)
+def test_earliest_of_two_guards_in_one_forced_step_wins(eng, a, b):
+    tr = simulate(eng, [0.0, 0.0], mode="line2", t_max=2.0, params={"a": a, "b": b}, first_step=1.0, max_events=1)
     assert tr.n_steps == 1
     assert tr.events[0].guard == ("A" if a < b else "B")
     assert abs(tr.events[0].t - 0.5) < 1e-15
 
 
-def test_equal_times_lowest_index_wins(line2):
-    tr = simulate(line2, [0.0], t_max=2.0, params={"a": 0.5, "b": 0.5}, first_step=1.0, max_events=1)
+def test_equal_times_lowest_index_wins(eng):
+    tr = simulate(eng, [0.0, 0.0], mode="line2", t_max=2.0, params={"a": 0.5, "b": 0.5}, first_step=1.0, max_events=1)
     assert tr.events[0].guard == "A"
 
 
-def test_pole_is_not_an_event(tanline):
+def test_pole_is_not_an_event(eng):
     for s in (1.0, 1e-8, 1e8):
-        tr = simulate(tanline, {"x": 0.1, "y": 0.0}, t_max=3.5, params={"s": s}, max_events=1)
+        tr = simulate(eng, {"x": 0.1, "y": 0.0}, mode="tan", t_max=3.5, params={"s": s}, max_events=1)
         assert tr.n_events == 1
         assert tr.events[0].guard == "tan"
         assert abs(tr.events[0].t - (math.pi - 0.1)) < 1e-10
 
 
-def test_guard_that_stays_zero_never_fires(tanline):
-    tr = simulate(tanline, {"x": 3.2, "y": 0.0}, t_max=1.0)   # tan has no zero in (3.2, 4.2)
+def test_guard_that_stays_zero_never_fires(eng):
+    tr = simulate(eng, {"x": 3.2, "y": 0.0}, mode="tan", t_max=1.0)   # tan has no zero in (3.2, 4.2)
     assert tr.n_events == 0
     assert tr.status is Status.T_MAX
 
 
-def test_linear_flow_step_growth_does_not_skip_guards(line2):
+def test_linear_flow_step_growth_does_not_skip_guards(eng):
     # tenfold step growth on an exactly integrated flow: the guard cap keeps the crossing
-    tr = simulate(line2, [0.0], t_max=1e6, params={"a": 5e5, "b": 7e5}, max_events=5)
+    tr = simulate(eng, [0.0, 0.0], mode="line2", t_max=1e6, params={"a": 5e5, "b": 7e5}, max_events=5)
     np.testing.assert_allclose(tr.event_times, [5e5, 7e5], rtol=4e-15)

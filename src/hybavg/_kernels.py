@@ -396,46 +396,212 @@ def make_workspace(var):
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _lincomb(W, C, row, ncoef, y, h, out, lo, hi):
-    """out[i] = y[i] + h * sum_j C[row, j] W[j, i] for lo <= i < hi (zero coefficients skipped)."""
-    for i in range(lo, hi):
-        out[i] = 0.0
-    for j in range(ncoef):
-        c = C[row, j]
-        if c != 0.0:
-            for i in range(lo, hi):
-                out[i] += c * W[j, i]
-    for i in range(lo, hi):
-        out[i] = y[i] + h * out[i]
+def _stages_d8(m, h, p, var, W, J, D):
+    """DOP853 stages 1..11, the new state and the FSAL stage 12 (unrolled, zero weights skipped)."""
+    y = W[_Y]
+    ytmp = W[_YTMP]
+    ynew = W[_YNEW]
+    K0 = W[0]
+    K1 = W[1]
+    K2 = W[2]
+    K3 = W[3]
+    K4 = W[4]
+    K5 = W[5]
+    K6 = W[6]
+    K7 = W[7]
+    K8 = W[8]
+    K9 = W[9]
+    K10 = W[10]
+    K11 = W[11]
+    K12 = W[12]
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
+    if var:
+        rhs(m, ytmp, p, var, K1, J)
+    else:
+        flow(m, ytmp, p, K1)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
+    if var:
+        rhs(m, ytmp, p, var, K2, J)
+    else:
+        flow(m, ytmp, p, K2)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
+    if var:
+        rhs(m, ytmp, p, var, K3, J)
+    else:
+        flow(m, ytmp, p, K3)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
+    if var:
+        rhs(m, ytmp, p, var, K4, J)
+    else:
+        flow(m, ytmp, p, K4)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
+    if var:
+        rhs(m, ytmp, p, var, K5, J)
+    else:
+        flow(m, ytmp, p, K5)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
+            _D8_A[6, 5] * K5[i])
+    if var:
+        rhs(m, ytmp, p, var, K6, J)
+    else:
+        flow(m, ytmp, p, K6)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
+            _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
+    if var:
+        rhs(m, ytmp, p, var, K7, J)
+    else:
+        flow(m, ytmp, p, K7)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
+            _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
+    if var:
+        rhs(m, ytmp, p, var, K8, J)
+    else:
+        flow(m, ytmp, p, K8)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
+            _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
+    if var:
+        rhs(m, ytmp, p, var, K9, J)
+    else:
+        flow(m, ytmp, p, K9)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
+            _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
+            _D8_A[10, 9] * K9[i])
+    if var:
+        rhs(m, ytmp, p, var, K10, J)
+    else:
+        flow(m, ytmp, p, K10)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
+            _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
+            _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
+    if var:
+        rhs(m, ytmp, p, var, K11, J)
+    else:
+        flow(m, ytmp, p, K11)
+    for i in range(D):
+        ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
+            _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
+            _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
+    if var:
+        rhs(m, ynew, p, var, K12, J)
+    else:
+        flow(m, ynew, p, K12)
+
+
+@njit(cache=True)
+def _extra_stages_d8(m, h, p, var, W, J, D):
+    """The three extra DOP853 stages 13..15 of the dense output (unrolled)."""
+    y = W[_Y]
+    ytmp = W[_YTMP]
+    K0 = W[0]
+    K5 = W[5]
+    K6 = W[6]
+    K7 = W[7]
+    K8 = W[8]
+    K9 = W[9]
+    K10 = W[10]
+    K11 = W[11]
+    K12 = W[12]
+    K13 = W[13]
+    K14 = W[14]
+    K15 = W[15]
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
+            _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
+            _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
+    if var:
+        rhs(m, ytmp, p, var, K13, J)
+    else:
+        flow(m, ytmp, p, K13)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
+            _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
+            _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
+    if var:
+        rhs(m, ytmp, p, var, K14, J)
+    else:
+        flow(m, ytmp, p, K14)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
+            _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
+            _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
+    if var:
+        rhs(m, ytmp, p, var, K15, J)
+    else:
+        flow(m, ytmp, p, K15)
+
+
+@njit(cache=True)
+def _stages_d5(m, h, p, var, W, J, D):
+    """Dormand-Prince 5(4) stages 1..5, the new state and the FSAL stage 6 (unrolled)."""
+    y = W[_Y]
+    ytmp = W[_YTMP]
+    ynew = W[_YNEW]
+    K0 = W[0]
+    K1 = W[1]
+    K2 = W[2]
+    K3 = W[3]
+    K4 = W[4]
+    K5 = W[5]
+    K6 = W[6]
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D5_A[1, 0] * K0[i])
+    if var:
+        rhs(m, ytmp, p, var, K1, J)
+    else:
+        flow(m, ytmp, p, K1)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D5_A[2, 0] * K0[i] + _D5_A[2, 1] * K1[i])
+    if var:
+        rhs(m, ytmp, p, var, K2, J)
+    else:
+        flow(m, ytmp, p, K2)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D5_A[3, 0] * K0[i] + _D5_A[3, 1] * K1[i] + _D5_A[3, 2] * K2[i])
+    if var:
+        rhs(m, ytmp, p, var, K3, J)
+    else:
+        flow(m, ytmp, p, K3)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D5_A[4, 0] * K0[i] + _D5_A[4, 1] * K1[i] + _D5_A[4, 2] * K2[i] +
+            _D5_A[4, 3] * K3[i])
+    if var:
+        rhs(m, ytmp, p, var, K4, J)
+    else:
+        flow(m, ytmp, p, K4)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D5_A[5, 0] * K0[i] + _D5_A[5, 1] * K1[i] + _D5_A[5, 2] * K2[i] +
+            _D5_A[5, 3] * K3[i] + _D5_A[5, 4] * K4[i])
+    if var:
+        rhs(m, ytmp, p, var, K5, J)
+    else:
+        flow(m, ytmp, p, K5)
+    for i in range(D):
+        ynew[i] = y[i] + h * (_D5_A[6, 0] * K0[i] + _D5_A[6, 2] * K2[i] + _D5_A[6, 3] * K3[i] +
+            _D5_A[6, 4] * K4[i] + _D5_A[6, 5] * K5[i])
+    if var:
+        rhs(m, ynew, p, var, K6, J)
+    else:
+        flow(m, ynew, p, K6)
 
 
 @njit(cache=True)
 def _stages(method, m, h, p, var, W, J, D):
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    ynew = W[_YNEW]
-    # loops over the state run to the compile-time constant N (unrolled by LLVM); the variational
-    # components N .. D-1 separately
+    """One step's stages; the explicit (unrolled) forms avoid a function call per coefficient."""
     if method == METHOD_DOP853:
-        for s in range(1, 12):
-            _lincomb(W, _D8_A, s, s, y, h, ytmp, 0, N)
-            if var:
-                _lincomb(W, _D8_A, s, s, y, h, ytmp, N, D)
-            rhs(m, ytmp, p, var, W[s], J)
-        _lincomb(W, _D8_A, 12, 12, y, h, ynew, 0, N)
-        if var:
-            _lincomb(W, _D8_A, 12, 12, y, h, ynew, N, D)
-        rhs(m, ynew, p, var, W[12], J)
+        _stages_d8(m, h, p, var, W, J, D)
         return 12
-    for s in range(1, 6):
-        _lincomb(W, _D5_A, s, s, y, h, ytmp, 0, N)
-        if var:
-            _lincomb(W, _D5_A, s, s, y, h, ytmp, N, D)
-        rhs(m, ytmp, p, var, W[s], J)
-    _lincomb(W, _D5_A, 6, 6, y, h, ynew, 0, N)
-    if var:
-        _lincomb(W, _D5_A, 6, 6, y, h, ynew, N, D)
-    rhs(m, ynew, p, var, W[6], J)
+    _stages_d5(m, h, p, var, W, J, D)
     return 6
 
 
@@ -518,14 +684,8 @@ def _dense_coefficients(method, m, h, p, var, W, J, D):
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
-    y = W[_Y]
     if method == METHOD_DOP853:
-        ytmp = W[_YTMP]
-        for s in range(13, 16):
-            _lincomb(W, _D8_A, s, s, y, h, ytmp, 0, N)
-            if var:
-                _lincomb(W, _D8_A, s, s, y, h, ytmp, N, D)
-            rhs(m, ytmp, p, var, W[s], J)
+        _extra_stages_d8(m, h, p, var, W, J, D)
     _dense_rows(W, h, 0, N, method)
     if var:
         _dense_rows(W, h, N, D, method)
@@ -636,12 +796,21 @@ def _sign(v):
 
 @njit(cache=True)
 def _gamma_at(g, W, nf, theta, p):
+    """gamma on the interpolant at theta (theta = 1: the new state itself)."""
     xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
             xs[i] = W[_YNEW, i]
     else:
-        dense_eval(W, nf, theta, N, xs)
+        # dense_eval written out: one call less on the hot path
+        for i in range(N):
+            acc = 0.0
+            for r in range(nf - 1, -1, -1):
+                if r % 2 == 0:
+                    acc = (acc + W[_F0 + r, i]) * theta
+                else:
+                    acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
+            xs[i] = W[_Y, i] + acc
     return guard(g, xs, p)
 
 
@@ -810,19 +979,23 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
         have_last = True
     # no crossing found on the samples: look for an extremum towards zero (grazing, or a crossing
     # pair that the samples straddled)
-    if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0 \
-            and _direction_ok(g, -s_ref):
+    if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0:
         the = _extremum(g, W, nf, 0.0, 1.0, p, gg)
         fe = _gamma_at(g, W, nf, the, p)
         if math.isfinite(fe):
             if _sign(fe) == -s_ref and abs(fe) > noise:
-                # missed crossing pair: the first root lies in [0, the]
+                # missed crossing pair: one root in [0, the] (to -s_ref), one in [the, 1] (back)
                 f0 = GW[g, _G_VAL]
-                if _sign(f0) == s_ref and abs(f0) > noise:
+                if _direction_ok(g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
                     thr, fr = _locate(g, W, nf, 0.0, f0, the, fe, p, tol_theta)
                     if math.isfinite(fr) and _active_at(g, W, nf, thr, p):
                         return 1, thr, -s_ref
-            else:
+                f1 = _gamma_at(g, W, nf, 1.0, p)
+                if _direction_ok(g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
+                    thr, fr = _locate(g, W, nf, the, fe, 1.0, f1, p, tol_theta)
+                    if math.isfinite(fr) and _active_at(g, W, nf, thr, p):
+                        return 1, thr, s_ref
+            elif _direction_ok(g, -s_ref):
                 gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
                 if abs(fe) <= gtol and _active_at(g, W, nf, the, p):
                     return 2, the, s_ref
@@ -830,12 +1003,48 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
 
 
 @njit(cache=True)
+def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
+    """Cheap test whether guard g may cross or touch zero in the step just accepted.
+
+    False only when the guard has a reference sign, is away from zero (beyond its rounding level)
+    at both ends with that sign, does not turn towards zero and back (d gamma/dt at the ends), and
+    keeps the sign at the interior samples of the cubic Hermite interpolant built from the step's
+    end values and derivatives (no dense output needed). Otherwise the step is scanned on the
+    accurate interpolant by `_scan_guard`.
+    """
+    s_ref = GW[g, _G_SIGN]
+    noise = GW[g, _G_NOISE]
+    if s_ref == 0.0 or not math.isfinite(gend):
+        return True
+    if abs(gend) <= noise or _sign(gend) != s_ref or abs(GW[g, _G_VAL]) <= noise:
+        return True
+    if s_ref * GW[g, _G_DOT] < 0.0 and s_ref * gdot_end >= 0.0:
+        return True
+    xs = W[_YS]
+    for j in range(1, nsamp):
+        th = j / nsamp
+        th2 = th * th
+        h00 = 1.0 - 3.0 * th2 + 2.0 * th2 * th
+        h10 = th - 2.0 * th2 + th2 * th
+        h01 = 3.0 * th2 - 2.0 * th2 * th
+        h11 = th2 * th - th2
+        for i in range(N):
+            xs[i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
+        gj = guard(g, xs, p)
+        if not math.isfinite(gj) or abs(gj) <= noise or _sign(gj) != s_ref:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
     Quadratic model q(s) = gamma + gamma' s + c s^2/2 with c from the change of gamma' over the
-    last step. One predicted root s1 ahead: cap 2 s1 (the root falls mid-step); two roots ahead:
-    the vertex between them; no root but an extremum towards zero ahead: the vertex.
+    last step. One predicted root s1 ahead: cap 3 s1 (the root falls in the first third of the
+    step, which the interior samples and the turning test of `_needs_scan` then watch); two roots
+    ahead: the vertex between them; no root but an extremum towards zero ahead: the vertex. (With
+    3 s1 the hopper stance takes exactly scipy's DOP853 steps; 2 s1 cost one step more.)
     """
     if GW[g, _G_SIGN] == 0.0 or abs(gval) <= GW[g, _G_NOISE]:
         return math.inf
@@ -846,7 +1055,7 @@ def _step_cap(g, GW, gval, gdot, h):
     if abs(a2) * abs(gval) <= 1e-12 * gdot * gdot or a2 == 0.0:
         # (nearly) linear
         if gval * gdot < 0.0:
-            return 2.0 * (-gval / gdot)
+            return 3.0 * (-gval / gdot)
         return math.inf
     disc = gdot * gdot - 4.0 * a2 * gval
     if disc >= 0.0:
@@ -860,7 +1069,7 @@ def _step_cap(g, GW, gval, gdot, h):
         if lo > 0.0:
             return 0.5 * (lo + hi)
         if hi > 0.0:
-            return 2.0 * hi
+            return 3.0 * hi
         return math.inf
     sv = -gdot / c
     if sv > 0.0 and gval * gdot < 0.0:
@@ -1033,8 +1242,10 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
             break
         nsteps += 1
 
+        # dense output: always when samples are stored, otherwise only for a guard that may
+        # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
         nf = 0
-        if has_guards or cap > 0:
+        if cap > 0:
             nf = _dense_coefficients(method, m, hh, p, var, W, J, D)
             if method == METHOD_DOP853:
                 nfev += 3
@@ -1049,8 +1260,17 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
                     continue
                 gend = guard(g, ynew, p)
                 rate_end, scale_end = _guard_rate(g, ynew, W[fsal], p, gg)
-                kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
-                                           tol_theta)
+                if nf == 0 and not _needs_scan(g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
+                    kind = 0
+                    th = 1.0
+                    ns = GW[g, _G_SIGN]
+                else:
+                    if nf == 0:
+                        nf = _dense_coefficients(method, m, hh, p, var, W, J, D)
+                        if method == METHOD_DOP853:
+                            nfev += 3
+                    kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
+                                               tol_theta)
                 if kind != 0 and th < ev_theta:
                     ev_kind = kind
                     ev_theta = th
