@@ -101,7 +101,7 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return _jsonable(v.tolist())
     if isinstance(v, complex | np.complexfloating):
-        return [float(np.real(v)), float(np.imag(v))]
+        return [float(np.real(v)), float(np.imag(v))]  # type: ignore[arg-type]
     if isinstance(v, bool | np.bool_):
         return bool(v)
     if isinstance(v, int | np.integer):
@@ -519,7 +519,7 @@ class _Num:
     def in_region(self, x: np.ndarray) -> bool:
         return all(float(m(x)) > 0 for m in self._margins)
 
-    def point(self, x1: float, x2: Sequence[float]) -> np.ndarray:
+    def point(self, x1: float, x2: Sequence[float] | np.ndarray) -> np.ndarray:
         x = np.empty(self.n1)
         x[self.ip] = x1
         x[list(self.islow)] = x2
@@ -698,7 +698,7 @@ def _mat_value(num: _Num, m: sp.Matrix) -> np.ndarray:
     return np.array([[num.value(m[i, j]) for j in range(m.cols)] for i in range(m.rows)], dtype=float)
 
 
-def _fbar_numeric(num: _Num, core: _Core, h: sp.Matrix, x2: Sequence[float], shift: float, x1s: float
+def _fbar_numeric(num: _Num, core: _Core, h: sp.Matrix, x2: Sequence[float] | np.ndarray, shift: float, x1s: float
                   ) -> tuple[np.ndarray, np.ndarray]:
     """f_bar(x2) and Df_bar(x2) by adaptive Gauss-Kronrod quadrature (differentiating under the integral)."""
     from scipy.integrate import quad
@@ -822,10 +822,10 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
         num_bad = []
         for name, e0 in undecided:
             f0 = _lam([core.X], e0.xreplace(num.p))
-            vals = [abs(float(f0(num.point(s, x2s * (1 + d) + d))))
-                    for s in np.linspace(shift, x1s, 9) for d in (0.0, 0.01)]
-            if max(vals) > RTOL * max(1.0, float(np.max(np.abs(x2s)))):
-                num_bad.append(f"d{name}/dt = {sp.sstr(e0)} (|value| up to {max(vals):.3g})")
+            samples = [abs(float(f0(num.point(s, x2s * (1 + d) + d))))
+                       for s in np.linspace(shift, x1s, 9) for d in (0.0, 0.01)]
+            if max(samples) > RTOL * max(1.0, float(np.max(np.abs(x2s)))):
+                num_bad.append(f"d{name}/dt = {sp.sstr(e0)} (|value| up to {max(samples):.3g})")
         bad += num_bad
         try:
             omega_val = num.value(core.omega)
@@ -840,7 +840,7 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
                                     + "; ".join(bad), {"phase_rate": sp.sstr(core.omega)})
         else:
             how = ("already in normal form (omega = 1)" if core.omega == 1 else
-                   f"F|_(eps=0) = ({sp.sstr(core.omega)}, 0) with constant omega = {_fmt(omega_val)}; F divided "
+                   f"F|_(eps=0) = ({sp.sstr(core.omega)}, 0) with constant omega = {_fmt(omega_val or 0.0)}; F divided "
                    "by omega to reach phase time (Def. 1(ii), PAPER_NOTES 2): f_bar is per unit phase")
             conds["ii"] = Condition("ii", "pass", how, {"phase_rate": sp.sstr(core.omega),
                                                         "phase_rate_value": omega_val})
@@ -859,7 +859,7 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
                             f"(min {_fmt(mn)}; PAPER_NOTES 6)")
         if not in_reg:
             problems.append(f"x* is outside the region of guard {g.name!r}")
-        vals = {"phase_period": L, "min_phase_rate": mn, "x_star_in_guard_region": in_reg}
+        vals: dict[str, Any] = {"phase_period": L, "min_phase_rate": mn, "x_star_in_guard_region": in_reg}
         if problems:
             conds["i"] = Condition("i", "fail", "; ".join(problems), vals, 0.0)
         else:
@@ -1027,7 +1027,7 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
         verdict, reason = v.verdict, v.reason
         if v.rule == "orthogonal" and negdef is not None:
             reason += (f". Cor. 1's certificate W + W^T negative definite: {'yes' if negdef else 'no'} "
-                       f"(eigenvalues {', '.join(_fmt(x) for x in eig_sym)})")
+                       f"(eigenvalues {', '.join(_fmt(x) for x in np.asarray(eig_sym))})")
         if unknown:
             reason += (". Provided Def. 1 " + ", ".join(c.id for c in unknown)
                        + " holds (could not be checked)")
@@ -1087,7 +1087,7 @@ def _S0_constancy(core: _Core, gs: dict[str, Any], num: _Num, x1s: float, x2s: n
                 if fn(a) * fn(b) > 0:
                     return False, "could not locate the eps = 0 guard near x1* to check that S0 is constant", math.nan
                 s = brentq(fn, a, b, xtol=1e-14)
-                S = np.asarray(S0f(num.point(s, x2)), dtype=float).reshape(n, n)
+                S = np.asarray(S0f(num.point(s, x2)), dtype=np.float64).reshape(n, n)
                 worst = max(worst, float(np.linalg.norm(S - S0)) / delta)
     except (ArithmeticError, ValueError) as exc:
         return False, f"could not check that S0 is constant ({exc})", math.nan
@@ -1171,6 +1171,7 @@ def _scipy_true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np
     n = len(x2)
     for _ in range(50):
         P, J = _section_map(num, core, shift, x2, t_max, True)
+        assert J is not None
         r = P - x2
         step = np.linalg.solve(J - np.eye(n), -r)
         x2 = x2 + step
@@ -1199,7 +1200,7 @@ def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarr
         try:
             from .return_map import return_map as _rm  # issue 4
         except ImportError:  # pragma: no cover - return_map ships with hybavg
-            _rm = None
+            _rm = None  # type: ignore[assignment]
         if _rm is not None:
             rm = _rm(system) if section is None else _rm(system, section, on="reset")
             fp = rm.fixed_point(guess=np.asarray(guess, dtype=float))
@@ -1364,7 +1365,7 @@ def _mode_cycle(system: HybridSystem) -> list[tuple[Any, Any]]:
         g = m.guards[0]
         cycle.append((m, g))
         seen.add(m.name)
-        m = system.mode(g.target)
+        m = system.mode(str(g.target))
         if m.name == start.name:
             return cycle
         if m.name in seen:
@@ -1372,7 +1373,8 @@ def _mode_cycle(system: HybridSystem) -> list[tuple[Any, Any]]:
                                         f"{start.name!r}")
 
 
-def _first_guard_root(system: HybridSystem, guard: Any, x2: Sequence[float], start: float, period: float,
+def _first_guard_root(system: HybridSystem, guard: Any, x2: Sequence[float] | np.ndarray, start: float,
+                      period: float,
                       eps_name: str) -> float:
     """x1*_i: the first phase s > start where the eps = 0 guard gamma_i(s, x2*_i) = 0 is crossed in its
     direction inside its region (the nominal eps = 0 flow moves the phase only)."""
@@ -1498,7 +1500,9 @@ def _analyze_cycle(system: HybridSystem, *, true_map: bool | TrueMap = False) ->
     S0s = [r.S0 for r in reports]
     S1s = [r.S1 for r in reports]
     DRs = [r.DRbar for r in reports]
-    Dfs = [r.averaged_field.jacobian_at_fixed_point for r in reports]
+    Dfs_opt = [r.averaged_field.jacobian_at_fixed_point for r in reports]
+    have_f = all(d is not None for d in Dfs_opt)
+    Dfs = [np.zeros((n, n)) if d is None else d for d in Dfs_opt]
     Ls = [r.averaged_field.phase_period for r in reports]
 
     def prod(ms: Sequence[np.ndarray]) -> np.ndarray:
@@ -1510,7 +1514,6 @@ def _analyze_cycle(system: HybridSystem, *, true_map: bool | TrueMap = False) ->
     S0 = prod(S0s)
     DRbar = prod(DRs)
     S1 = sum((prod(S0s[j + 1:]) @ S1s[j] @ prod(S0s[:j]) for j in range(len(cycle))), np.zeros((n, n)))
-    have_f = all(d is not None for d in Dfs)
     A1 = None
     if have_f:
         A1 = sum((prod(S0s[j + 1:]) @ (S1s[j] + Ls[j] * S0s[j] @ Dfs[j]) @ prod(S0s[:j])
