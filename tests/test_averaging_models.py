@@ -10,6 +10,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 import hybavg
 from hybavg import stability
@@ -264,3 +267,33 @@ def test_two_mode_prediction_is_second_order() -> None:
     assert 1.8 <= cmp.slope <= 2.2
     rho = [np.max(np.abs(t)) for t in cmp.true_eigenvalues]
     assert all(r > 1 for r in rho)            # the truth agrees with the verdict
+
+
+# ---------------------------------------------------------------------------- property: Cor. 1's rule
+@given(n=st.integers(1, 3), data=st.data())
+def test_orthogonal_rule_matches_the_eigenvalues_for_tiny_eps(n: int, data) -> None:
+    # For orthogonal S0 with distinct eigenvalues, |lambda(S0 (I + eps W))| = 1 + eps Re(nu) + O(eps^2):
+    # the verdict must agree with the moduli of DP_bar = S0 (I + eps W) at a tiny eps.
+    elems = st.floats(-2, 2, allow_nan=False, allow_infinity=False)
+    M = data.draw(arrays(np.float64, (n, n), elements=elems))
+    S1 = data.draw(arrays(np.float64, (n, n), elements=elems))
+    Df = data.draw(arrays(np.float64, (n, n), elements=elems))
+    L = data.draw(st.floats(0.1, 3.0))
+    assume(abs(np.linalg.det(M)) > 1e-2)
+    S0, _ = np.linalg.qr(M)
+    mu = np.linalg.eigvals(S0)
+    gaps = [abs(a - b) for i, a in enumerate(mu) for b in mu[i + 1:]]
+    assume(not gaps or min(gaps) > 1e-2)
+    v = stability.leading_order_verdict(S0, S1, Df, L)
+    assert v.rule == "orthogonal"
+    assume(min(abs(r) for r in v.rates) > 1e-3)
+    eps = 1e-7
+    W = stability.W_matrix(S0, S1, Df, L)
+    moduli = np.abs(np.linalg.eigvals(S0 @ (np.eye(n) + eps * W)))
+    if v.verdict == "stable":
+        assert np.all(moduli < 1)
+    else:
+        assert v.verdict == "unstable" and np.any(moduli > 1)
+    # Thm. 1's DP_bar with DR_bar = S0 + eps S1 agrees with S0 (I + eps W) to O(eps^2)
+    dp = (S0 + eps * S1) @ (np.eye(n) + eps * L * Df)
+    assert np.max(np.abs(dp - S0 @ (np.eye(n) + eps * W))) < 100 * eps**2
