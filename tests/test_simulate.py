@@ -307,3 +307,42 @@ def test_plot_artists(hopper_phys, monkeypatch):
     ax2 = plot_trajectory(tr)   # ax=None: the current Axes
     assert ax2 is plt.gca() and ax2.figure is fig2
     plt.close(fig2)
+
+
+def test_start_on_guard_moving_into_it_fires_at_once(ball):
+    tr = simulate(ball, {"h": 0.0, "v": -1.0}, t_max=1.0, params={"e": 1.0}, max_events=1)
+    assert tr.n_events == 1 and tr.events[0].t == 0.0
+    assert tr.events[0].x_plus[1] == 1.0
+
+
+def test_ball_without_restitution_does_not_tunnel(ball):
+    tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=10.0, params={"e": 0.0})
+    assert tr.status is Status.ZENO
+    assert abs(tr.zeno_time - math.sqrt(2 / G)) < 1e-12
+    assert tr.state("h").min() >= -1e-9 and tr.n_events == 2
+
+
+def test_long_run_resumes_after_full_buffers(ball):
+    # > 4096 samples: the engine returns when its buffer is full and resumes with the same state
+    tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=400.0, params={"e": 1.0}, max_events=10_000,
+                  samples_per_step=16)
+    assert len(tr.t) > 3 * 4096
+    assert np.all(np.diff(tr.t) >= 0.0)
+    T = math.sqrt(2 / G)
+    n = tr.n_events
+    assert n == int((400.0 / T + 1) // 2)
+    np.testing.assert_allclose(tr.event_times, (2 * np.arange(1, n + 1) - 1) * T, rtol=0, atol=1e-9)
+    for seg in tr.segments[1:-1]:
+        assert seg.t[0] < seg.t[-1] and abs(seg.x[0, 0]) == 0.0
+
+
+def test_rk45_method_finds_the_same_events(ball):
+    ref = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=100.0, params={"e": 0.9}, max_events=5)
+    tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=100.0, params={"e": 0.9}, max_events=5, method="RK45")
+    np.testing.assert_allclose(tr.event_times, ref.event_times, rtol=0, atol=1e-9)
+    assert tr.method == "RK45" and tr.n_steps > 0
+
+
+def test_max_steps_is_a_status(ball):
+    tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=100.0, max_steps=3, max_step=0.1)
+    assert tr.status is Status.MAX_STEPS and tr.n_steps == 3

@@ -942,6 +942,12 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
             continue
         sj = _sign(fj)
         if s_ref == 0.0:
+            # the flow started on the guard (e.g. right after a reset) and now leaves it: towards
+            # the side a directional guard fires to, that is an event at the start (a ball reset
+            # onto the floor with zero velocity falls through it otherwise); towards the other
+            # side, or for an 'either' guard, it is not an event
+            if GUARD_DIRECTION[g] != 0 and _direction_ok(g, sj) and _active_at(g, W, nf, 0.0, p):
+                return 1, 0.0, sj
             s_ref = sj
             th_last = th
             f_last = fj

@@ -18,8 +18,11 @@ Event rules (what the engine guarantees)
   first (lowest global index, i.e. the order of the model's guard list) wins.
 * ``x_minus`` is the state on the far side of the crossing (gamma has just changed sign or is 0).
 * A guard whose value is within rounding of zero at the start of a flow (e.g. right after a reset)
-  has no reference sign until its value leaves zero: leaving the guard is never an event, and a
-  guard that stays at zero never fires.
+  has no reference sign until its value leaves zero, and a guard that stays at zero never fires.
+  Leaving the guard towards the side it does not fire to (or leaving an ``either`` guard) is not
+  an event; leaving a ``rising``/``falling`` guard towards the side it fires to is an event at the
+  start time (a ball reset onto the floor with zero velocity is not let through the floor; the
+  repeated events at one time are then reported as ZENO).
 * A tangential touch of a guard (an extremum of gamma within the integration tolerance of zero,
   or a crossing pair whose excursion stays within it) ends the run with status GRAZING.
 * Zeno: when the last inter-event times shrink geometrically (ratios < 0.95 that agree to 5 %),
