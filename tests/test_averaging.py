@@ -327,3 +327,36 @@ def test_complex_step_matches_the_series(hopper_report) -> None:
     S0, S1 = _complex_step(core, _guard_sym(core, g), _Num(core, dict(system.params), g))
     assert S0[0, 0] == pytest.approx(1.0, abs=1e-15)
     assert S1[0, 0] == pytest.approx(hopper_report.S1[0, 0], rel=1e-13)
+
+
+@pytest.mark.parametrize("over, cid, words", [
+    # the reset is not defined (log 0) or not real (sqrt of a negative number) at x*
+    (dict(guards=[hybavg.Guard(name="g", expr="x1 - 1", direction="rising",
+                               reset={"x1": "0", "x2": "log(x2 - 1)"})]), "v_b", "-inf"),
+    (dict(guards=[hybavg.Guard(name="g", expr="x1 - 1", direction="rising",
+                               reset={"x1": "0", "x2": "sqrt(x2 - 2)"})]), "v_b", "nan"),
+    # sqrt(eps) is not eps times a smooth function
+    (dict(flow={"x1": "1", "x2": "sqrt(eps)*(1 - x2)"}), "ii", "not eps times a smooth function"),
+    # a pole on the nominal orbit
+    (dict(flow={"x1": "1", "x2": "eps*(1 - x2)/(x1 - 0.5)"}), "i", "not finite"),
+    # a guard that does not depend on the phase
+    (dict(guards=[hybavg.Guard(name="g", expr="x2 - 1", direction="rising",
+                               reset={"x1": "0", "x2": "x2"})]), "iv", "D1 gamma(x*) = 0 vanishes"),
+    # x* outside the guard's region
+    (dict(guards=[hybavg.Guard(name="g", expr="x1 - 1", direction="rising",
+                               reset={"x1": "0", "x2": "x2"}, where=["x1 > 2"])]), "iv", "outside"),
+])
+def test_bad_models_fail_a_condition_not_crash(over, cid, words) -> None:
+    rep = analyze(_simple(**over))
+    c = rep.condition(cid)
+    assert c.status == "fail" and words in c.detail
+    assert rep.verdict == "inconclusive" and not rep.averageable
+    json.dumps(rep.to_dict(), allow_nan=False)
+
+
+def test_guard_through_x_star_is_chosen_among_several() -> None:
+    rep = analyze(_simple(guards=[
+        hybavg.Guard(name="far", expr="x1 - 3", direction="rising", reset={"x1": "0", "x2": "x2"}),
+        hybavg.Guard(name="near", expr="x1 - 1", direction="rising", reset={"x1": "0", "x2": "x2"})]))
+    assert rep.guard == "near" and any("near" in n for n in rep.notes)
+    assert rep.verdict == "stable"

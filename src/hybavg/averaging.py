@@ -414,10 +414,15 @@ def _normal_form_sym(core: _Core) -> dict[str, Any]:
     omega = core.omega
     dep = sorted(s.name for s in omega.free_symbols & set(X))
     slow_zero = []
+    singular = []
     for j in core.islow:
         e0 = core.F[j].subs(eps, 0)
         slow_zero.append((core.system.states[j], e0, sym.is_zero(e0)))
-    nf = {"omega_state_dependent": dep, "slow_at_eps0": slow_zero}
+        d = sp.diff(core.F[j], eps).subs(eps, 0)
+        if d.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            singular.append(f"d{core.system.states[j]}/dt = {sp.sstr(core.F[j])} is not eps times a smooth "
+                            "function (its eps-derivative at eps = 0 is infinite)")
+    nf = {"omega_state_dependent": dep, "slow_at_eps0": slow_zero, "singular": singular}
     c["normal_form"] = nf
     return nf
 
@@ -429,7 +434,7 @@ def _averaged_field_sym(core: _Core, shift: sp.Expr) -> dict[str, Any]:
     X, eps, ip = core.X, core.eps, core.ip
     nf = _normal_form_sym(core)
     out: dict[str, Any] = {}
-    if nf["omega_state_dependent"] or any(z is False for _, _, z in nf["slow_at_eps0"]):
+    if nf["omega_state_dependent"] or nf["singular"] or any(z is False for _, _, z in nf["slow_at_eps0"]):
         out.update(fbar_expr=None, fbar_method="not computed (Def. 1(ii) fails)", integrand=None,
                    Df_expr=None)
         core.cache[key] = out
@@ -461,6 +466,9 @@ def _averaged_field_sym(core: _Core, shift: sp.Expr) -> dict[str, Any]:
 
 # ====================================================================== numerics
 def _lam(args: Sequence[sp.Symbol], expr: Any) -> Callable[..., Any]:
+    # complex infinity (e.g. log(0) or 1/0 met symbolically) has no NumPy printer: make it NaN
+    if isinstance(expr, sp.Basic | sp.MatrixBase) and expr.has(sp.zoo):
+        expr = expr.xreplace({sp.zoo: sp.nan})
     return sp.lambdify(args, expr, modules="numpy", cse=True)
 
 
@@ -493,7 +501,10 @@ class _Num:
         self.ip, self.islow = core.ip, core.islow
 
     def value(self, expr: sp.Basic) -> float:
-        v = complex(sp.N(expr.xreplace(self.p), 17))
+        e = sp.N(expr.xreplace(self.p), 17)
+        if e.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            return math.nan
+        v = complex(e)
         if abs(v.imag) > 1e-12 * max(1.0, abs(v.real)):
             raise AnalysisError(f"{expr} is not real at these parameters ({v})")
         return v.real
@@ -695,7 +706,14 @@ def _fmt_mat(m: np.ndarray) -> str:
 
 
 def _mat_value(num: _Num, m: sp.Matrix) -> np.ndarray:
-    return np.array([[num.value(m[i, j]) for j in range(m.cols)] for i in range(m.rows)], dtype=float)
+    """Entries at the parameter values; NaN where an entry is not a finite real number."""
+    def one(e: sp.Basic) -> float:
+        try:
+            v = num.value(e)
+        except (AnalysisError, TypeError, ValueError, ArithmeticError):
+            return math.nan
+        return v if math.isfinite(v) else math.nan
+    return np.array([[one(m[i, j]) for j in range(m.cols)] for i in range(m.rows)], dtype=float)
 
 
 def _fbar_numeric(num: _Num, core: _Core, h: sp.Matrix, x2: Sequence[float] | np.ndarray, shift: float, x1s: float
@@ -782,8 +800,15 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
     >>> rep.verdict
     'stable'
     """
-    if len(_prepare(model, None).modes) > 1:
-        return _analyze_cycle(_prepare(model, eps), true_map=true_map)
+    # Non-finite values are detected and reported explicitly; NumPy's warnings about them are noise.
+    with np.errstate(all="ignore"):
+        if len(_prepare(model, None).modes) > 1:
+            return _analyze_cycle(_prepare(model, eps), true_map=true_map)
+        return _analyze_one(model, eps, guard, true_map)
+
+
+def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None,
+                 true_map: bool | TrueMap) -> AveragingReport:
     system, core, g, num, note = _setup(model, eps, guard)
     gs = _guard_sym(core, g)
     notes: list[str] = [note] if note else []
@@ -827,6 +852,7 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
             if max(samples) > RTOL * max(1.0, float(np.max(np.abs(x2s)))):
                 num_bad.append(f"d{name}/dt = {sp.sstr(e0)} (|value| up to {max(samples):.3g})")
         bad += num_bad
+        bad += nf["singular"]
         try:
             omega_val = num.value(core.omega)
         except (AnalysisError, TypeError, ValueError) as exc:
@@ -968,43 +994,53 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
     else:
         taylor_method = f"numeric (complex step in eps, h = {COMPLEX_STEP:g})"
         S0, S1 = _complex_step(core, gs, num)
-    ok_a, smin, tol_a = stability.invertibility(S0)
-    s0_const, s0_detail, s0_var = _S0_constancy(core, gs, num, x1s, x2s, S0)
-    det_a = f"sigma_min(S0) = {_fmt(smin)} (S0 = {_fmt_mat(S0)}); {s0_detail}"
-    conds["vi_a"] = Condition("vi_a", "pass" if ok_a and s0_const else "fail", det_a,
-                              {"sigma_min": smin, "S0_variation": s0_var}, tol_a)
-    ok_b, alg, geo, tol_b = stability.unit_eigenvalue_blocks(S0)
-    conds["vi_b"] = Condition("vi_b", "pass" if ok_b else "fail",
-                              f"eigenvalue 1 of S0: algebraic multiplicity {alg}, geometric {geo}"
-                              + ("" if ok_b else " (a non-diagonal Jordan block)"),
-                              {"algebraic": alg, "geometric": geo}, tol_b)
-    if Df is not None:
-        A1 = S1 + L * S0 @ Df
-        ok_c, smin_c, _ = stability.invertibility(A1)
-        tol_c = RTOL * max(1.0, float(np.linalg.norm(S1, 2)), abs(L) * float(np.linalg.norm(Df, 2)))
-        ok_c = smin_c > tol_c
-        conds["vi_c"] = Condition("vi_c", "pass" if ok_c else "fail",
-                                  f"S1 + x1* S0 Df_bar = {_fmt_mat(A1)}, sigma_min = {_fmt(smin_c)}"
-                                  + ("" if ok_c else " (singular: the rank condition fails)"),
-                                  {"matrix": A1.tolist(), "sigma_min": smin_c}, tol_c)
+    finite = bool(np.all(np.isfinite(DRbar)) and np.all(np.isfinite(S0)) and np.all(np.isfinite(S1)))
+    if Df is not None and not np.all(np.isfinite(Df)):
+        Df = None
+    if not finite:
+        why = (f"DR_bar(x2*) = {_fmt_mat(DRbar)}, S0 = {_fmt_mat(S0)}, S1 = {_fmt_mat(S1)} are not all finite "
+               "(eq. npDRgeneral needs D gamma . F != 0 and a reset that is differentiable at x*)")
+        for cid in ("vi_a", "vi_b", "vi_c"):
+            conds[cid] = Condition(cid, "unknown", why)
     else:
-        conds["vi_c"] = Condition("vi_c", "unknown", "Df_bar is not available")
+        ok_a, smin, tol_a = stability.invertibility(S0)
+        s0_const, s0_detail, s0_var = _S0_constancy(core, gs, num, x1s, x2s, S0)
+        det_a = f"sigma_min(S0) = {_fmt(smin)} (S0 = {_fmt_mat(S0)}); {s0_detail}"
+        conds["vi_a"] = Condition("vi_a", "pass" if ok_a and s0_const else "fail", det_a,
+                                  {"sigma_min": smin, "S0_variation": s0_var}, tol_a)
+        ok_b, alg, geo, tol_b = stability.unit_eigenvalue_blocks(S0)
+        conds["vi_b"] = Condition("vi_b", "pass" if ok_b else "fail",
+                                  f"eigenvalue 1 of S0: algebraic multiplicity {alg}, geometric {geo}"
+                                  + ("" if ok_b else " (a non-diagonal Jordan block)"),
+                                  {"algebraic": alg, "geometric": geo}, tol_b)
+        if Df is not None:
+            A1 = S1 + L * S0 @ Df
+            ok_c, smin_c, _ = stability.invertibility(A1)
+            tol_c = RTOL * max(1.0, float(np.linalg.norm(S1, 2)), abs(L) * float(np.linalg.norm(Df, 2)))
+            ok_c = smin_c > tol_c
+            conds["vi_c"] = Condition("vi_c", "pass" if ok_c else "fail",
+                                      f"S1 + x1* S0 Df_bar = {_fmt_mat(A1)}, sigma_min = {_fmt(smin_c)}"
+                                      + ("" if ok_c else " (singular: the rank condition fails)"),
+                                      {"matrix": A1.tolist(), "sigma_min": smin_c}, tol_c)
+        else:
+            conds["vi_c"] = Condition("vi_c", "unknown", "Df_bar is not available")
+
 
     conditions = tuple(conds[c] for c in CONDITION_IDS)
     averageable = all(c.status == "pass" for c in conditions)
 
     # ---- Thm. 1: DP_bar at the model's eps
     DPbar = pred = None
-    if Df is not None:
+    if Df is not None and finite:
         DPbar = DRbar @ (np.eye(n) + eps_val * L * Df)
         pred = np.linalg.eigvals(DPbar)
 
     # ---- Cor. 1
-    ortho, _, _ = stability.is_orthogonal(S0)
+    ortho = stability.is_orthogonal(S0)[0] if finite else False
     W = Wp = eig_sym = None
     negdef = None
     W_expr = None
-    if Df is not None:
+    if Df is not None and finite:
         W = stability.W_matrix(S0, S1, Df, L)
         Wp = stability.W_printed(S0, S1, Df, L)
         negdef, eig_sym, _ = stability.negative_definite(W)
@@ -1022,6 +1058,8 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
                   + "; ".join(f"({c.id.replace('_', ')(')}) {c.detail}" for c in failed))
     elif Df is None:
         verdict, reason = "inconclusive", "f_bar could not be computed"
+    elif not finite:
+        verdict, reason = "inconclusive", "DR_bar, S0 or S1 is not finite at x*"
     else:
         v = stability.leading_order_verdict(S0, S1, Df, L)
         verdict, reason = v.verdict, v.reason
