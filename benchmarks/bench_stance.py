@@ -25,7 +25,6 @@ from scipy.integrate import solve_ivp
 import hybavg
 from hybavg.simulate import simulate
 
-
 MIN = False
 
 
@@ -66,7 +65,7 @@ def main() -> None:
     def one_stance() -> int:
         W[Y, 0] = y0[0]
         W[Y, 1] = y0[1]
-        return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, True,
+        return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, 2,
                    W, J, GW, gg, info, no_t, no_y)
 
     code = one_stance()
@@ -81,7 +80,7 @@ def main() -> None:
         for _ in range(n):
             W[Y, 0] = y0[0]
             W[Y, 1] = y0[1]
-            seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, True,
+            seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, 2,
                 W, J, GW, gg, info, no_t, no_y)
             acc += info[0]
         return acc

@@ -168,7 +168,7 @@ def test_variational_equation_is_the_rotation(eng):
     W[K._Y, :2] = [1.0, 0.0]
     W[K._Y, 2:] = [1.0, 0.0, 0.0, 1.0]
     p = eng.params_array()
-    code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, True, 4, 10000, True,
+    code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, True, 4, 10000, 2,
                        W, J, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     X = W[K._Y, 2:].reshape(2, 2)
@@ -232,6 +232,11 @@ def test_direction_is_respected(eng):
     np.testing.assert_allclose(tr.event_times, [2 * math.pi / 3], atol=1e-10)
     tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="f", t_max=5.0, params={"c": 0.5})
     np.testing.assert_allclose(tr.event_times, [4 * math.pi / 3], atol=1e-10)
+    # identity resets on the guard just crossed never fire again: every crossing exactly once
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=4 * math.pi, params={"c": 0.5})
+    k = np.arange(4)
+    want = np.sort(np.concatenate([2 * math.pi / 3 + 2 * math.pi * k, 4 * math.pi / 3 + 2 * math.pi * k]))
+    np.testing.assert_allclose(tr.event_times, want[want < 4 * math.pi], atol=1e-10)
 
 
 @pytest.mark.parametrize("a, b", [(0.5, 0.5000001), (0.5000001, 0.5)])

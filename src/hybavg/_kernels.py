@@ -1102,8 +1102,8 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     h_init : float, first step (<= 0: automatic, Hairer-Norsett-Wanner II.4).
     method : METHOD_DOP853 or METHOD_RK45.  var : bool, integrate X' = DF X along (D = N + N*N).
     nsamp : int, interpolant samples per step scanned for guard sign changes (1..MAX_SAMPLES).
-    max_steps : int, step budget of this call.  fresh : bool, a new segment (False: resume after
-    SEG_BUFFER_FULL / SEG_MAX_STEPS with the same GW).
+    max_steps : int, step budget of this call.  fresh : int, 2: the first segment of a run, 1: a
+    segment that starts from a reset, 0: resume after SEG_BUFFER_FULL / SEG_MAX_STEPS (same GW).
     W, J, GW, gg, info : work arrays from :func:`make_workspace`; W[_Y, :D] holds the initial
     state on entry and the final state on exit (x_minus at an event).
     out_t (cap,), out_y (cap, N) : sample buffer (cap = 0 disables it); info[INFO_NOUT] holds the
@@ -1119,9 +1119,17 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     if the located root is a root (|gamma| there at most _POLE_RATIO times the bracket values, so
     a pole is rejected whatever the guard's scale) and if the guard's region holds at the root.
     The earliest event of all guards of the mode wins; at equal times the guard listed first
-    (lowest global index) wins. A guard whose value is within rounding of zero at the start has no
-    reference sign until it leaves zero, so leaving the guard is never an event. The next step
-    is capped so that a predicted zero of any guard falls inside it (`_step_cap`).
+    (lowest global index) wins. The next step is capped so that a predicted zero of any guard
+    falls inside it (`_step_cap`).
+
+    A guard whose value is within rounding of zero at the start: when the flow there moves it
+    strictly to one side (d gamma/dt != 0), that side is its reference sign, so continuing across
+    (an identity-like reset on the guard just crossed) or moving away is not an event; the one
+    exception is the first segment of a run moving into the side a rising/falling guard fires to,
+    which fires at once. When d gamma/dt = 0 (e.g. a ball reset onto the floor at rest) the
+    guard has no reference sign until it leaves zero; leaving it towards the side a directional
+    guard fires to is then an event at the start time, the other way (or for 'either') is not.
+    A guard that stays at zero never fires.
     """
     D = N + N * N if var else N
     fsal = 12 if method == METHOD_DOP853 else 6
@@ -1166,12 +1174,15 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
         GW[g, _G_VAL] = gv
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
-        if fresh:
+        if fresh != 0:
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
+            elif rate != 0.0 and math.isfinite(rate) and (
+                    fresh == 1 or GUARD_DIRECTION[g] == 0 or not _direction_ok(g, _sign(rate))):
+                GW[g, _G_SIGN] = _sign(rate)
             else:
                 GW[g, _G_SIGN] = 0.0
-    if fresh and cap > 0 and n_out < cap:
+    if fresh != 0 and cap > 0 and n_out < cap:
         n_out = _store(out_t, out_y, n_out, t, y)
 
     if t >= t_end:

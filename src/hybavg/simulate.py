@@ -17,12 +17,14 @@ Event rules (what the engine guarantees)
 * The earliest crossing of all guards of the mode wins; at exactly equal times the guard listed
   first (lowest global index, i.e. the order of the model's guard list) wins.
 * ``x_minus`` is the state on the far side of the crossing (gamma has just changed sign or is 0).
-* A guard whose value is within rounding of zero at the start of a flow (e.g. right after a reset)
-  has no reference sign until its value leaves zero, and a guard that stays at zero never fires.
-  Leaving the guard towards the side it does not fire to (or leaving an ``either`` guard) is not
-  an event; leaving a ``rising``/``falling`` guard towards the side it fires to is an event at the
-  start time (a ball reset onto the floor with zero velocity is not let through the floor; the
-  repeated events at one time are then reported as ZENO).
+* A flow that starts on a guard (its value within rounding of zero, e.g. right after a reset):
+  if the flow moves it strictly to one side, continuing to that side is not an event (an
+  identity reset on the guard just crossed does not fire again; moving away does not fire),
+  except at the very start of a run, where moving into the side a ``rising``/``falling`` guard
+  fires to is an event at t0. If the flow is tangent there (d gamma/dt = 0, e.g. a ball reset onto
+  the floor at rest), leaving the guard towards its firing side is an event at once (no
+  tunnelling; repeated events at one time are then reported as ZENO), the other way is not. A
+  guard that stays at zero never fires.
 * A tangential touch of a guard (an extremum of gamma within the integration tolerance of zero,
   or a crossing pair whose excursion stays within it) ends the run with status GRAZING.
 * Zeno: when the last inter-event times shrink geometrically (ratios < 0.95 that agree to 5 %),
@@ -438,7 +440,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     message = ""
     zeno_time: float | None = None
     grazing_guard: str | None = None
-    fresh = True
+    fresh = 2          # first segment of the run (see _kernels.segment)
     h_init = h_first
     W[_Y_ROW, :n] = x
     meth = _METHODS[method]
@@ -467,7 +469,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         t = float(info[_INFO["t"]])
         x = W[_Y_ROW, :n].copy()
         if code == _SEG_BUFFER_FULL or (code == _SEG_MAX_STEPS and n_steps < max_steps):
-            fresh = False
+            fresh = 0
             h_init = float(info[_INFO["h"]])
             continue
         if code == _SEG_T_END:
@@ -528,7 +530,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         m = m_to
         x = xplus.copy()
         W[_Y_ROW, :n] = x
-        fresh = True
+        fresh = 1
         h_init = h_first
         if g == until_index:
             status = Status.GUARD_REACHED
