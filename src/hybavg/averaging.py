@@ -577,6 +577,8 @@ def _prepare(model: HybridSystem | str, eps: float | None) -> HybridSystem:
         raise AnalysisError(f"expected a HybridSystem or a model name, got {type(model).__name__}")
     if model.averaging is None:
         _core(model)  # raises NoAveragingDataError
+    if not model.averaging.slow:  # type: ignore[union-attr]
+        raise UnsupportedModelError(f"model {model.name!r} has no slow states: Def. 1 needs x2 in R^n, n >= 1")
     if eps is not None:
         model = model.with_params(**{model.averaging.eps: float(eps)})  # type: ignore[union-attr]
     return model
@@ -909,7 +911,10 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
                 fbar_at = np.array([num.value(e.xreplace(dict(zip(core.slow_syms, core.x2s, strict=True))))
                                     for e in fbar_expr])
                 # cross-check the closed form against quadrature
-                if not np.allclose(Df, Dq, rtol=1e-7, atol=1e-9) or not np.allclose(fbar_at, fq, atol=1e-9):
+                scale = max(1.0, float(np.max(np.abs(fq))), float(np.max(np.abs(Dq))) * max(1.0, float(
+                    np.max(np.abs(x2s)))))
+                if (not np.allclose(Df, Dq, rtol=1e-7, atol=1e-9 * scale)
+                        or not np.allclose(fbar_at, fq, rtol=1e-7, atol=1e-9 * scale)):
                     notes.append(f"closed-form f_bar disagrees with quadrature (Df_bar {Df.tolist()} vs "
                                  f"{Dq.tolist()}); the quadrature value is used")
                     Df, fbar_at, fbar_expr = Dq, fq, None
