@@ -188,3 +188,14 @@ def test_compare_fit_max_eps(hopper_cmp) -> None:
     assert np.allclose(cmp.error, hopper_cmp.error, rtol=1e-9, atol=0)
     slope2 = np.diff(np.log(cmp.error[:2])) / np.diff(np.log(cmp.eps[:2]))
     assert cmp.slope == pytest.approx(float(slope2[0]), rel=1e-12)
+
+
+def test_counterexample_compare_says_thm1_does_not_apply() -> None:
+    # prediction 1 - eps^2, truth (1 + eps) e^{-eps} = 1 - eps^2/2 + ...: the error is eps^2/2 + O(eps^3),
+    # but Def. 1(vi)(c) fails, so the comparison says that Thm. 1 gives no guarantee here.
+    cmp = compare("counterexample", [0.01, 0.02, 0.04], true_map=_scipy_true_fixed_point)
+    assert not cmp.averageable and cmp.verdict == "inconclusive"
+    for e, err in zip(cmp.eps, cmp.error, strict=True):
+        assert err == pytest.approx(abs((1 + e) * math.exp(-e) - (1 - e**2)), abs=1e-11)
+    assert "Thm. 1 does not apply" in format_comparison(cmp)
+    assert cmp.to_dict()["averageable"] is False

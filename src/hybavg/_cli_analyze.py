@@ -161,6 +161,9 @@ def format_comparison(cmp: Comparison) -> str:
         lines.append(f"{e:>10.4g}  {_eig_text(t):<28}  {_eig_text(p):<28}  {err:>10.3e}")
     slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
     lines.append(f"fitted log-log slope of the error: {slope} (Thm. 1: 2, i.e. O(eps^2))")
+    if not cmp.averageable:
+        lines.append("note: Def. 1 fails for this model (see `hybavg analyze`), so Thm. 1 does not apply: "
+                     "the prediction carries no guarantee and does not decide stability")
     return "\n".join(lines)
 
 

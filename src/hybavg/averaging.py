@@ -1279,10 +1279,13 @@ class Comparison:
     slope: float | None
     true_fixed_points: tuple[np.ndarray, ...]
     method: str
+    averageable: bool = True           # Def. 1 holds (at the smallest eps); else Thm. 1 does not apply
+    verdict: str = ""                  # analyze()'s leading-order verdict (at the smallest eps)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe form: ``model``, ``eps``, ``true_eigenvalues``, ``predicted_eigenvalues`` (lists of
-        ``[re, im]`` pairs per eps), ``error``, ``slope``, ``true_fixed_points``, ``method``."""
+        ``[re, im]`` pairs per eps), ``error``, ``slope``, ``true_fixed_points``, ``method``,
+        ``averageable``, ``verdict``."""
         return _jsonable({
             "model": self.model,
             "eps": [float(e) for e in self.eps],
@@ -1292,6 +1295,8 @@ class Comparison:
             "slope": self.slope,
             "true_fixed_points": [v.tolist() for v in self.true_fixed_points],
             "method": self.method,
+            "averageable": self.averageable,
+            "verdict": self.verdict,
         })
 
     def plot(self, ax: Axes | None = None, **line_kw: Any) -> Axes:
@@ -1329,9 +1334,11 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
     if eps_arr.size == 0 or not np.all(np.isfinite(eps_arr)) or np.any(eps_arr <= 0):
         raise ParameterError(f"eps values must be positive and finite, got {list(eps_values)}")
     trues, preds, fps, errs = [], [], [], []
+    reports = []
     method = "user-supplied true map" if true_map is not None else ""
     for e in eps_arr:
         rep = analyze(system, eps=float(e))
+        reports.append(rep)
         if rep.predicted_eigenvalues is None:
             raise AnalysisError(f"no prediction for {system.name!r}: {rep.reason}")
         sys_e = system.with_params(**{system.averaging.eps: float(e)})  # type: ignore[union-attr]
@@ -1352,9 +1359,10 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
     slope = None
     if np.count_nonzero(good) >= 2:
         slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
+    first = reports[int(np.argmin(eps_arr))]
     return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
                       predicted_eigenvalues=tuple(preds), error=err, slope=slope, true_fixed_points=tuple(fps),
-                      method=method)
+                      method=method, averageable=first.averageable, verdict=first.verdict)
 
 
 def plot_comparison(result: Comparison, *, ax: Axes | None = None, **line_kw: Any) -> Axes:
