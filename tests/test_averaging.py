@@ -163,6 +163,15 @@ def test_no_guard_means_phase_circle() -> None:
     assert rep.S0[0, 0] == 1.0 and rep.S1[0, 0] == 0.0
     assert rep.predicted_eigenvalues[0].real == pytest.approx(1 - 2 * math.pi * 0.05, rel=1e-13)
     assert rep.verdict == "stable"
+    # the true map on the section psi = 0 of the circle (hybavg's SciPy reference: no guard to compile)
+    # is the one of the model with the explicit identity reset
+    from hybavg.averaging import compare
+
+    cmp = compare(system, [0.01, 0.02])
+    assert cmp.method == "hybavg.averaging (SciPy reference)"
+    ref = compare("vanderpol", [0.01, 0.02], true_map=_scipy_true_fixed_point)
+    assert np.allclose(np.concatenate(cmp.true_eigenvalues), np.concatenate(ref.true_eigenvalues), rtol=0,
+                       atol=1e-10)
 
 
 # ---------------------------------------------------------------------------- bad input
