@@ -396,8 +396,12 @@ def make_workspace(var):
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _stages_d8(m, h, p, var, W, J, D):
-    """DOP853 stages 1..11, the new state and the FSAL stage 12 (unrolled, zero weights skipped)."""
+def _stages_d8(m, h, p, W):
+    """DOP853 stages 1..11, ynew and K_12 = F(ynew) without the variational equation.
+
+    Written out (generated from _D8_A, zero weights skipped): with the tableau a compile-time
+    constant this runs about twice as fast as the loop over the tableau.
+    """
     y = W[_Y]
     ytmp = W[_YTMP]
     ynew = W[_YNEW]
@@ -414,93 +418,58 @@ def _stages_d8(m, h, p, var, W, J, D):
     K10 = W[10]
     K11 = W[11]
     K12 = W[12]
-    for i in range(D):
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
-    if var:
-        rhs(m, ytmp, p, var, K1, J)
-    else:
-        flow(m, ytmp, p, K1)
-    for i in range(D):
+    flow(m, ytmp, p, K1)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
-    if var:
-        rhs(m, ytmp, p, var, K2, J)
-    else:
-        flow(m, ytmp, p, K2)
-    for i in range(D):
+    flow(m, ytmp, p, K2)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
-    if var:
-        rhs(m, ytmp, p, var, K3, J)
-    else:
-        flow(m, ytmp, p, K3)
-    for i in range(D):
+    flow(m, ytmp, p, K3)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
-    if var:
-        rhs(m, ytmp, p, var, K4, J)
-    else:
-        flow(m, ytmp, p, K4)
-    for i in range(D):
+    flow(m, ytmp, p, K4)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
-    if var:
-        rhs(m, ytmp, p, var, K5, J)
-    else:
-        flow(m, ytmp, p, K5)
-    for i in range(D):
+    flow(m, ytmp, p, K5)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
             _D8_A[6, 5] * K5[i])
-    if var:
-        rhs(m, ytmp, p, var, K6, J)
-    else:
-        flow(m, ytmp, p, K6)
-    for i in range(D):
+    flow(m, ytmp, p, K6)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
             _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
-    if var:
-        rhs(m, ytmp, p, var, K7, J)
-    else:
-        flow(m, ytmp, p, K7)
-    for i in range(D):
+    flow(m, ytmp, p, K7)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
             _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
-    if var:
-        rhs(m, ytmp, p, var, K8, J)
-    else:
-        flow(m, ytmp, p, K8)
-    for i in range(D):
+    flow(m, ytmp, p, K8)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
             _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
-    if var:
-        rhs(m, ytmp, p, var, K9, J)
-    else:
-        flow(m, ytmp, p, K9)
-    for i in range(D):
+    flow(m, ytmp, p, K9)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
             _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
             _D8_A[10, 9] * K9[i])
-    if var:
-        rhs(m, ytmp, p, var, K10, J)
-    else:
-        flow(m, ytmp, p, K10)
-    for i in range(D):
+    flow(m, ytmp, p, K10)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
             _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
             _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
-    if var:
-        rhs(m, ytmp, p, var, K11, J)
-    else:
-        flow(m, ytmp, p, K11)
-    for i in range(D):
+    flow(m, ytmp, p, K11)
+    for i in range(N):
         ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
             _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
             _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
-    if var:
-        rhs(m, ynew, p, var, K12, J)
-    else:
-        flow(m, ynew, p, K12)
+    flow(m, ynew, p, K12)
+
 
 
 @njit(cache=True)
-def _extra_stages_d8(m, h, p, var, W, J, D):
-    """The three extra DOP853 stages 13..15 of the dense output (unrolled)."""
+def _extra_stages_d8(m, h, p, W):
+    """The three extra DOP853 stages 13..15 of the dense output, without the variational eq."""
     y = W[_Y]
     ytmp = W[_YTMP]
     K0 = W[0]
@@ -515,93 +484,63 @@ def _extra_stages_d8(m, h, p, var, W, J, D):
     K13 = W[13]
     K14 = W[14]
     K15 = W[15]
-    for i in range(D):
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
             _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
             _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
-    if var:
-        rhs(m, ytmp, p, var, K13, J)
-    else:
-        flow(m, ytmp, p, K13)
-    for i in range(D):
+    flow(m, ytmp, p, K13)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
             _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
             _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
-    if var:
-        rhs(m, ytmp, p, var, K14, J)
-    else:
-        flow(m, ytmp, p, K14)
-    for i in range(D):
+    flow(m, ytmp, p, K14)
+    for i in range(N):
         ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
             _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
             _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
-    if var:
-        rhs(m, ytmp, p, var, K15, J)
-    else:
-        flow(m, ytmp, p, K15)
+    flow(m, ytmp, p, K15)
+
 
 
 @njit(cache=True)
-def _stages_d5(m, h, p, var, W, J, D):
-    """Dormand-Prince 5(4) stages 1..5, the new state and the FSAL stage 6 (unrolled)."""
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    ynew = W[_YNEW]
-    K0 = W[0]
-    K1 = W[1]
-    K2 = W[2]
-    K3 = W[3]
-    K4 = W[4]
-    K5 = W[5]
-    K6 = W[6]
+def _combine_d8(W, s, h, out, D):
+    """out = y + h * sum_{j < s} A[s, j] K_j for DOP853 (A a compile-time constant)."""
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D5_A[1, 0] * K0[i])
-    if var:
-        rhs(m, ytmp, p, var, K1, J)
-    else:
-        flow(m, ytmp, p, K1)
+        acc = 0.0
+        for j in range(s):
+            acc += _D8_A[s, j] * W[j, i]
+        out[i] = W[_Y, i] + h * acc
+
+
+@njit(cache=True)
+def _combine_d5(W, s, h, out, D):
+    """out = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D5_A[2, 0] * K0[i] + _D5_A[2, 1] * K1[i])
-    if var:
-        rhs(m, ytmp, p, var, K2, J)
-    else:
-        flow(m, ytmp, p, K2)
-    for i in range(D):
-        ytmp[i] = y[i] + h * (_D5_A[3, 0] * K0[i] + _D5_A[3, 1] * K1[i] + _D5_A[3, 2] * K2[i])
-    if var:
-        rhs(m, ytmp, p, var, K3, J)
-    else:
-        flow(m, ytmp, p, K3)
-    for i in range(D):
-        ytmp[i] = y[i] + h * (_D5_A[4, 0] * K0[i] + _D5_A[4, 1] * K1[i] + _D5_A[4, 2] * K2[i] +
-            _D5_A[4, 3] * K3[i])
-    if var:
-        rhs(m, ytmp, p, var, K4, J)
-    else:
-        flow(m, ytmp, p, K4)
-    for i in range(D):
-        ytmp[i] = y[i] + h * (_D5_A[5, 0] * K0[i] + _D5_A[5, 1] * K1[i] + _D5_A[5, 2] * K2[i] +
-            _D5_A[5, 3] * K3[i] + _D5_A[5, 4] * K4[i])
-    if var:
-        rhs(m, ytmp, p, var, K5, J)
-    else:
-        flow(m, ytmp, p, K5)
-    for i in range(D):
-        ynew[i] = y[i] + h * (_D5_A[6, 0] * K0[i] + _D5_A[6, 2] * K2[i] + _D5_A[6, 3] * K3[i] +
-            _D5_A[6, 4] * K4[i] + _D5_A[6, 5] * K5[i])
-    if var:
-        rhs(m, ynew, p, var, K6, J)
-    else:
-        flow(m, ynew, p, K6)
+        acc = 0.0
+        for j in range(s):
+            acc += _D5_A[s, j] * W[j, i]
+        out[i] = W[_Y, i] + h * acc
 
 
 @njit(cache=True)
 def _stages(method, m, h, p, var, W, J, D):
-    """One step's stages; the explicit (unrolled) forms avoid a function call per coefficient."""
+    """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
+
+    Row s-1 of each tableau holds the weights b, so its combination is the new state.
+    """
     if method == METHOD_DOP853:
-        _stages_d8(m, h, p, var, W, J, D)
+        if not var:
+            _stages_d8(m, h, p, W)
+            return 12
+        for s in range(1, 13):
+            out = W[_YNEW] if s == 12 else W[_YTMP]
+            _combine_d8(W, s, h, out, D)
+            rhs(m, out, p, var, W[s], J)
         return 12
-    _stages_d5(m, h, p, var, W, J, D)
+    for s in range(1, 7):
+        out = W[_YNEW] if s == 6 else W[_YTMP]
+        _combine_d5(W, s, h, out, D)
+        rhs(m, out, p, var, W[s], J)
     return 6
 
 
@@ -685,7 +624,12 @@ def _dense_coefficients(method, m, h, p, var, W, J, D):
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
     if method == METHOD_DOP853:
-        _extra_stages_d8(m, h, p, var, W, J, D)
+        if var:
+            for s in range(13, 16):
+                _combine_d8(W, s, h, W[_YTMP], D)
+                rhs(m, W[_YTMP], p, var, W[s], J)
+        else:
+            _extra_stages_d8(m, h, p, W)
     _dense_rows(W, h, 0, N, method)
     if var:
         _dense_rows(W, h, N, D, method)
