@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.stats import linregress
 
@@ -270,3 +272,26 @@ def test_linear_flow_step_growth_does_not_skip_guards(eng):
     # tenfold step growth on an exactly integrated flow: the guard cap keeps the crossing
     tr = simulate(eng, [0.0, 0.0], mode="line2", t_max=1e6, params={"a": 5e5, "b": 7e5}, max_events=5)
     np.testing.assert_allclose(tr.event_times, [5e5, 7e5], rtol=4e-15)
+
+
+# ----------------------------------------------------------------------------------- properties
+@given(c=st.floats(-0.95, 0.95), rtol_exp=st.integers(6, 12))
+def test_every_level_crossing_found_once(eng, c, rtol_exp):
+    """x = -cos t crosses c at t1 = acos(-c) and 2 pi - t1 in each period: all of them, once each."""
+    rtol = 10.0 ** -rtol_exp
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=3 * math.pi, params={"c": c},
+                  rtol=rtol, atol=rtol * 1e-3)
+    t1 = math.acos(-c)
+    want = np.array([t1, 2 * math.pi - t1, 2 * math.pi + t1])
+    assert tr.n_events == 3
+    np.testing.assert_allclose(tr.event_times, want, atol=max(1e3 * rtol, 1e-10))
+    for e in tr.events:   # x_minus is on the guard to rounding and integration error
+        assert abs(e.x_minus[0] - c) <= max(1e3 * rtol, 1e-10)
+
+
+@given(k=st.integers(-12, 12))
+def test_guard_scale_never_matters(eng, k):
+    ref = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0)
+    tr = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0, params={"s": 10.0 ** k})
+    assert tr.n_events == 3
+    np.testing.assert_allclose(tr.event_times, ref.event_times, rtol=0, atol=1e-10)
