@@ -244,19 +244,31 @@ def test_cli_json(capsys):
     assert set(out["x_final"]) == {"h", "v"}
 
 
+def _cli_start(name):
+    """--x0 arguments for a built-in: near the fixed point for averageable models."""
+    explicit = {"bouncing-ball": ["h=1,v=0"], "hopper-physical": ["z=1,zdot=-1.5", "--mode", "stance"]}
+    if name in explicit:
+        return explicit[name]
+    system = hybavg.load_model(name)
+    assert system.averaging is not None, f"add a start state for the built-in {name!r} to this test"
+    a = system.averaging
+    subs = {system.symbol(k): v for k, v in system.params.items()}
+    vals = {a.phase: 0.0}
+    for sname in a.slow:
+        vals[sname] = 1.1 * float(a.fixed_point[sname].subs(subs))
+    return [",".join(f"{k}={v!r}" for k, v in vals.items())]
+
+
 def test_cli_csv_plot_on_every_builtin(tmp_path, capsys):
-    starts = {"bouncing-ball": ["h=1,v=0"], "hopper": ["psi=0,a=0.03"],
-              "hopper-physical": ["z=1,zdot=-1.5", "--mode", "stance"]}
     for name in hybavg.builtin_models():
-        if name not in starts:
-            continue
         csv_path = tmp_path / f"{name}.csv"
         png = tmp_path / f"{name}.png"
-        args = ["simulate", name, "--x0", *starts[name], "--t-max", "0.5", "--max-events", "6",
+        args = ["simulate", name, "--x0", *_cli_start(name), "--t-max", "0.5", "--max-events", "6",
                 "--csv", str(csv_path), "--plot", str(png), "--json"]
         code = main(args)
         out = json.loads(capsys.readouterr().out)
-        assert code == 0, out
+        assert code == 0, (name, out)
+        assert out["status"] in ("t_max", "max_events")
         lines = csv_path.read_text().splitlines()
         assert lines[0].startswith("t,segment,mode,")
         assert len(lines) > 10
