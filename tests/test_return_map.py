@@ -190,6 +190,21 @@ def test_hopper_batch_over_parameters(hopper):
     assert np.isnan(b.values[1]).all()
 
 
+def test_hopper_fixed_point_batch(hopper):
+    eps = np.array([0.01, 0.5, 2.0, 5.0])
+    fb = hopper.fixed_point_batch([1.25 * K / BETA], params={"eps": eps})
+    assert fb.ok.all() and len(fb) == 4
+    assert np.abs(fb.x2[:, 0] - K / BETA).max() <= 1e-12
+    assert np.abs(fb.jacobians[:, 0, 0] - [hopper_multiplier(e) for e in eps]).max() <= 1e-9
+    for q, e in enumerate(eps):
+        fp = hopper.with_params(eps=float(e)).fixed_point(1.25 * K / BETA)
+        assert np.array_equal(fp.x2, fb.x2[q]) and np.array_equal(fp.jacobian, fb.jacobians[q])
+        assert fp.iterations == fb.iterations[q] and fp.residual == fb.residual[q]
+    fb = hopper.fixed_point_batch([[0.04], [0.0]])
+    assert fb.status[0] == Status.OK and Status(fb.status[1]).reason == "left the domain"
+    assert np.isnan(fb.x2[1]).all()
+
+
 def test_bad_arguments(hopper):
     with pytest.raises(ReturnMapError, match="shape"):
         hopper([0.1, 0.2])
@@ -203,6 +218,25 @@ def test_bad_arguments(hopper):
         return_map("hopper", on="flow")
     with pytest.raises(hybavg.errors.ParameterError):
         hopper.batch([0.04], params={"nope": 1.0})
+
+
+@pytest.mark.parametrize("eps", [0.5, 2.0])
+def test_physical_hopper_two_modes_same_multiplier(eps):
+    """The stance/flight model in (z, zdot) on the touchdown guard: a cycle of two modes, two guards
+    (identity resets, different flows, so the saltation matters at both). At touchdown psi = 0 and
+    zdot = -omega a (eq. (vhEPcoords)), a linear conjugacy to the phase-energy map: the same
+    multiplier, the fixed point zdot* = -omega k/beta, the period pi/omega + 2 omega a*/g."""
+    P = return_map("hopper-physical", section="touchdown", params={"eps": eps})
+    assert P.coords == ("zdot",) and P.eliminated == "z"
+    zs = -OMEGA * K / BETA
+    fp = P.fixed_point(1.25 * zs)
+    assert abs(fp.x2[0] - zs) <= 1e-11
+    assert abs(fp.jacobian[0, 0] - hopper_multiplier(eps)) <= 1e-9
+    assert fp.flow_time == pytest.approx(math.pi / OMEGA + 2 * OMEGA * K / BETA / G, rel=1e-10)
+    assert fp.events == 2
+    u = 1.1 * zs
+    h = 1e-5
+    assert P.jacobian(u)[0, 0] == pytest.approx((P(u + h)[0] - P(u - h)[0]) / (2 * h), abs=1e-7)
 
 
 # ------------------------------------------------------------------------------------------ Hopf

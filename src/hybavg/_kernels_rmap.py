@@ -75,7 +75,6 @@ RM_STEP_UNDERFLOW = 5
 RM_MAX_EVENTS = 6
 RM_SECTION_START = 7
 RM_OFF_SECTION = 8
-RM_EVENT_LOCATION = 9
 RM_PHASE_RATE = 10
 RM_TANGENTIAL = 11
 RM_MODEL_RAISED = 12
@@ -367,7 +366,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
 
     Converged when |P(u) - u|_inf <= tol max(1, |u|_inf). A full Newton step is taken when it
-    reduces the residual; otherwise the step is halved (up to 30 times; a trial point where the map
+    reduces the residual; otherwise the step is halved (up to 20 times; a trial point where the map
     fails counts as no reduction). info: [iterations, residual, flow time, inner status, steps,
     events]. Returns a status code; on RM_OK out_u, out_J, out_x belong to the converged point.
     """
@@ -417,7 +416,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
         lam = 1.0
         accepted = False
         last_st = RM_OK
-        for _h in range(31):
+        for _h in range(21):
             for i in range(nc):
                 ut[i] = u[i] + lam * dvec[i]
             st = rm_cycle_safe(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t)

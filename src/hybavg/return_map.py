@@ -64,7 +64,7 @@ if TYPE_CHECKING:
     from ._codegen import CompiledModel
     from .model import HybridSystem
 
-__all__ = ["BatchResult", "FixedPoint", "ReturnMap", "ReturnMapResult", "Status", "return_map"]
+__all__ = ["BatchResult", "FixedPoint", "FixedPointBatch", "ReturnMap", "ReturnMapResult", "Status", "return_map"]
 
 
 class Status(enum.IntEnum):
@@ -79,7 +79,6 @@ class Status(enum.IntEnum):
     MAX_EVENTS = 6
     SECTION_START = 7
     OFF_SECTION = 8
-    EVENT_LOCATION = 9
     PHASE_RATE = 10
     TANGENTIAL = 11
     MODEL_RAISED = 12
@@ -112,7 +111,6 @@ _MESSAGES = {
     Status.SECTION_START: "the point cannot be placed on the section (gamma = 0 not solvable there, or "
                           "outside the guard's 'where' region)",
     Status.OFF_SECTION: "the cycle does not end on the section x1 = 0 (pi_1 R is not 0, Def. 1(v)(a))",
-    Status.EVENT_LOCATION: "an event could not be located",
     Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; PAPER_NOTES 6)",
     Status.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
     Status.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
@@ -139,7 +137,6 @@ _REASONS = {
     Status.MODEL_RAISED: "left the domain",
     Status.SECTION_START: "off the section",
     Status.OFF_SECTION: "off the section",
-    Status.EVENT_LOCATION: "grazing",
     Status.TANGENTIAL: "grazing",
     Status.NEWTON_MAXITER: "diverged",
     Status.NEWTON_STAGNATED: "diverged",
@@ -230,7 +227,9 @@ class FixedPoint:
     section : str
         The section guard; ``on`` is 'reset' or 'guard' (see :func:`return_map`).
     state : ndarray (N,)
-        The full state on the section at the fixed point (before the section reset for 'guard').
+        The full state where the cycle from the fixed point ends: on the section, after the
+        section guard's reset for ``on='reset'`` (so ``state`` = (0, x2) up to the tolerance), at the
+        guard before its reset for ``on='guard'``.
     params : dict
         Parameter values used.
     model : str
@@ -341,6 +340,49 @@ class BatchResult:
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+
+@dataclass(frozen=True)
+class FixedPointBatch:
+    """Fixed points from many guesses and/or parameter sets (see :meth:`ReturnMap.fixed_point_batch`).
+
+    Attributes
+    ----------
+    guesses, params : ndarray (M, nc), (M, NP)
+    x2 : ndarray (M, nc)
+        Fixed points (NaN where the search failed).
+    jacobians : ndarray (M, nc, nc)
+    eigenvalues : ndarray (M, nc) complex
+    flow_time, residual : ndarray (M,)
+    iterations : ndarray (M,) of int
+    status : ndarray (M,) of int
+        :class:`Status` codes: OK, a NEWTON_* code, or the map's code where it failed.
+    param_names : tuple of str
+    """
+
+    guesses: np.ndarray
+    params: np.ndarray
+    x2: np.ndarray
+    jacobians: np.ndarray
+    eigenvalues: np.ndarray
+    flow_time: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    param_names: tuple[str, ...]
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of the converged searches."""
+        return self.status == Status.OK
+
+    @property
+    def spectral_radius(self) -> np.ndarray:
+        """Largest multiplier modulus per entry (NaN where the search failed)."""
+        return np.abs(self.eigenvalues).max(axis=1) if self.eigenvalues.shape[1] else np.zeros(len(self))
+
+    def __len__(self) -> int:
+        return int(self.x2.shape[0])
 
 
 # ---------------------------------------------------------------------------------- the map
@@ -464,7 +506,7 @@ class ReturnMap:
         tol : float
             Converged when |P(x2) - x2|_inf <= tol max(1, |x2|_inf).
         maxiter : int
-            Newton iterations allowed; each tries the full step, then halves it (up to 30 times)
+            Newton iterations allowed; each tries the full step, then halves it (up to 20 times)
             until the residual decreases.
 
         Raises
@@ -500,8 +542,9 @@ class ReturnMap:
             exc.reason = inner.reason  # type: ignore[attr-defined]
             exc.status = inner  # type: ignore[attr-defined]
             raise exc
+        eig = out_J[0].astype(complex) if nc == 1 else np.linalg.eigvals(out_J).astype(complex)
         return FixedPoint(
-            x2=out_u, jacobian=out_J, eigenvalues=np.linalg.eigvals(out_J).astype(complex),
+            x2=out_u, jacobian=out_J, eigenvalues=eig,
             flow_time=float(info[2]), residual=float(info[1]), iterations=int(info[0]),
             coords=self.coords, section=self.section, on=self.on, state=out_x, params=dict(self.params),
             model=self.system.name, steps=int(info[4]), events=int(info[5]))
@@ -557,6 +600,48 @@ class ReturnMap:
         return BatchResult(points=U, params=PP, values=out_U, jacobians=out_J if jacobian else None,
                            flow_time=out_info[:, 0].copy(), x_end=out_X, status=out_status,
                            param_names=self.param_names)
+
+    def fixed_point_batch(self, guesses: Any = None, params: Any = None, *, tol: float = 1e-12,
+                          maxiter: int = 50) -> FixedPointBatch:
+        """:meth:`fixed_point` for many guesses and/or parameter sets in one parallel compiled call.
+
+        ``guesses`` (M, nc) or (nc,) (default: :meth:`default_guess`) and ``params`` broadcast as in
+        :meth:`batch`. Failures are reported per entry in ``status``; each entry is computed by the
+        same compiled Newton iteration as :meth:`fixed_point`, so the results are identical bit for bit.
+        """
+        if not (tol > 0 and math.isfinite(tol)):
+            raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
+        nc = self.dimension
+        U = np.asarray(self.default_guess() if guesses is None else guesses, dtype=np.float64)
+        if U.ndim == 1 and nc == 1 and U.shape[0] != 1:
+            U = U[:, None]
+        U = np.atleast_2d(U)
+        if U.ndim != 2 or U.shape[1] != nc or not np.all(np.isfinite(U)):
+            raise ReturnMapError(f"guesses must be finite with shape (M, {nc}), got {np.shape(guesses)}")
+        PP = self._param_matrix(params)
+        M = max(U.shape[0], PP.shape[0])
+        if U.shape[0] not in (1, M) or PP.shape[0] not in (1, M):
+            raise ReturnMapError(f"{U.shape[0]} guesses and {PP.shape[0]} parameter sets do not broadcast")
+        U = np.ascontiguousarray(np.broadcast_to(U, (M, nc)))
+        PP = np.ascontiguousarray(np.broadcast_to(PP, (M, PP.shape[1])))
+        out_U = np.full((M, nc), np.nan)
+        out_J = np.full((M, nc, nc), np.nan)
+        out_X = np.full((M, len(self.reference)), np.nan)
+        out_info = np.zeros((M, 6))
+        out_status = np.zeros(M, dtype=np.int64)
+        if M:
+            self._compiled.module.rm_newton_batch(U, PP, self._icfg, self._fcfg, self.reference, float(tol),
+                                                  int(maxiter), out_U, out_J, out_X, out_info, out_status)
+        bad = out_status != Status.OK
+        out_U[bad] = np.nan
+        out_J[bad] = np.nan
+        eig = np.full((M, nc), np.nan, dtype=complex)
+        if (~bad).any():
+            eig[~bad] = np.linalg.eigvals(out_J[~bad])
+        return FixedPointBatch(guesses=U, params=PP, x2=out_U, jacobians=out_J, eigenvalues=eig,
+                               flow_time=out_info[:, 2].copy(), residual=out_info[:, 1].copy(),
+                               iterations=out_info[:, 0].astype(np.int64), status=out_status,
+                               param_names=self.param_names)
 
     def _param_matrix(self, params: Any) -> np.ndarray:
         names = self.param_names
