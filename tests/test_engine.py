@@ -63,6 +63,10 @@ def eng():
                  guards=[GuardSpec(expr="x[0] - p[0]", grad=["1.0", "0.0"], reset=["0.0", "x[1]"],
                                    reset_jac=[["0.0", "0.0"], ["0.0", "1.0"]], direction=1, name="plane")],
                  name="plane"),
+        # x' = 1, y' = 0; guard s*(sin(x) - c), either: narrow windows at every peak when c ~ 1
+        ModeSpec(flow=["1.0", "0.0"], jac=[["0.0", "0.0"], ["0.0", "0.0"]],
+                 guards=[GuardSpec(expr="p[1]*(math.sin(x[0]) - p[0])", grad=["p[1]*math.cos(x[0])", "0.0"],
+                                   reset=IDENT2, direction=0, name="sine")], name="sine"),
     ]
     for i, md in enumerate(modes):
         for g in md.guards:
@@ -295,3 +299,36 @@ def test_guard_scale_never_matters(eng, k):
     tr = simulate(eng, {"x": -8.0, "y": -120.0}, mode="cubic", t_max=20.0, params={"s": 10.0 ** k})
     assert tr.n_events == 3
     np.testing.assert_allclose(tr.event_times, ref.event_times, rtol=0, atol=1e-10)
+
+
+@given(d=st.floats(1e-6, 1e-2), rtol_exp=st.integers(9, 12), sign=st.sampled_from([1.0, -1.0]))
+def test_near_grazing_pairs_always_found(eng, d, rtol_exp, sign):
+    """Levels within d of the extremes +-1 (excursion d >> integration tolerance): both crossings."""
+    rtol = 10.0 ** -rtol_exp
+    c = sign * (1.0 - d)
+    tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=2 * math.pi + 1.0, params={"c": c},
+                  rtol=rtol, atol=rtol * 1e-3)
+    t1 = math.acos(-c)
+    if sign > 0:    # the pair around pi
+        want = [t1, 2 * math.pi - t1]
+    else:           # up at t1 (just after the start at x = -1), the pair around 2 pi
+        want = [t1, 2 * math.pi - t1, 2 * math.pi + t1]
+    assert tr.status is Status.T_MAX, tr.message
+    np.testing.assert_allclose(tr.event_times, want, atol=1e-7)
+
+
+@given(c=st.floats(-0.99999, 0.99999), k=st.integers(-8, 8), x0=st.floats(-3.2, 3.2),
+       rtol_exp=st.integers(6, 12))
+def test_periodic_guard_on_an_exact_flow(eng, c, k, x0, rtol_exp):
+    """x' = 1 is integrated exactly (the step would grow tenfold per step); guard sin(x) - c has
+    crossings in windows as narrow as 0.009 at every period: all found, in order, none twice,
+    from any start (also at an inflection point, where curvature estimates vanish)."""
+    rtol = 10.0 ** -rtol_exp
+    tr = simulate(eng, {"x": x0, "y": 0.0}, mode="sine", t_max=40.0, params={"c": c, "s": 10.0 ** k},
+                  rtol=rtol, atol=rtol * 1e-3)
+    a = math.asin(c)
+    n = np.arange(-2, 9)
+    roots = np.sort(np.concatenate([a + 2 * math.pi * n, math.pi - a + 2 * math.pi * n])) - x0
+    want = roots[(roots > 0) & (roots < 40.0)]
+    assert tr.status is Status.T_MAX, tr.message
+    np.testing.assert_allclose(tr.event_times, want, atol=1e-8)

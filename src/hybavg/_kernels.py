@@ -130,7 +130,8 @@ _G_SIGN = 0              # reference sign of the guard (0: undetermined, the sta
 _G_VAL = 1               # guard value at the start of the current step
 _G_DOT = 2               # d gamma/dt at the start of the current step
 _G_NOISE = 3             # rounding level of gamma near the current state
-_GWCOLS = 4
+_G_CURV = 4              # decaying memory of |d^2 gamma/dt^2| (see `_step_cap`)
+_GWCOLS = 5
 
 MAX_SAMPLES = 64         # upper bound of interior samples per step
 
@@ -903,26 +904,42 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
             have_last = True
             continue
         # sign change between the last definite point and this sample
-        if _direction_ok(g, sj):
+        if not have_last:
+            # the step started within the rounding level of zero (an event or a reset there): look
+            # for a point of (0, th) on the reference side, halving towards the start; without one
+            # the crossing is at the start itself
+            tt = th
+            for _q in range(64):
+                tt *= 0.5
+                ft = _gamma_at(g, W, nf, tt, p)
+                if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
+                    th_last = tt
+                    f_last = ft
+                    have_last = True
+                    break
             if not have_last:
-                # the previous step ended within the rounding level of zero: the crossing is there
-                if _active_at(g, W, nf, 0.0, p):
+                if _direction_ok(g, sj) and _active_at(g, W, nf, 0.0, p):
                     return 1, 0.0, sj
-            else:
-                thr, fr = _locate(g, W, nf, th_last, f_last, th, fj, p, tol_theta)
-                ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
-                                            or abs(fr) <= noise)
-                if ok and _active_at(g, W, nf, thr, p):
-                    # transversality: a crossing whose excursion beyond zero stays within the
-                    # integration tolerance is a graze, not an event
-                    rate = _gamma_dtheta(g, W, nf, thr, p, gg) / h
-                    curv = (gdot_end - GW[g, _G_DOT]) / h
-                    if rate * curv < 0.0:
-                        excursion = rate * rate / (2.0 * abs(curv))
-                        gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
-                        if excursion <= gtol:
-                            return 2, thr, sj
-                    return 1, thr, sj
+                s_ref = sj
+                th_last = th
+                f_last = fj
+                have_last = True
+                continue
+        if _direction_ok(g, sj):
+            thr, fr = _locate(g, W, nf, th_last, f_last, th, fj, p, tol_theta)
+            ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
+                                        or abs(fr) <= noise)
+            if ok and _active_at(g, W, nf, thr, p):
+                # transversality: a crossing whose excursion beyond zero stays within the
+                # integration tolerance is a graze, not an event
+                rate = _gamma_dtheta(g, W, nf, thr, p, gg) / h
+                curv = (gdot_end - GW[g, _G_DOT]) / h
+                if rate * curv < 0.0:
+                    excursion = rate * rate / (2.0 * abs(curv))
+                    gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
+                    if excursion <= gtol:
+                        return 2, thr, sj
+                return 1, thr, sj
         s_ref = sj
         th_last = th
         f_last = fj
@@ -993,8 +1010,19 @@ def _step_cap(g, GW, gval, gdot, h):
     Quadratic model q(s) = gamma + gamma' s + c s^2/2 with c from the change of gamma' over the
     last step. One predicted root s1 ahead: cap 3 s1 (the root falls in the first third of the
     step, which the interior samples and the turning test of `_needs_scan` then watch); two roots
-    ahead: the vertex between them; no root but an extremum towards zero ahead: the vertex. (With
+    ahead: the vertex between them, at most 3 s1; no root but an extremum towards zero ahead: the
+    vertex. (With
     3 s1 the hopper stance takes exactly scipy's DOP853 steps; 2 s1 cost one step more.)
+
+    Whatever the model predicts, a step never exceeds the guard's own time scale
+    max(|gamma'|/C, sqrt(|gamma|/C)) with C the largest recent |c| (the time in which its slope
+    changes by itself, or its curvature moves it by its size), so a guard that oscillates cannot
+    hide a whole excursion
+    inside one step of an exactly integrated flow, whose steps would otherwise grow tenfold each
+    time. While the guard moves away from zero, the extrapolated nonlinear part of gamma (from
+    its Hermite cubic on the last step) must also stay below |gamma|; this catches the turn that
+    the curvature estimate misses at an inflection point. An affine guard has no such limits. All
+    of this is invariant under scaling gamma.
     """
     if GW[g, _G_SIGN] == 0.0 or abs(gval) <= GW[g, _G_NOISE]:
         return math.inf
@@ -1007,6 +1035,25 @@ def _step_cap(g, GW, gval, gdot, h):
         if gval * gdot < 0.0:
             return 3.0 * (-gval / gdot)
         return math.inf
+    # curvature scale: the largest recent |c| (halved each step), so that a step across an
+    # inflection point, where the difference quotient c is small, does not lift the limit
+    cm = max(abs(c), 0.5 * GW[g, _G_CURV])
+    GW[g, _G_CURV] = cm
+    cap = max(abs(gdot) / cm, math.sqrt(abs(gval) / cm))
+    if gval * gdot >= 0.0:
+        # moving away: the nonlinear part of gamma over the next step, extrapolated from the
+        # quadratic and cubic coefficients of its Hermite cubic on the last step, must stay below
+        # the distance |gamma| to zero, so that gamma cannot turn back and cross inside one step
+        f0 = GW[g, _G_VAL]
+        d0 = h * GW[g, _G_DOT]
+        d1 = h * gdot
+        a3 = abs(2.0 * (f0 - gval) + d0 + d1)
+        a2 = abs(3.0 * (gval - f0) - 2.0 * d0 - d1)
+        dist = abs(gval)
+        if a2 > 0.0:
+            cap = min(cap, h * math.sqrt(dist / a2))
+        if a3 > 0.0:
+            cap = min(cap, h * (dist / a3) ** (1.0 / 3.0))
     disc = gdot * gdot - 4.0 * a2 * gval
     if disc >= 0.0:
         sq = math.sqrt(disc)
@@ -1017,14 +1064,14 @@ def _step_cap(g, GW, gval, gdot, h):
         lo = min(r1, r2)
         hi = max(r1, r2)
         if lo > 0.0:
-            return 0.5 * (lo + hi)
+            return min(cap, 0.5 * (lo + hi), 3.0 * lo)
         if hi > 0.0:
-            return 3.0 * hi
-        return math.inf
+            return min(cap, 3.0 * hi)
+        return cap
     sv = -gdot / c
     if sv > 0.0 and gval * gdot < 0.0:
-        return sv
-    return math.inf
+        return min(cap, sv)
+    return cap
 
 
 @njit(cache=True)
@@ -1119,6 +1166,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
         if fresh != 0:
+            GW[g, _G_CURV] = 0.0
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
             elif rate != 0.0 and math.isfinite(rate) and (
