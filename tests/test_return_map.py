@@ -3,12 +3,16 @@
 Closed forms used here (derived in the comments next to each test):
 - hopper: a* = k/beta for every eps, multiplier exp(-eps beta pi/(2 omega)) (1 - eps g beta^2/(k omega^3));
 - Hopf normal form r' = r(1 - r^2), theta' = w on y = 0, x > 0: P(x) = (1 + (x^-2 - 1) e^(-4 pi/w))^(-1/2);
-- the paper's Sec. V counterexample: P(x2) = (1 + eps x1*) exp(-eps x1*) x2.
+- the paper's Sec. V counterexample (in test_return_map_random.py): P(x2) = (1 + eps x1*) exp(-eps x1*) x2.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,6 +44,24 @@ def hopper_multiplier(eps: float) -> float:
     at (pi, a*), so da+ = (1 - eps g beta^2/(k omega^3)) da^-.
     """
     return math.exp(-eps * BETA * math.pi / (2 * OMEGA)) * (1 - eps * G * BETA**2 / (K * OMEGA**3))
+
+
+# Numba compiles every model's kernels once (then loads them from the disk cache). While this file
+# compiles its models, a second process compiles the random families of test_return_map_random.py
+# on another core; that file waits for it before its own tests (see its `_wait_for_warm_up`).
+WARM_UP: subprocess.Popen[bytes] | None = None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _start_warm_up(request):
+    global WARM_UP
+    wanted = any("test_return_map_random" in item.nodeid for item in request.session.items)
+    if WARM_UP is None and wanted and (os.cpu_count() or 1) > 1:
+        root = Path(__file__).resolve().parents[1]
+        WARM_UP = subprocess.Popen([sys.executable, "-c", "from tests.test_return_map_random import warm; warm()"],
+                                   cwd=root, env=dict(os.environ), stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)
+    yield
 
 
 @pytest.fixture(scope="module")
@@ -286,16 +308,5 @@ def test_hopf_equilibrium_never_reaches_the_section(hopf):
     assert "guess" in str(info.value)
 
 
-# ------------------------------------------------------------------------------------------ Sec. V
-def test_counterexample_exact_linear_map():
-    """F = (1, -eps x2), guard x1 = x1*, R = (0, (1 + eps x1*) x2): x2(x1*) = x2 e^(-eps x1*)."""
-    for eps in (0.1, 0.5):
-        P = return_map("counterexample", params={"eps": eps})
-        slope = (1 + eps) * math.exp(-eps)
-        assert abs(P.jacobian(0.0)[0, 0] - slope) <= 1e-10
-        assert abs(P.jacobian(0.7)[0, 0] - slope) <= 1e-10
-        for x2 in (-1.0, 0.3, 2.0):
-            assert P(x2)[0] == pytest.approx(slope * x2, rel=1e-10, abs=1e-14)
-        assert P.evaluate(0.3).flow_time == pytest.approx(1.0, rel=1e-12)
-        fp = P.fixed_point(0.5)
-        assert abs(fp.x2[0]) <= 1e-12 and abs(fp.eigenvalues[0] - slope) <= 1e-10
+# The paper's Sec. V counterexample is tested in test_return_map_random.py as a member of the n = 1
+# family (the same F, guard and R; one compiled model fewer than the built-in 'counterexample').

@@ -6,6 +6,8 @@ One model structure per n; the samples vary only parameter values, so each n com
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -37,6 +39,29 @@ def family(n: int):
         guards=[Guard(name="mid", expr="x1 - L/2", direction="rising", reset=mid),
                 Guard(name="hit", expr="x1 - L - eps*h*sin(y1)", direction="rising", reset=hit)],
         averaging={"phase": "x1", "slow": ys, "eps": "eps", "fixed_point": {"x1": "L", **dict.fromkeys(ys, "0")}})
+
+
+COUNTEREXAMPLE = {"eps": 0.1, "L": 1.0, "B11": -1.0, "R11": 1.1}
+
+
+def warm() -> None:
+    """Compile the kernels these tests use (run in a second process by test_return_map.py)."""
+    for n in (1, 2, 3, 4):
+        return_map(family(n)).evaluate(np.zeros(n), jacobian=True)
+    return_map(family(1), params=COUNTEREXAMPLE).fixed_point(0.5)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _wait_for_warm_up():
+    """Let the warm-up process of test_return_map.py finish, so that no kernel is compiled twice."""
+    other = sys.modules.get("tests.test_return_map")
+    proc = getattr(other, "WARM_UP", None)
+    if proc is not None:
+        try:
+            proc.wait(timeout=1800)
+        except Exception:  # noqa: BLE001 - a stuck warm-up only costs time: the tests compile themselves
+            proc.kill()
+    yield
 
 
 def draw(n: int, rng: np.random.Generator) -> dict[str, float]:
@@ -81,13 +106,18 @@ def test_jacobian_matches_central_differences(n):
 
 
 def test_rank_counterexample_as_a_family_member():
-    """With a = B + I = c = e = q = r = h = 0, L = x1*, R = 1 + eps x1*: the Sec. V example,
-    P(x2) = (1 + eps x1*) exp(-eps x1*) x2 (the 'mid' guard's reset is then the identity)."""
+    """The paper's Sec. V counterexample: F = (1, -eps x2), guard x1 = x1*, R = (0, x2 + eps x1* x2).
+
+    In the family: a = c = e = q = r = h = 0, B = -1, L = x1*, R11 = 1 + eps x1* (the 'mid' guard's
+    reset is then the identity, which leaves the map unchanged). x2(x1*) = x2 exp(-eps x1*), so the
+    exact map is linear, P(x2) = (1 + eps x1*) exp(-eps x1*) x2, and the flow time is x1*."""
     system = family(1)
-    eps, x1s = 0.4, 1.3
-    params = {"eps": eps, "L": x1s, "B11": -1.0, "R11": 1 + eps * x1s}
-    P = return_map(system, params=params)
-    slope = (1 + eps * x1s) * np.exp(-eps * x1s)
-    for x2 in (-0.7, 0.2, 1.5):
-        assert abs(P.jacobian(x2)[0, 0] - slope) <= 1e-10
-        assert abs(P(x2)[0] - slope * x2) <= 1e-10 * max(1.0, abs(x2))
+    for eps, x1s in ((0.1, 1.0), (0.5, 1.0), (0.4, 1.3)):
+        P = return_map(system, params={"eps": eps, "L": x1s, "B11": -1.0, "R11": 1 + eps * x1s})
+        slope = (1 + eps * x1s) * np.exp(-eps * x1s)
+        for x2 in (-0.7, 0.0, 0.2, 1.5):
+            assert abs(P.jacobian(x2)[0, 0] - slope) <= 1e-10
+            assert abs(P(x2)[0] - slope * x2) <= 1e-10 * max(1.0, abs(x2))
+        assert P.evaluate(0.3).flow_time == pytest.approx(x1s, rel=1e-12)
+        fp = P.fixed_point(0.5)
+        assert abs(fp.x2[0]) <= 1e-12 and abs(fp.eigenvalues[0] - slope) <= 1e-10

@@ -308,7 +308,8 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
 def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """rm_cycle, with an exception raised by a model function (e.g. a float division by zero under
     Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton iteration
-    or a whole parallel batch."""
+    or a whole parallel batch. This is the entry point of single evaluations (called from Python)
+    and of each task of rm_batch, so both give the same bits."""
     try:
         return rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
     except Exception:  # noqa: BLE001
@@ -459,25 +460,21 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     return status
 
 
-@njit(cache=True)
-def rm_map_one(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
-    """Single evaluation (the same code path as one entry of rm_map_batch)."""
-    return rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
+RM_OP_MAP = 0
+RM_OP_NEWTON = 1
 
 
 @njit(cache=True, parallel=True)
-def rm_map_batch(U, PP, icfg, fcfg, xref, want_jac, out_U, out_J, out_X, out_info, out_status):
-    """Evaluate the map at M points in parallel: U (M, nc), PP (M, NP) -> out_* indexed by point."""
+def rm_batch(op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info, out_status):
+    """M independent tasks in parallel (one prange loop, so one parallel compilation per model):
+    op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_safe),
+    op RM_OP_NEWTON runs rm_newton from the guess U[q]. Outputs are indexed by task; out_info has
+    6 columns (the map uses the first 3)."""
     M = U.shape[0]
     for q in prange(M):
-        out_status[q] = rm_cycle_safe(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
-                                 out_info[q])
-
-
-@njit(cache=True, parallel=True)
-def rm_newton_batch(U0, PP, icfg, fcfg, xref, tol, maxiter, out_U, out_J, out_X, out_info, out_status):
-    """Fixed points from M guesses / parameter sets in parallel (the same kernel as rm_newton)."""
-    M = U0.shape[0]
-    for q in prange(M):
-        out_status[q] = rm_newton(U0[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
-                                  out_X[q], out_info[q])
+        if op == RM_OP_MAP:
+            out_status[q] = rm_cycle_safe(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
+                                          out_info[q])
+        else:
+            out_status[q] = rm_newton(U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q], out_X[q],
+                                      out_info[q])

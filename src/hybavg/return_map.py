@@ -387,6 +387,7 @@ class FixedPointBatch:
 
 # ---------------------------------------------------------------------------------- the map
 _I_SIZE = 6  # icfg header length (RM_I_COORDS in _kernels_rmap)
+_OP_MAP, _OP_NEWTON = 0, 1  # RM_OP_MAP, RM_OP_NEWTON
 
 
 @dataclass(frozen=True, eq=False)
@@ -462,7 +463,7 @@ class ReturnMap:
         out_J = np.full((nc, nc), np.nan)
         out_x = np.full(len(self.reference), np.nan)
         info = np.zeros(3)
-        st = Status(int(mod.rm_map_one(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
+        st = Status(int(mod.rm_cycle_safe(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
                                        out_u, out_J, out_x, info)))
         if st != Status.OK:
             out_u[:] = np.nan
@@ -589,11 +590,11 @@ class ReturnMap:
         out_U = np.full((M, nc), np.nan)
         out_J = np.full((M, nc, nc), np.nan)
         out_X = np.full((M, n), np.nan)
-        out_info = np.zeros((M, 3))
+        out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            self._compiled.module.rm_map_batch(U, PP, self._icfg, self._fcfg, self.reference, bool(jacobian),
-                                               out_U, out_J, out_X, out_info, out_status)
+            self._compiled.module.rm_batch(_OP_MAP, U, PP, self._icfg, self._fcfg, self.reference, bool(jacobian),
+                                           1.0, 0, out_U, out_J, out_X, out_info, out_status)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
@@ -630,8 +631,8 @@ class ReturnMap:
         out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            self._compiled.module.rm_newton_batch(U, PP, self._icfg, self._fcfg, self.reference, float(tol),
-                                                  int(maxiter), out_U, out_J, out_X, out_info, out_status)
+            self._compiled.module.rm_batch(_OP_NEWTON, U, PP, self._icfg, self._fcfg, self.reference, True,
+                                           float(tol), int(maxiter), out_U, out_J, out_X, out_info, out_status)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
