@@ -346,11 +346,14 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
                       -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0])
 
 
+# All kernels use numba's numpy error model: a division by zero gives inf/nan (which the engine
+# detects and reports) instead of raising inside compiled code; it also makes the code smaller
+# and faster. Callers must pass atol > 0 (the error scale atol + rtol |y| is then positive).
 # ---------------------------------------------------------------------------------------------
 # Right-hand side, optionally with the variational equation dX/dt = DF(x) X.
 # The augmented state is y = (x, X) with X stored row-major: y[N + i*N + j] = X[i, j].
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(m, y, p, var, out, J):
     """out = F_m(y[:N]); with ``var`` also out[N:] = vec(DF_m(x) X).
 
@@ -368,7 +371,7 @@ def rhs(m, y, p, var, out, J):
                 out[N + i * N + j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _all_finite(v, n):
     for i in range(n):
         if not math.isfinite(v[i]):
@@ -376,7 +379,7 @@ def _all_finite(v, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def make_workspace(var):
     """Allocate the work arrays of :func:`segment` once (reuse them for many segments).
 
@@ -396,7 +399,7 @@ def make_workspace(var):
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _stages_d8(m, h, p, W):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) without the variational equation.
 
@@ -468,7 +471,7 @@ def _stages_d8(m, h, p, W):
 
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _extra_stages_d8(m, h, p, W):
     """The three extra DOP853 stages 13..15 of the dense output, without the variational eq."""
     y = W[_Y]
@@ -503,7 +506,7 @@ def _extra_stages_d8(m, h, p, W):
 
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _combine_d8(W, s, h, out, D):
     """out = y + h * sum_{j < s} A[s, j] K_j for DOP853 (A a compile-time constant)."""
     for i in range(D):
@@ -513,7 +516,7 @@ def _combine_d8(W, s, h, out, D):
         out[i] = W[_Y, i] + h * acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _combine_d5(W, s, h, out, D):
     """out = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
     for i in range(D):
@@ -523,7 +526,7 @@ def _combine_d5(W, s, h, out, D):
         out[i] = W[_Y, i] + h * acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _stages(method, m, h, p, var, W, J, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
@@ -545,7 +548,7 @@ def _stages(method, m, h, p, var, W, J, D):
     return 6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
     e5 = 0.0
     e3 = 0.0
@@ -567,7 +570,7 @@ def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
     return e5, e3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _error_norm(method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     y = W[_Y]
@@ -584,7 +587,7 @@ def _error_norm(method, h, rtol, atol, W, D):
     return abs(h) * math.sqrt(e5 / D)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dense_rows(W, h, lo, hi, method):
     y = W[_Y]
     ynew = W[_YNEW]
@@ -617,7 +620,7 @@ def _dense_rows(W, h, lo, hi, method):
         W[_F0 + 3, i] = h * acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dense_coefficients(method, m, h, p, var, W, J, D):
     """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
 
@@ -637,7 +640,7 @@ def _dense_coefficients(method, m, h, p, var, W, J, D):
     return 7 if method == METHOD_DOP853 else 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dense_eval(W, nf, theta, n, out):
     """out[:n] = interpolant of the last accepted step at theta in [0, 1]."""
     y0 = W[_Y]
@@ -651,7 +654,7 @@ def dense_eval(W, nf, theta, n, out):
         out[i] = y0[i] + acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dense_deriv(W, nf, theta, n, out):
     """out[:n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
     for i in range(n):
@@ -667,7 +670,7 @@ def _dense_deriv(W, nf, theta, n, out):
         out[i] = dacc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _initial_step(method, m, p, var, W, J, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
@@ -708,7 +711,7 @@ def _initial_step(method, m, p, var, W, J, D, rtol, atol, t_span, max_step):
 # ---------------------------------------------------------------------------------------------
 # Guards.
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _guard_rate(g, x, f, p, gg):
     """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
     guard_grad(g, x, p, gg)
@@ -720,7 +723,7 @@ def _guard_rate(g, x, f, p, gg):
     return rate, scale
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _guard_tol(g, x, p, gg, rtol, atol):
     """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
     guard_grad(g, x, p, gg)
@@ -730,7 +733,7 @@ def _guard_tol(g, x, p, gg, rtol, atol):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sign(v):
     if v > 0.0:
         return 1.0
@@ -739,7 +742,7 @@ def _sign(v):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gamma_at(g, W, nf, theta, p):
     """gamma on the interpolant at theta (theta = 1: the new state itself)."""
     xs = W[_YS]
@@ -759,7 +762,7 @@ def _gamma_at(g, W, nf, theta, p):
     return guard(g, xs, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gamma_dtheta(g, W, nf, theta, p, gg):
     """d gamma(x(theta))/d theta on the interpolant."""
     xs = W[_YS]
@@ -773,7 +776,7 @@ def _gamma_dtheta(g, W, nf, theta, p, gg):
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
     """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
 
@@ -814,7 +817,7 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
     return b, _gamma_at(g, W, nf, b, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _extremum(g, W, nf, a, b, p, gg):
     """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
     fa = _gamma_dtheta(g, W, nf, a, p, gg)
@@ -851,13 +854,13 @@ def _extremum(g, W, nf, a, b, p, gg):
     return 0.5 * (a + b)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _direction_ok(g, new_sign):
     d = GUARD_DIRECTION[g]
     return d == 0 or (d > 0 and new_sign > 0.0) or (d < 0 and new_sign < 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _active_at(g, W, nf, theta, p):
     xs = W[_YS]
     if theta == 1.0:
@@ -868,7 +871,7 @@ def _active_at(g, W, nf, theta, p):
     return guard_active(g, xs, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
     """Look for the first event of guard g inside the accepted step.
 
@@ -969,7 +972,7 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
     return 0, 1.0, s_ref
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     """Cheap test whether guard g may cross or touch zero in the step just accepted.
 
@@ -1003,7 +1006,7 @@ def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1074,7 +1077,7 @@ def _step_cap(g, GW, gval, gdot, h):
     return cap
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _store(out_t, out_y, n_out, t, x):
     out_t[n_out] = t
     for i in range(N):
@@ -1082,7 +1085,7 @@ def _store(out_t, out_y, n_out, t, x):
     return n_out + 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, max_steps, fresh,
             W, J, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
@@ -1360,14 +1363,14 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def apply_reset(g, x, p, out):
     """out[:N] = R_g(x); returns False when the result is not finite."""
     reset(g, x[:N], p, out[:N])
     return _all_finite(out, N)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def saltation_jacobian(m, g, x, X, p, out):
     """Jacobian of the event-to-event map across guard g of mode m at the event state x.
 
@@ -1400,13 +1403,13 @@ def saltation_jacobian(m, g, x, X, p, out):
     return denom
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def flow_eval(m, x, p, out):
     """out = F_m(x) (convenience for Python callers)."""
     flow(m, x[:N], p, out[:N])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def guard_eval(g, x, p):
     """gamma_g(x) (convenience for Python callers)."""
     return guard(g, x, p)

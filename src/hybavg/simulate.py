@@ -397,8 +397,8 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     for label, val in (("t_max", t_max), ("rtol", rtol), ("atol", atol), ("t0", t0)):
         if not math.isfinite(float(val)):
             raise SimulationError(f"{label} = {val} is not finite")
-    if not (rtol > 0 and atol >= 0):
-        raise SimulationError(f"rtol = {rtol} must be > 0 and atol = {atol} >= 0")
+    if not (rtol > 0 and atol > 0):
+        raise SimulationError(f"rtol = {rtol} and atol = {atol} must both be > 0")
     if not (max_step > 0):
         raise SimulationError(f"max_step = {max_step} must be > 0")
     if t_max < t0:
