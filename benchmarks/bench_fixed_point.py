@@ -9,9 +9,10 @@ the same tolerances (DOP853, rtol 1e-12, atol 1e-14; |P(a) - a| <= 1e-12):
   equation appended, the same saltation correction DR (I - F Dgamma/(Dgamma . F)) at the event, and
   the Newton loop in Python.
 
-Prints the medians over repeats and the ratio (target: at least 100x). Run:
+Prints the medians over repeats (the two sides timed alternately, so that both see the same machine
+load) and the ratio (target: at least 100x). Run:
 
-    PYTHONPATH=src python3 benchmarks/bench_fixed_point.py [--repeat 30] [--eps 2.0]
+    PYTHONPATH=src python3 benchmarks/bench_fixed_point.py [--repeat 15] [--eps 2.0]
 """
 
 from __future__ import annotations
@@ -109,9 +110,24 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
+def paired_medians(fa, fb, repeat: int, inner_a: int = 20) -> tuple[float, float]:
+    """Medians of fa and fb timed alternately (so that both see the same machine load); fa is
+    repeated inner_a times per sample (it is much faster)."""
+    ta, tb = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(inner_a):
+            fa()
+        ta.append((time.perf_counter() - t0) / inner_a)
+        t0 = time.perf_counter()
+        fb()
+        tb.append(time.perf_counter() - t0)
+    return statistics.median(ta), statistics.median(tb)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=30)
+    ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--eps", type=float, default=2.0)
     args = ap.parse_args()
     eps = args.eps
@@ -120,15 +136,15 @@ def main() -> None:
     P.fixed_point(astar)  # compile (or load from the disk cache) outside the timing
     P.batch([[astar]])
     print(f"hopper, eps = {eps}: DOP853 rtol {RTOL:g}, atol {ATOL:g}; Newton tol {TOL:g}; "
-          f"median of {args.repeat} runs")
+          f"medians of {args.repeat} paired samples")
     print(f"{'case':<44} {'hybavg':>11} {'scipy':>12} {'ratio':>7}   check")
     for start, guess in (("a*", astar), ("1.25 a*", 1.25 * astar)):
         fp = P.fixed_point(guess)
-        t_h = median_time(lambda g=guess: P.fixed_point(g), args.repeat)
         for how in ("variational", "fd"):
             a_s, J_s, it_s = scipy_fixed_point(eps, guess, jacobian=how)
-            t_s = median_time(lambda g=guess, how=how: scipy_fixed_point(eps, g, jacobian=how),
-                              max(3, args.repeat // 5))
+            t_h, t_s = paired_medians(lambda g=guess: P.fixed_point(g),
+                                      lambda g=guess, how=how: scipy_fixed_point(eps, g, jacobian=how),
+                                      args.repeat)
             check = (f"|a-a_s| = {abs(fp.x2[0] - a_s):.1e}, |DP-DP_s| = {abs(fp.jacobian[0, 0] - J_s):.1e}, "
                      f"Newton iterations {fp.iterations}/{it_s}")
             label = f"fixed point + DP from {start} (scipy: {'variational' if how != 'fd' else 'central FD'})"

@@ -445,13 +445,13 @@ class ReturnMap:
                                      + (f"; unknown {extra}" if extra else ""))
             u = np.array([float(x2[c]) for c in self.coords], dtype=np.float64)
         else:
-            u = np.atleast_1d(np.asarray(x2, dtype=np.float64)).copy()
+            u = np.array(x2, dtype=np.float64, ndmin=1)  # a C-contiguous copy
         if u.shape != (self.dimension,):
             raise ReturnMapError(f"{what} must have shape ({self.dimension},) (coordinates "
                                  f"{', '.join(self.coords)}), got {np.shape(x2)}")
-        if not np.all(np.isfinite(u)):
+        if not all(math.isfinite(v) for v in u.tolist()):
             raise ReturnMapError(f"{what} must be finite, got {u}")
-        return np.ascontiguousarray(u)
+        return u
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, x2: Any, *, jacobian: bool = False) -> ReturnMapResult:
@@ -521,9 +521,9 @@ class ReturnMap:
         u0 = self._point(self.default_guess() if guess is None else guess, "guess")
         nc = self.dimension
         mod = self._compiled.module
-        out_u = np.full(nc, np.nan)
-        out_J = np.full((nc, nc), np.nan)
-        out_x = np.full(len(self.reference), np.nan)
+        out_u = np.empty(nc)  # every entry is written by rm_newton
+        out_J = np.empty((nc, nc))
+        out_x = np.empty(len(self.reference))
         info = np.zeros(6)
         st = Status(int(mod.rm_newton(u0, self._p, self._icfg, self._fcfg, self.reference, float(tol),
                                       int(maxiter), out_u, out_J, out_x, info)))
