@@ -14,7 +14,16 @@ marker the code may import only ``math``, ``numpy`` and ``numba``.
 
 Entry points for other compiled code (for instance an njit return map) are :func:`segment`,
 :func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
-:func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants.
+:func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants,
+``info`` slots the ``INFO_*`` constants. Pass every argument of :func:`segment` with the types
+hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` as int64,
+``var`` as bool), so that a model compiles one specialisation only; ``fresh`` is 2 for the first
+segment of a run, 1 for a segment that starts from a reset (or on a section), 0 to resume.
+
+Algorithms: DOP853 and Dormand-Prince 5(4) with the step-size control and the starting step of
+Hairer, Norsett & Wanner (Solving ODEs I, Sec. II.4) as in scipy's solve_ivp (same steps at equal
+tolerances); events located by the Illinois method on the dense output; step caps from a
+quadratic model of each guard along the solution (see `_step_cap`).
 """
 
 from __future__ import annotations
