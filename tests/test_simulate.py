@@ -52,11 +52,38 @@ def test_ball_with_restitution_is_zeno(ball):
     tr = simulate(ball, {"h": h0, "v": 0.0}, t_max=100.0, params={"e": e})
     assert tr.status is Status.ZENO
     assert not tr.success
-    want = math.sqrt(2 * h0 / G) * (1 + e) / (1 - e)
+    T0 = math.sqrt(2 * h0 / G)
+    want = T0 * (1 + e) / (1 - e)
     assert abs(tr.zeno_time - want) <= 1e-6
     assert tr.state("h").min() >= -1e-9
-    assert tr.n_events < 50 and tr.n_steps < 1000      # bounded work
+    # Bounded work, exactly: after impact n the time left is 2 T0 e^n / (1 - e); the run stops at the
+    # first n where that is <= zeno_resolution * t_acc (default 1e-6).
+    n_stop = math.ceil(math.log(1e-6 * want * (1 - e) / (2 * T0)) / math.log(e))
+    assert tr.n_events == n_stop and tr.n_steps < 10 * n_stop
+    assert want - tr.t_final <= 1e-6 * want
     assert "Zeno" in tr.message and tr.to_dict()["zeno_time"] == pytest.approx(want, abs=1e-6)
+
+
+def test_ball_zeno_beyond_the_horizon_is_an_ordinary_run(ball):
+    """An accumulation point after t_max does not cut the run short: every impact before t_max is there."""
+    h0, e, t_max = 1.0, 0.8, 3.0
+    tr = simulate(ball, {"h": h0, "v": 0.0}, t_max=t_max, params={"e": e})
+    T0 = math.sqrt(2 * h0 / G)
+    impacts = [T0 + 2 * T0 * sum(e**k for k in range(1, n)) for n in range(1, 40)]
+    want = [t for t in impacts if t <= t_max]
+    assert tr.status is Status.T_MAX and tr.zeno_time is None
+    np.testing.assert_allclose(tr.event_times, want, rtol=0, atol=1e-9)
+    assert tr.t_final == t_max
+
+
+@pytest.mark.parametrize("e", [0.3, 0.9])
+def test_zeno_resolution_sets_how_close_the_run_gets(ball, e):
+    T0 = math.sqrt(2 / G)
+    want = T0 * (1 + e) / (1 - e)
+    for res in (1e-3, 1e-8):
+        tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=100.0, params={"e": e}, zeno_resolution=res)
+        assert tr.status is Status.ZENO and abs(tr.zeno_time - want) <= 1e-9
+        assert 0 <= want - tr.t_final <= res * want
 
 
 def test_start_on_guard_moving_away_no_event_at_zero(ball):

@@ -28,7 +28,10 @@ Event rules (what the engine guarantees)
 * A tangential touch of a guard (an extremum of gamma within the integration tolerance of zero,
   or a crossing pair whose excursion stays within it) ends the run with status GRAZING.
 * Zeno: when the last inter-event times shrink geometrically (ratios < 0.95 that agree to 5 %),
-  the run stops with status ZENO and the accumulation time t_k + dt_k r/(1 - r).
+  the accumulation time is estimated as t_k + dt_k r/(1 - r). The run goes on while the events are
+  resolvable, and stops with status ZENO once the accumulation time lies within ``t_max`` and the
+  time left to it is at most ``zeno_resolution`` (relative); a run whose horizon ends first is an
+  ordinary T_MAX run. The work is bounded: about log(zeno_resolution)/log(r) events.
 """
 
 from __future__ import annotations
@@ -333,7 +336,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
              max_events: int = 1000, rtol: float = 1e-9, atol: float = 1e-12, max_step: float = math.inf,
              method: str = "DOP853", t0: float = 0.0, params: Mapping[str, float] | None = None,
              until: str | None = None, samples_per_step: int = 4, max_steps: int = 1_000_000,
-             first_step: float | None = None) -> HybridTrajectory:
+             first_step: float | None = None, zeno_resolution: float = 1e-6) -> HybridTrajectory:
     """Simulate a hybrid system from ``x0`` until ``t_max``, ``max_events`` resets, or a stop.
 
     Parameters
@@ -364,6 +367,10 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         Total step budget (status MAX_STEPS when spent).
     first_step : float, optional
         Initial step size of every flow segment (default: automatic).
+    zeno_resolution : float
+        Relative time resolution of a Zeno accumulation: when event times shrink geometrically
+        towards a time within ``t_max``, the run stops with status ZENO once the time left to the
+        accumulation is at most ``zeno_resolution * max(1, |t_acc|)``.
 
     Returns
     -------
@@ -541,7 +548,10 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
             message = f"stopped after max_events = {max_events} events at t = {t:.17g}"
             break
         zt = zeno_estimate([e.t for e in events])
-        if zt is not None:
+        # Declare Zeno only when the accumulation point lies within the horizon and the run has come
+        # within the time resolution of it: before that every event is still resolvable, and a run
+        # whose horizon ends first is an ordinary T_MAX run.
+        if zt is not None and zt <= t_max and zt - t <= zeno_resolution * max(1.0, abs(zt)):
             status = Status.ZENO
             zeno_time = zt
             message = (f"Zeno: inter-event times shrink geometrically; accumulation time ~ {zt:.12g} "
