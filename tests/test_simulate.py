@@ -385,3 +385,27 @@ def test_rk45_method_finds_the_same_events(ball):
 def test_max_steps_is_a_status(ball):
     tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=100.0, max_steps=3, max_step=0.1)
     assert tr.status is Status.MAX_STEPS and tr.n_steps == 3
+
+
+def test_plot_states_one_panel_per_state(hopper_phys):
+    import matplotlib.pyplot as plt
+
+    from hybavg.plotting import plot_states
+
+    tr = simulate(hopper_phys, {"z": 1.0, "zdot": -1.5}, mode="stance", t_max=1.0)
+    out = plot_states(tr)
+    try:
+        assert out.states == ("z", "zdot") and len(out.axes) == 2
+        assert out.axes[0].get_shared_x_axes().joined(out.axes[0], out.axes[1])
+        for ax, i in zip(out.axes, (0, 1), strict=True):
+            assert ax.get_ylabel() == tr.state_names[i]
+            curve = [ln for ln in ax.get_lines() if not ln.get_label().startswith("_")][0]
+            # the first curve of each panel is that state's first flow segment
+            np.testing.assert_array_equal(curve.get_ydata(), tr.segments[0].x[:, i])
+        # one vertical event line per event on every panel
+        for ax in out.axes:
+            vlines = [ln for ln in ax.get_lines() if list(ln.get_xdata()) == [ln.get_xdata()[0]] * 2
+                      and ln.get_linestyle() == "-" and ln.get_linewidth() == 0.5]
+            assert len(vlines) == tr.n_events
+    finally:
+        plt.close(out.figure)

@@ -34,7 +34,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["DOP853", "RK45"], default="DOP853")
     p.add_argument("--until", metavar="GUARD", help="stop when this guard fires")
     p.add_argument("--csv", metavar="FILE", help="write the samples (t, segment, mode, states) as CSV")
-    p.add_argument("--plot", metavar="FILE.png", help="save a plot of the states against time")
+    p.add_argument("--plot", metavar="FILE.png", help="save a plot of the states against time (a panel each)")
+    p.add_argument("--samples-per-step", type=int, default=None, metavar="N",
+                   help="dense-output samples kept per step (default 4; 16 with --plot, for smooth curves)")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.set_defaults(func=run)
     return p
@@ -48,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     system = load_from_args(args)
     x0 = parse_assignments(args.x0, what="--x0")
     traj = simulate(system, x0, mode=args.mode, t_max=args.t_max, max_events=args.max_events, rtol=args.rtol,
-                    atol=args.atol, max_step=args.max_step, method=args.method, until=args.until)
+                    atol=args.atol, max_step=args.max_step, method=args.method, until=args.until,
+                    samples_per_step=args.samples_per_step or (16 if args.plot else 4))
     if args.csv:
         header, rows = traj.to_csv_rows()
         try:
@@ -64,11 +67,11 @@ def run(args: argparse.Namespace) -> int:
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        from .plotting import plot_trajectory
+        from .plotting import plot_states
 
-        fig, ax = plt.subplots(figsize=(8, 4.5))
+        fig = plt.figure(figsize=(8.0, 1.2 + 1.9 * len(traj.state_names)))
         try:
-            plot_trajectory(traj, ax=ax)
+            plot_states(traj, fig=fig)
             fig.tight_layout()
             fig.savefig(args.plot, dpi=120)
         except OSError as exc:

@@ -7,14 +7,25 @@ and never calls ``plt.show()`` or touches global rcParams.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
     from .simulate import HybridTrajectory
 
-__all__ = ["plot_trajectory"]
+__all__ = ["TrajectoryPlot", "plot_states", "plot_trajectory"]
+
+
+@dataclass(frozen=True)
+class TrajectoryPlot:
+    """What :func:`plot_states` drew: the figure and one Axes per state (in the order asked for)."""
+
+    figure: Figure
+    axes: tuple[Axes, ...]
+    states: tuple[str, ...]
 
 
 def plot_trajectory(traj: HybridTrajectory, states: Sequence[str] | None = None, *, ax: Axes | None = None,
@@ -92,3 +103,47 @@ def plot_trajectory(traj: HybridTrajectory, states: Sequence[str] | None = None,
     ax.set_title(f"{traj.model}: {traj.status.value}, {traj.n_events} events")
     ax.legend(loc="best", fontsize="small")
     return ax
+
+
+def plot_states(traj: HybridTrajectory, states: Sequence[str] | None = None, *, fig: Figure | None = None,
+                events: bool = True, shade_modes: bool = True, **line_kw: Any) -> TrajectoryPlot:
+    """One panel per state against a shared time axis (states of different scales stay readable).
+
+    Parameters
+    ----------
+    traj : HybridTrajectory
+        Result of :func:`hybavg.simulate`.
+    states : sequence of str, optional
+        Which states to draw, one panel each (default: all).
+    fig : matplotlib Figure, optional
+        Figure to draw into (it is cleared); default: a new figure sized for the number of panels.
+    events, shade_modes, **line_kw
+        As for :func:`plot_trajectory`, which draws each panel.
+
+    Returns
+    -------
+    TrajectoryPlot
+        The figure, the Axes (top to bottom) and the state names.
+    """
+    import matplotlib.pyplot as plt
+
+    names = list(traj.state_names) if states is None else list(states)
+    if not names:
+        raise ValueError("no states to plot")
+    if fig is None:
+        fig = plt.figure(figsize=(8.0, 1.2 + 1.9 * len(names)))
+    else:
+        fig.clear()
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    for k, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        plot_trajectory(traj, [name], ax=ax, events=events, shade_modes=shade_modes, **line_kw)
+        ax.set_title("")
+        ax.set_ylabel(name)
+        if k < len(names) - 1:
+            ax.set_xlabel("")
+        legend = ax.get_legend()
+        if legend is not None and k > 0:
+            legend.remove()
+    axes[0].set_title(f"{traj.model}: {traj.status.value}, {traj.n_events} events")
+    fig.align_ylabels(list(axes))
+    return TrajectoryPlot(figure=fig, axes=tuple(axes), states=tuple(names))
