@@ -366,10 +366,13 @@ def rm_norm(v):
 def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
 
-    Converged when |P(u) - u|_inf <= tol max(1, |u|_inf). A full Newton step is taken when it
-    reduces the residual; otherwise the step is halved (up to 20 times; a trial point where the map
-    fails counts as no reduction). info: [iterations, residual, flow time, inner status, steps,
-    events]. Returns a status code; on RM_OK out_u, out_J, out_x belong to the converged point.
+    Converged when |P(u) - u|_inf <= tol max(1, |u|_inf) and Newton's correction (the estimated
+    distance to the fixed point) is that small too, or after one more full step once the residual is
+    (so a multiplier near 1 cannot stop the iteration far from the fixed point, and integration
+    noise cannot keep it going). A full Newton step is taken when it reduces the residual;
+    otherwise the step is halved (up to 20 times; a trial point where the map fails counts as no
+    reduction). info: [iterations, residual, flow time, inner status, steps, events]. Returns a
+    status code; on RM_OK out_u, out_J, out_x belong to the converged point.
     """
     nc = u0.shape[0]
     u = u0.copy()
@@ -397,23 +400,30 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
         res[i] = r[i] - u[i]
     nres = rm_norm(res)
     it = 0
+    polished = False
     status = RM_NEWTON_MAXITER
     while True:
         info[1] = nres
-        if nres <= tol * max(1.0, rm_norm(u)):
-            status = RM_OK
-            break
-        if it >= maxiter:
-            status = RM_NEWTON_MAXITER
-            break
-        it += 1
+        scale = tol * max(1.0, rm_norm(u))
+        # Newton's correction d solves (DP - I) d = -(P(u) - u); |d| estimates the distance to the
+        # fixed point, which exceeds the residual by 1/|1 - lambda| for a multiplier lambda near 1
         for i in range(nc):
             for j in range(nc):
                 A[i, j] = Jm[i, j] - (1.0 if i == j else 0.0)
             rt[i] = -res[i]
-        if not rm_solve(A, rt, dvec):
-            status = RM_NEWTON_SINGULAR
+        solved = rm_solve(A, rt, dvec)
+        if nres <= scale and (polished or (solved and rm_norm(dvec) <= scale)):
+            status = RM_OK
             break
+        if not solved:
+            status = RM_OK if nres <= scale else RM_NEWTON_SINGULAR
+            break
+        if it >= maxiter:
+            status = RM_NEWTON_MAXITER
+            break
+        if nres <= scale:
+            polished = True  # one more full step, then stop (the residual is at the tolerance)
+        it += 1
         lam = 1.0
         accepted = False
         last_st = RM_OK
@@ -442,6 +452,9 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
                 last_st = st
             lam *= 0.5
         if not accepted:
+            if polished:
+                status = RM_OK  # the polishing step did not help: keep the converged point
+                break
             info[3] = last_st
             status = last_st if last_st != RM_OK else RM_NEWTON_STAGNATED
             break

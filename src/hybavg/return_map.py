@@ -505,7 +505,9 @@ class ReturnMap:
         guess : array-like or mapping, optional
             Start (section coordinates); default :meth:`default_guess` (x2* of the averaging data).
         tol : float
-            Converged when |P(x2) - x2|_inf <= tol max(1, |x2|_inf).
+            Converged when |P(x2) - x2|_inf <= tol max(1, |x2|_inf) and Newton's correction (the
+            estimated distance to the fixed point, residual / |1 - multiplier|) is as small, or
+            after one more full Newton step once the residual is.
         maxiter : int
             Newton iterations allowed; each tries the full step, then halves it (up to 20 times)
             until the residual decreases.
