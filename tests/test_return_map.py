@@ -126,7 +126,7 @@ def test_hopper_map_matches_scipy_reference(hopper):
             assert P.evaluate(a0).flow_time == pytest.approx(sol.t_events[0][0], rel=1e-10)
 
 
-@pytest.mark.parametrize("eps", [0.5, 2.0])
+@pytest.mark.parametrize("eps", [0.01, 0.5, 2.0])
 def test_hopper_newton_from_25_percent_off(hopper, eps):
     P = hopper.with_params(eps=eps)
     for guess in (1.25 * K / BETA, 0.75 * K / BETA):
