@@ -108,6 +108,22 @@ def _eig_text(v: Any) -> str:
     return ", ".join(parts)
 
 
+def _closed_and_value(m: Any, value: np.ndarray | None) -> str:
+    """'closed form = value', or just the value when the closed form is already that number."""
+    expr, num = _expr_text(m), _num_text(value)
+    if m is None:
+        return num
+    try:
+        if value is not None and np.allclose(np.array(sp.Matrix(m) if not isinstance(m, tuple) else m,
+                                                      dtype=float).reshape(np.shape(value)), value,
+                                             rtol=1e-12, atol=0):
+            if sp.Matrix(m).free_symbols == set() if not isinstance(m, tuple) else True:
+                return num
+    except (TypeError, ValueError):
+        pass
+    return f"{expr} = {num}"
+
+
 def format_report(rep: AveragingReport) -> str:
     """The readable form of a report: a table of Def. 1's conditions and a verdict paragraph."""
     lines = [f"model: {rep.model}   eps = {rep.eps:g}   guard: {rep.guard}"]
@@ -122,14 +138,18 @@ def format_report(rep: AveragingReport) -> str:
                      f"period {m['phase_period']:.8g}; f_bar = {', '.join(m['expr'] or ['(numeric)'])} "
                      f"[{m['method']}]; DR_bar = {m['DRbar']}")
     if af.phase_rate is not None and af.phase_rate != 1:
-        lines.append(f"phase time: F divided by the nominal phase rate omega = {sp.sstr(af.phase_rate)}")
+        rate = sp.sympify(af.phase_rate)
+        value = rate.subs({sp.Symbol(k, real=True): v for k, v in rep.params.items()})
+        value = value.subs({sp.Symbol(k): v for k, v in rep.params.items()})
+        shown = f"{sp.sstr(rate)} = {float(value):.8g}" if value.is_number and rate.free_symbols else sp.sstr(rate)
+        lines.append(f"phase time: F divided by its constant nominal phase rate {shown} (Def. 1(ii))")
     lines.append(f"f_bar(x2) = {_expr_text(af.expr)}   [{af.method}]")
-    lines.append(f"Df_bar(x2*) = {_expr_text(af.jacobian_expr)} = {_num_text(af.jacobian_at_fixed_point)}")
+    lines.append(f"Df_bar(x2*) = {_closed_and_value(af.jacobian_expr, af.jacobian_at_fixed_point)}")
     lines.append(f"x1* = {af.phase_period:.8g}" + (f" (after a phase shift by {af.phase_shift:g})"
                                                     if af.phase_shift else ""))
-    lines.append(f"DR_bar(x2*) = {_expr_text(rep.DRbar_expr)} = {_num_text(rep.DRbar)}   (eq. npDRgeneral)")
-    lines.append(f"S0 = {_expr_text(rep.S0_expr)} = {_num_text(rep.S0)}")
-    lines.append(f"S1 = {_expr_text(rep.S1_expr)} = {_num_text(rep.S1)}   [{rep.taylor_method}]")
+    lines.append(f"DR_bar(x2*) = {_closed_and_value(rep.DRbar_expr, rep.DRbar)}   (eq. npDRgeneral)")
+    lines.append(f"S0 = {_closed_and_value(rep.S0_expr, rep.S0)}")
+    lines.append(f"S1 = {_closed_and_value(rep.S1_expr, rep.S1)}   [{rep.taylor_method}]")
     multi = bool(af.modes)
     dp = "prod_i DR_bar_i (I + eps L_i Df_bar_i)" if multi else "DR_bar (I + eps x1* Df_bar)"
     lines.append(f"DP_bar = {dp} = {_num_text(rep.DPbar)} at eps = {rep.eps:g}; "
@@ -137,7 +157,7 @@ def format_report(rep: AveragingReport) -> str:
     o = rep.orthogonal_reset
     lines.append(f"S0 orthogonal: {'yes' if o.applies else 'no'}")
     wdef = "S0^T A1 (A1: first-order term of DP_bar)" if multi else "S0^T S1 + x1* Df_bar"
-    lines.append(f"W = {wdef} = {_expr_text(o.W_expr)} = {_num_text(o.W)}")
+    lines.append(f"W = {wdef} = {_closed_and_value(o.W_expr, o.W)}")
     if o.W is not None and o.W_printed is not None and not np.allclose(o.W, o.W_printed):
         lines.append(f"  (the paper's printed W = S0 S1 + x1* Df_bar would give {_num_text(o.W_printed)}; "
                      "the proof of Cor. 1 needs S0^T)")
