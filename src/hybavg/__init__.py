@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 from . import errors as errors
+from . import plotting as plotting
 from .averaging import AveragingReport as AveragingReport
 from .averaging import Comparison as Comparison
 from .averaging import analyze as analyze
@@ -27,6 +28,7 @@ from .model import Mode as Mode
 from .model import hybrid_system as hybrid_system
 from .modelfile import builtin_models as builtin_models
 from .modelfile import load_model as load_model
+from .plotting import plot_states as plot_states
 from .plotting import plot_trajectory as plot_trajectory
 from .return_map import FixedPoint as FixedPoint
 from .return_map import ReturnMap as ReturnMap
