@@ -103,7 +103,7 @@ RM_EPS = 2.220446049250313e-16
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """Evaluate the return map at section coordinates u.
 
@@ -304,7 +304,7 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     return RM_OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """rm_cycle, with an exception raised by a model function (e.g. a float division by zero under
     Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton iteration
@@ -316,7 +316,7 @@ def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
         return RM_MODEL_RAISED
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rm_solve(A, b, out):
     """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
     n = b.shape[0]
@@ -354,7 +354,7 @@ def rm_solve(A, b, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rm_norm(v):
     s = 0.0
     for i in range(v.shape[0]):
@@ -362,7 +362,7 @@ def rm_norm(v):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
 
@@ -477,7 +477,7 @@ RM_OP_MAP = 0
 RM_OP_NEWTON = 1
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def rm_batch(op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info, out_status):
     """M independent tasks in parallel (one prange loop, so one parallel compilation per model):
     op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_safe),
