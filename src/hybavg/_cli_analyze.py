@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from ._cli_common import parse_assignments
 from .averaging import AveragingReport, Comparison, analyze, compare
 from .errors import ParameterError
 
@@ -50,20 +51,7 @@ def add_parsers(subparsers: Any) -> None:
 
 
 def _params(args: argparse.Namespace) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for item in getattr(args, "param", None) or ():
-        for part in item.split(","):
-            if not part.strip():
-                continue
-            name, sep, value = part.partition("=")
-            name = name.strip()
-            if not sep or not name:
-                raise ParameterError(f"--param {part!r}: expected NAME=VALUE")
-            try:
-                out[name] = float(value)
-            except ValueError:
-                raise ParameterError(f"--param {part!r}: {value.strip()!r} is not a number") from None
-    return out
+    return parse_assignments(getattr(args, "param", None))
 
 
 def _load(args: argparse.Namespace) -> Any:

@@ -16,7 +16,7 @@ from .errors import SimulationError
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``simulate`` subcommand to an argparse subparsers object."""
-    from .cli import add_model_arguments
+    from ._cli_common import add_model_arguments
 
     p = subparsers.add_parser(
         "simulate", help="simulate a hybrid system (events, resets, Zeno detection)",
@@ -44,7 +44,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``hybavg simulate``; returns the exit code (0, or 1 when the status is not a success)."""
-    from .cli import load_from_args, parse_assignments, print_json
+    from ._cli_common import load_from_args, parse_assignments, print_json
     from .simulate import simulate
 
     system = load_from_args(args)

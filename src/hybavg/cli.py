@@ -9,54 +9,18 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ._cli_common import add_model_arguments, load_from_args, print_json
 from ._expr import to_text
-from .errors import HybavgError, ParameterError
+from .errors import HybavgError
 from .model import HybridSystem
-from .modelfile import builtin_models, load_model
+from .modelfile import builtin_models
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
 _COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_hopper", "_cli_sweep")
-
-
-def parse_assignments(items: Sequence[str] | None, what: str = "--param") -> dict[str, float]:
-    """Parse ``NAME=VALUE`` strings into floats; raises ParameterError with the offending item."""
-    out: dict[str, float] = {}
-    for item in items or ():
-        for part in item.split(","):
-            if not part.strip():
-                continue
-            name, sep, value = part.partition("=")
-            name = name.strip()
-            if not sep or not name:
-                raise ParameterError(f"{what} {part!r}: expected NAME=VALUE")
-            try:
-                out[name] = float(value)
-            except ValueError:
-                raise ParameterError(f"{what} {part!r}: {value.strip()!r} is not a number") from None
-    return out
-
-
-def load_from_args(args: argparse.Namespace) -> HybridSystem:
-    """The model named by ``args.model`` with ``args.param`` overrides applied."""
-    return load_model(args.model, **parse_assignments(getattr(args, "param", None)))
-
-
-def add_model_arguments(p: argparse.ArgumentParser) -> None:
-    """MODEL and --param, shared by every command that takes a model."""
-    p.add_argument("model", metavar="MODEL", help="built-in model name (see `hybavg models`) or a .toml path")
-    p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",
-                   help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE)")
-
-
-def print_json(data: Any) -> None:
-    """Print JSON on stdout (the only thing a --json command prints there)."""
-    json.dump(data, sys.stdout, indent=2, allow_nan=False)
-    sys.stdout.write("\n")
 
 
 # ---------------------------------------------------------------------------- models / show
