@@ -30,9 +30,11 @@ def test_any_text_parses_or_raises_syntax_error(text: str) -> None:
 @given(st.text(max_size=80))
 def test_any_unicode_parses_or_raises_syntax_error(text: str) -> None:
     try:
-        parse_expression(text, SYMS)
-    except ModelSyntaxError:
-        pass
+        out = parse_expression(text, SYMS)
+    except ModelSyntaxError as exc:
+        assert str(exc)  # a message, never an empty error
+        return
+    assert isinstance(out, sp.Basic) and out.free_symbols <= {X, Y}
 
 
 UNARY = [name for name, (_, counts) in FUNCTIONS.items() if 1 in counts]
@@ -79,6 +81,8 @@ def test_model_files_with_junk_raise_model_errors_only(junk: str, where: str) ->
     }[where]
     text = base.replace("JUNK", junk.replace("\\", "\\\\").replace('"', '\\"'))
     try:
-        loads(text)
-    except ModelError:
-        pass
+        system = loads(text)
+    except ModelError as exc:
+        assert str(exc)
+        return
+    assert system.states and system.modes  # junk that happens to be valid gives a valid system

@@ -30,8 +30,12 @@ from .modelfile import builtin_models as builtin_models
 from .modelfile import load_model as load_model
 from .plotting import plot_states as plot_states
 from .plotting import plot_trajectory as plot_trajectory
+from .return_map import BatchResult as BatchResult
 from .return_map import FixedPoint as FixedPoint
+from .return_map import FixedPointBatch as FixedPointBatch
 from .return_map import ReturnMap as ReturnMap
+from .return_map import ReturnMapResult as ReturnMapResult
+from .return_map import Status as ReturnMapStatus
 from .return_map import return_map as return_map
 from .simulate import Event as Event
 from .simulate import HybridTrajectory as HybridTrajectory
@@ -39,3 +43,39 @@ from .simulate import Status as Status
 from .simulate import simulate as simulate
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "Averaging",
+    "AveragingReport",
+    "BatchResult",
+    "Comparison",
+    "Event",
+    "FixedPoint",
+    "FixedPointBatch",
+    "Guard",
+    "HybavgError",
+    "HybridSystem",
+    "HybridTrajectory",
+    "Mode",
+    "ModelError",
+    "ModelSyntaxError",
+    "ReturnMap",
+    "ReturnMapResult",
+    "ReturnMapStatus",
+    "Status",
+    "__version__",
+    "analyze",
+    "builtin_models",
+    "compare",
+    "errors",
+    "hybrid_system",
+    "load_model",
+    "plot_comparison",
+    "plot_states",
+    "plot_trajectory",
+    "plotting",
+    "reduced_reset",
+    "return_map",
+    "simulate",
+    "time_to_event",
+]

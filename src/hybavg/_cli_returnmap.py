@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ._cli_common import parse_assignments
 from .errors import ParameterError
 from .return_map import FixedPoint, return_map
 
@@ -52,23 +53,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _assignments(items: list[str] | None, what: str) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for item in items or ():
-        for part in item.split(","):
-            if not part.strip():
-                continue
-            name, sep, value = part.partition("=")
-            name = name.strip()
-            if not sep or not name:
-                raise ParameterError(f"{what} {part!r}: expected NAME=VALUE")
-            try:
-                out[name] = float(value)
-            except ValueError:
-                raise ParameterError(f"{what} {part!r}: {value.strip()!r} is not a number") from None
-    return out
-
-
 def _cplx(z: complex) -> str:
     z = complex(z)
     return f"{z.real:.12g}" if z.imag == 0 else f"{z.real:.12g}{z.imag:+.12g}j"
@@ -96,8 +80,8 @@ def format_fixed_point(fp: FixedPoint) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hybavg returnmap``; returns the exit code."""
-    params = _assignments(getattr(args, "param", None), "--param")
-    guess = _assignments(getattr(args, "guess", None), "--guess")
+    params = parse_assignments(getattr(args, "param", None), "--param")
+    guess = parse_assignments(getattr(args, "guess", None), "--guess")
     P = return_map(args.model, getattr(args, "section", None), getattr(args, "coords", None),
                    on=getattr(args, "on", None), params=params or None)
     if guess:

@@ -49,7 +49,7 @@ from .errors import ModelError, ParameterError
 if TYPE_CHECKING:
     from .model import HybridSystem
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 KERNEL_MARKER = "# ==== KERNEL BEGIN ===="
 KERNEL_FILES = ("_kernels.py", "_kernels_rmap.py")
 
@@ -223,7 +223,7 @@ def generate_source(system: HybridSystem) -> str:
 
     def emit(name: str, args: str, cases: list[tuple[str, list[sp.Basic], str]], ret: str | None) -> None:
         """cases: (condition, expressions, kind) where kind is 'vec', 'mat', 'scalar' or 'all_pos'."""
-        lines.append("@njit(cache=True)")
+        lines.append("@njit(cache=True, error_model=\"numpy\")")
         lines.append(f"def {name}({args}):")
         lines.extend(unpack)
         for cond, exprs, kind in cases:
