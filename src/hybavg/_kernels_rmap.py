@@ -130,7 +130,7 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     zero = nc - nc
     meth = zero + METHOD_DOP853
     nsamp = zero + RM_NSAMP
-    fresh = nc >= 0
+    fresh = int(nc >= 0)
     W, J, GW, gg, sinfo = make_workspace(want_jac)
     out_t = np.zeros(0)
     out_y = np.zeros((0, n))
