@@ -796,6 +796,8 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
     side = 0
     width_ref = b - a
     it = 0
+    fb_true = fb  # gamma at b itself (fb may be halved by the Illinois rule): no re-evaluation
+    moved = False
     while b - a > tol_theta and it < 200:
         it += 1
         if it % 3 == 0 and b - a > 0.5 * width_ref:
@@ -814,6 +816,8 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
         if _sign(fc) == _sign(fb):
             b = c
             fb = fc
+            fb_true = fc
+            moved = True
             if side == 1:
                 fa *= 0.5
             side = 1
@@ -823,7 +827,10 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
             if side == -1:
                 fb *= 0.5
             side = -1
-    return b, _gamma_at(g, W, nf, b, p)
+    if not moved:
+        # b is the caller's end point: evaluate it here (also leaves W[_YS] at x(b))
+        return b, _gamma_at(g, W, nf, b, p)
+    return b, fb_true
 
 
 @njit(cache=True, error_model="numpy")
@@ -1065,7 +1072,12 @@ def _step_cap(g, GW, gval, gdot, h):
         if a2 > 0.0:
             cap = min(cap, h * math.sqrt(dist / a2))
         if a3 > 0.0:
-            cap = min(cap, h * (dist / a3) ** (1.0 / 3.0))
+            # the cube root (a pow call) only when it may lower the cap: it cannot when
+            # dist/a3 > (cap/h)^3 by a margin far above the rounding of both sides
+            q = dist / a3
+            r = cap / h
+            if not (r > 1e-90 and q > 1.000001 * (r * r * r)):
+                cap = min(cap, h * q ** (1.0 / 3.0))
     disc = gdot * gdot - 4.0 * a2 * gval
     if disc >= 0.0:
         sq = math.sqrt(disc)
