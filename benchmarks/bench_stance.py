@@ -4,11 +4,22 @@ Integrates the stance of ``hopper-physical`` from touchdown (z = z0, zdot = -a o
 (falling zero of the stance acceleration) with DOP853 at the same tolerances in both codes, and
 prints median times, step counts and the speed-up, all measured in this run.
 
-    python3 benchmarks/bench_stance.py [--rtol 1e-10] [--atol 1e-12] [--a 0.03]
+    python3 benchmarks/bench_stance.py [--rtol 1e-10] [--atol 1e-12] [--a 0.03] [--cpu]
 
 Three numbers for hybavg: the compiled segment called from a compiled loop (what a return map or
 a sweep pays), the same called once from Python (adds the dispatch overhead of one call), and the
 full ``hybavg.simulate`` call (result objects included).
+
+C reference (issue 3's target is 1.3x a hand-written C DOP853; the C code is not part of hybavg):
+a straight C transcription of the same DOP853 (same tableau, error norm, step control and
+starting step, hence the same 11 steps), for this stance ODE, gcc -O2, timed
+with CLOCK_PROCESS_CPUTIME_ID over 41 x 2000 stances, median. On the development machine (2 cores,
+shared, load average 2-3.5): 5.2 us per stance without event location, 5.8 us with scipy-style
+event location (sign test of the guard at each step end, dense output and Illinois on the falling
+crossing). In the same sessions the compiled loop below took 7.3-7.9 us (process time, ``--cpu``), about
+1.25-1.35x the C code with events, while it also samples every step's interpolant for the
+crossing pairs and grazes that a step-end sign test misses. Wall-clock medians on a loaded machine
+are noisier (8.6-16 us observed for the same build).
 """
 
 from __future__ import annotations
@@ -26,15 +37,16 @@ import hybavg
 from hybavg.simulate import simulate
 
 MIN = False
+CLOCK = time.perf_counter
 
 
 def median_time(fn, repeat: int, number: int) -> float:
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for _ in range(number):
             fn()
-        times.append((time.perf_counter() - t0) / number)
+        times.append((CLOCK() - t0) / number)
     return min(times) if MIN else statistics.median(times)
 
 
@@ -44,7 +56,12 @@ def main() -> None:
     ap.add_argument("--atol", type=float, default=1e-12)
     ap.add_argument("--a", type=float, default=0.03, help="touchdown energy coordinate")
     ap.add_argument("--nsamp", type=int, default=4, help="interpolant samples per step (event scan)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="time with process CPU time instead of wall clock (steadier on a loaded machine)")
     args = ap.parse_args()
+    global CLOCK
+    if args.cpu:
+        CLOCK = time.process_time
 
     system = hybavg.load_model("hopper-physical")
     t_c = time.perf_counter()
@@ -88,7 +105,7 @@ def main() -> None:
     n_loop = 2000
     loop(1, W, J, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y)
     t_loop = median_time(lambda: loop(n_loop, W, J, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y),
-                         7, 1) / n_loop
+                         21, 1) / n_loop
     t_call = median_time(one_stance, 7, 500)
     x0 = {"z": float(y0[0]), "zdot": float(y0[1])}
     t_sim = median_time(lambda: simulate(cm, x0, mode="stance", t_max=10.0, max_events=1, rtol=rtol,
@@ -109,7 +126,7 @@ def main() -> None:
         return solve_ivp(rhs, (0.0, 10.0), y0, method="DOP853", rtol=rtol, atol=atol, events=liftoff)
 
     sol = scipy_stance()
-    t_scipy = median_time(scipy_stance, 5, 10)
+    t_scipy = median_time(scipy_stance, 9, 10)
     steps_scipy = len(sol.t) - 1
     t_lo_s = sol.t_events[0][0]
 
