@@ -11,11 +11,27 @@ import textwrap
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from hybavg import Guard, HybridSystem, Mode, hybrid_system, load_model
-from hybavg._codegen import compile_model, evaluate_symbolic, generate_source
+from hybavg._codegen import compile_model, generate_source
 
 RNG = np.random.default_rng(20261213)
+
+
+def evaluate_symbolic(system: HybridSystem, what: str, index: int, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Evaluate a model function with SymPy at 30 digits (the reference for the compiled code)."""
+    subs = dict(zip(system.state_symbols, map(sp.Float, x), strict=True))
+    subs.update(zip(system.param_symbols, map(sp.Float, p), strict=True))
+    if what == "flow":
+        exprs = list(system.modes[index].flow)
+    elif what == "guard":
+        exprs = [system.guards[index].expr]
+    elif what == "reset":
+        exprs = list(system.guards[index].reset)
+    else:
+        raise ValueError(what)
+    return np.array([float(sp.N(system.expand(e).xreplace(subs), 30)) for e in exprs])
 
 
 def hopper() -> tuple[HybridSystem, np.ndarray, np.ndarray]:

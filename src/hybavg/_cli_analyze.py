@@ -8,14 +8,12 @@ main CLI prints them as one line on stderr with exit code 2.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from typing import Any
 
 import numpy as np
 import sympy as sp
 
-from ._cli_common import parse_assignments
+from ._cli_common import load_from_args, print_json
 from .averaging import AveragingReport, Comparison, analyze, compare
 from .errors import ParameterError
 
@@ -50,21 +48,6 @@ def add_parsers(subparsers: Any) -> None:
     p.set_defaults(func=run_compare)
 
 
-def _params(args: argparse.Namespace) -> dict[str, float]:
-    return parse_assignments(getattr(args, "param", None))
-
-
-def _load(args: argparse.Namespace) -> Any:
-    from .modelfile import load_model
-
-    return load_model(args.model, **_params(args))
-
-
-def _print_json(data: Any) -> None:
-    json.dump(data, sys.stdout, indent=2, allow_nan=False)
-    sys.stdout.write("\n")
-
-
 def _expr_text(m: Any) -> str:
     if m is None:
         return "(no closed form)"
@@ -97,19 +80,13 @@ def _eig_text(v: Any) -> str:
 
 
 def _closed_and_value(m: Any, value: np.ndarray | None) -> str:
-    """'closed form = value', or just the value when the closed form is already that number."""
-    expr, num = _expr_text(m), _num_text(value)
+    """'closed form = value', or just one of them when the closed form is a plain number."""
     if m is None:
-        return num
-    try:
-        if value is not None and np.allclose(np.array(sp.Matrix(m) if not isinstance(m, tuple) else m,
-                                                      dtype=float).reshape(np.shape(value)), value,
-                                             rtol=1e-12, atol=0):
-            if sp.Matrix(m).free_symbols == set() if not isinstance(m, tuple) else True:
-                return num
-    except (TypeError, ValueError):
-        pass
-    return f"{expr} = {num}"
+        return _num_text(value)
+    elems = list(m) if isinstance(m, tuple | sp.MatrixBase) else [m]
+    if value is not None and all(sp.sympify(e).is_Number for e in elems):
+        return _num_text(value)
+    return f"{_expr_text(m)} = {_num_text(value)}"
 
 
 def format_report(rep: AveragingReport) -> str:
@@ -177,9 +154,9 @@ def format_comparison(cmp: Comparison) -> str:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Run ``hybavg analyze``."""
-    rep = analyze(_load(args), true_map=bool(getattr(args, "true_map", False)))
+    rep = analyze(load_from_args(args), true_map=bool(getattr(args, "true_map", False)))
     if args.json:
-        _print_json(rep.to_dict())
+        print_json(rep.to_dict())
     else:
         print(format_report(rep))
     return 0
@@ -205,7 +182,7 @@ def _eps_list(text: str) -> list[float]:
 def run_compare(args: argparse.Namespace) -> int:
     """Run ``hybavg compare``."""
     eps = _eps_list(args.eps)
-    cmp = compare(_load(args), eps)
+    cmp = compare(load_from_args(args), eps)
     if getattr(args, "plot", None):
         import matplotlib
 
@@ -218,7 +195,7 @@ def run_compare(args: argparse.Namespace) -> int:
         fig.savefig(args.plot, dpi=120)
         plt.close(fig)
     if args.json:
-        _print_json(cmp.to_dict())
+        print_json(cmp.to_dict())
     else:
         print(format_comparison(cmp))
         if getattr(args, "plot", None):

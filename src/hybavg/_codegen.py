@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sympy as sp
@@ -217,10 +217,6 @@ def generate_source(system: HybridSystem) -> str:
         f"{system.states.index(system.averaging.phase) if system.averaging is not None else -1}",
         "",
     ]
-    if not guards:
-        lines[12:15] = ["GUARD_MODE = np.zeros(0, dtype=np.int64)", "GUARD_TARGET = np.zeros(0, dtype=np.int64)",
-                        "GUARD_DIRECTION = np.zeros(0, dtype=np.int64)"]
-
     def emit(name: str, args: str, cases: list[tuple[str, list[sp.Basic], str]], ret: str | None) -> None:
         """cases: (condition, expressions, kind) where kind is 'vec', 'mat', 'scalar' or 'all_pos'."""
         lines.append("@njit(cache=True, error_model=\"numpy\")")
@@ -343,18 +339,3 @@ def compile_model(system: HybridSystem) -> CompiledModel:
         mode_names=system.mode_names,
         default_params=tuple(float(v) for v in system.params.values()),
     )
-
-
-def evaluate_symbolic(system: HybridSystem, what: str, index: int, x: Any, p: Any) -> Any:
-    """Evaluate a model function with SymPy (slow; used to test the compiled code)."""
-    subs = dict(zip(system.state_symbols, map(sp.Float, x), strict=True))
-    subs.update(zip(system.param_symbols, map(sp.Float, p), strict=True))
-    if what == "flow":
-        exprs = list(system.modes[index].flow)
-    elif what == "guard":
-        exprs = [system.guards[index].expr]
-    elif what == "reset":
-        exprs = list(system.guards[index].reset)
-    else:
-        raise ValueError(what)
-    return np.array([float(sp.N(system.expand(e).xreplace(subs), 30)) for e in exprs])

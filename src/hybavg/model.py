@@ -217,11 +217,6 @@ class HybridSystem:
         exprs = [self.expand(e) if expand else e for e in m.flow]
         return sp.Matrix(exprs)
 
-    @property
-    def is_averageable_form(self) -> bool:
-        """True when the system has averaging data (Def. 1 may then be checked)."""
-        return self.averaging is not None
-
     # ------------------------------------------------------------------ values
     def with_params(self, **values: float) -> HybridSystem:
         """A new system with some parameter values replaced; everything else is unchanged."""
@@ -232,10 +227,6 @@ class HybridSystem:
                                      f"(parameters: {', '.join(self.params) or 'none'})")
             new[key] = _check_param_value(key, value)
         return dataclasses.replace(self, params=MappingProxyType(new), _compiled=[])
-
-    def param_values(self, **overrides: float) -> tuple[float, ...]:
-        """Parameter values in declaration order, with overrides applied."""
-        return tuple(float(v) for v in (self.with_params(**overrides) if overrides else self).params.values())
 
     def compile(self) -> CompiledModel:
         """The compiled numeric form (generated, Numba-compiled, disk-cached; see ``_codegen``)."""

@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .errors import ModelError, ModelFileError, UnknownModelError
+from .errors import ModelFileError, UnknownModelError
 from .model import HybridSystem, hybrid_system
 
 if sys.version_info >= (3, 11):
@@ -212,7 +212,4 @@ def load_model(name_or_path: str | Path | HybridSystem, **params: float) -> Hybr
         else:
             raise UnknownModelError(f"{text_name!r} is neither a built-in model nor a file "
                                     f"(built-ins: {', '.join(builtin_models())})")
-    try:
-        return system.with_params(**params) if params else system
-    except ModelError:
-        raise
+    return system.with_params(**params) if params else system
