@@ -40,7 +40,9 @@ def scipy_fixed_point(eps: float, a0: float, maxiter: int = 50, jacobian: str = 
     """
 
     def rhs(t, y):
-        psi, a, X11, X12, X21, X22 = y
+        # y = (psi, a, X1, X2): X = d(psi, a)/d a0, the one column of the variational matrix
+        # that DP needs (hybavg integrates the same N x nc matrix)
+        psi, a, X1, X2 = y
         c, s = math.cos(psi), math.sin(psi)
         v = OMEGA * (a * BETA - K) * c
         # F = (omega + eps v sin psi/(omega a), -eps v cos psi/omega), PAPER_NOTES 1
@@ -52,9 +54,7 @@ def scipy_fixed_point(eps: float, a0: float, maxiter: int = 50, jacobian: str = 
         d12 = eps * s * c * (BETA * a - u) / (a * a)
         d21 = 2 * eps * u * c * s
         d22 = -eps * BETA * c * c
-        return [f1, f2,
-                d11 * X11 + d12 * X21, d11 * X12 + d12 * X22,
-                d21 * X11 + d22 * X21, d21 * X12 + d22 * X22]
+        return [f1, f2, d11 * X1 + d12 * X2, d21 * X1 + d22 * X2]
 
     def liftoff(t, y):
         psi, a = y[0], y[1]
@@ -65,11 +65,11 @@ def scipy_fixed_point(eps: float, a0: float, maxiter: int = 50, jacobian: str = 
     liftoff.direction = -1
 
     def P_and_DP(a: float) -> tuple[float, float]:
-        sol = solve_ivp(rhs, (0.0, 10.0), [0.0, a, 1.0, 0.0, 0.0, 1.0], method="DOP853", rtol=RTOL,
+        sol = solve_ivp(rhs, (0.0, 10.0), [0.0, a, 0.0, 1.0], method="DOP853", rtol=RTOL,
                         atol=ATOL, events=liftoff)
         y = sol.y_events[0][0]
         psi, am = y[0], y[1]
-        X = np.array([[y[2], y[3]], [y[4], y[5]]])
+        X = np.array([y[2], y[3]])
         F = np.array(rhs(0.0, y)[:2])
         # gamma = omega tan psi - eps (k/a - beta): Dgamma = (omega sec^2 psi, eps k / a^2)
         dg = np.array([OMEGA / math.cos(psi) ** 2, eps * K / am**2])
@@ -77,11 +77,10 @@ def scipy_fixed_point(eps: float, a0: float, maxiter: int = 50, jacobian: str = 
         Rv = math.sqrt(am * am * math.cos(psi) ** 2 - 2 * G * am * math.sin(psi) / OMEGA**2)
         dR = np.array([(-2 * am * am * math.cos(psi) * math.sin(psi) - 2 * G * am * math.cos(psi) / OMEGA**2),
                        (2 * am * math.cos(psi) ** 2 - 2 * G * math.sin(psi) / OMEGA**2)]) / (2 * Rv)
-        J = dR @ S @ X
-        return Rv, float(J[1])  # column of the start coordinate a
+        return Rv, float(dR @ S @ X)
 
     def P_only(a: float) -> float:
-        sol = solve_ivp(lambda t, y: rhs(t, [y[0], y[1], 0.0, 0.0, 0.0, 0.0])[:2], (0.0, 10.0), [0.0, a],
+        sol = solve_ivp(lambda t, y: rhs(t, [y[0], y[1], 0.0, 0.0])[:2], (0.0, 10.0), [0.0, a],
                         method="DOP853", rtol=RTOL, atol=ATOL, events=liftoff)
         psi, am = sol.y_events[0][0]
         return math.sqrt(am * am * math.cos(psi) ** 2 - 2 * G * am * math.sin(psi) / OMEGA**2)

@@ -72,7 +72,7 @@ def main() -> None:
     y0 = np.array([z0, -args.a * omega])
     rtol, atol = args.rtol, args.atol
     stance = cm.mode_names.index("stance")
-    W, J, GW, gg, info = mod.make_workspace(False)
+    W, J, GW, gg, info = mod.make_workspace(0)
     no_t = np.empty(0)
     no_y = np.empty((0, 2))
     seg = mod.segment
@@ -82,7 +82,7 @@ def main() -> None:
     def one_stance() -> int:
         W[Y, 0] = y0[0]
         W[Y, 1] = y0[1]
-        return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, 2,
+        return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
                    W, J, GW, gg, info, no_t, no_y)
 
     code = one_stance()
@@ -97,7 +97,7 @@ def main() -> None:
         for _ in range(n):
             W[Y, 0] = y0[0]
             W[Y, 1] = y0[1]
-            seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, False, nsamp, 100000, 2,
+            seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
                 W, J, GW, gg, info, no_t, no_y)
             acc += info[0]
         return acc

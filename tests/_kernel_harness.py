@@ -71,6 +71,19 @@ def make_header(n: int, n_params: int, modes: list[ModeSpec], phase_index: int =
     jb = [_body([f"out[{i}, {j}] = {e}" for i, row in enumerate(md.jac) for j, e in enumerate(row)])
           for md in modes]
     src.append("@njit(cache=True)\ndef flow_jac(m, x, p, out):\n" + dispatch("m", jb, "out[:] = np.nan"))
+    # flow_var from flow and flow_jac (the generator fuses them; the engine only needs the values):
+    # out[:N] = F, out[N(1 + c) + i] = (DF X)[i, c] for X stored column by column in x[N:]
+    src.append("@njit(cache=True)\ndef flow_var(m, x, p, out, ncol):\n"
+               "    flow(m, x, p, out)\n"
+               "    J = np.empty((N, N))\n"
+               "    flow_jac(m, x, p, J)\n"
+               "    for c in range(ncol):\n"
+               "        o = N * (1 + c)\n"
+               "        for i in range(N):\n"
+               "            acc = 0.0\n"
+               "            for k in range(N):\n"
+               "                acc += J[i, k] * x[o + k]\n"
+               "            out[o + i] = acc\n")
     gb = [_body([f"return {g.expr}"]) for _, g in guards]
     src.append("@njit(cache=True)\ndef guard(g, x, p):\n" + dispatch("g", gb, "return np.nan")
                + "    return np.nan\n")

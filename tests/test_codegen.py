@@ -133,6 +133,30 @@ def test_compiled_jacobians_match_finite_differences(name: str) -> None:
             assert _close(J, _fd_jacobian(vec(m.reset, g), x, n), 1e-6), (name, "reset_jac", x)
 
 
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_flow_var_is_flow_and_jacobian_times_columns(name: str) -> None:
+    """flow_var(m, y, p, out, ncol): out[:N] = F(x) and the column blocks of DF(x) X, for every
+    column count (the ball's DF has structural zeros, which the generator skips)."""
+    system, lo, hi = MODELS[name]()
+    c = system.compile()
+    m = c.functions
+    p = c.params_array()
+    n = len(system.states)
+    F = np.empty(n)
+    J = np.empty((n, n))
+    for x in lo + (hi - lo) * RNG.random((20, n)):
+        for i in range(len(system.modes)):
+            m.flow(i, x, p, F)
+            m.flow_jac(i, x, p, J)
+            for ncol in range(n + 1):
+                X = RNG.standard_normal((n, ncol))
+                y = np.concatenate([x, X.T.ravel()])  # column by column
+                out = np.full(n * (1 + ncol), np.nan)
+                m.flow_var(i, y, p, out, ncol)
+                np.testing.assert_allclose(out[:n], F, rtol=1e-14, atol=1e-14)  # CSE grouping differs
+                np.testing.assert_allclose(out[n:].reshape(ncol, n).T, J @ X, rtol=1e-13, atol=1e-13)
+
+
 def test_metadata_and_regions() -> None:
     system, _, _ = kitchen_sink()
     c = system.compile()

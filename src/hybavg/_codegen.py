@@ -19,6 +19,8 @@ Generated interface (the contract the kernels rely on)::
     PHASE_INDEX                   index of the averaging phase state, -1 when none
     flow(m, x, p, out)            out[:] = F_m(x; p)
     flow_jac(m, x, p, out)        out[i, j] = dF_i/dx_j
+    flow_var(m, y, p, out, ncol)  out[:N] = F_m(x), out[N*(1 + j) + i] = (DF_m(x) X)_ij for the
+                                  augmented state y = (x, X): X (N x ncol) column by column in y[N:]
     guard(g, x, p) -> float       gamma_g(x; p)
     guard_grad(g, x, p, out)      out[:] = d gamma_g/dx
     guard_active(g, x, p) -> bool every strict inequality of the guard's 'where' holds
@@ -49,7 +51,7 @@ from .errors import ModelError, ParameterError
 if TYPE_CHECKING:
     from .model import HybridSystem
 
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 KERNEL_MARKER = "# ==== KERNEL BEGIN ===="
 KERNEL_FILES = ("_kernels.py", "_kernels_rmap.py")
 
@@ -248,6 +250,30 @@ def generate_source(system: HybridSystem) -> str:
     emit("flow", "m, x, p, out", [(f"m == {i}", f, "vec") for i, f in enumerate(flows)], None)
     emit("flow_jac", "m, x, p, out",
          [(f"m == {i}", list(sp.Matrix(f).jacobian(state_vec)), "mat") for i, f in enumerate(flows)], None)
+    # flow_var: the variational right-hand side dX/dt = DF(x) X fused with the flow, so that F and
+    # DF share their common subexpressions and structurally zero entries of DF cost nothing
+    lines.append("@njit(cache=True, error_model=\"numpy\")")
+    lines.append("def flow_var(m, x, p, out, ncol):")
+    lines.extend(unpack)
+    for i, f in enumerate(flows):
+        jac = sp.Matrix(f).jacobian(state_vec)
+        nz = [(r, c) for r in range(n) for c in range(n) if jac[r, c] != 0]
+        lines.append(f"    if m == {i}:")
+        body, printed = _cse_body(list(f) + [jac[r, c] for r, c in nz], printer, "        ")
+        lines.extend(body)
+        lines.extend(f"        out[{r}] = {v}" for r, v in enumerate(printed[:n]))
+        dnames = {}
+        for (r, c), v in zip(nz, printed[n:], strict=True):
+            dnames[r, c] = f"d_{r}_{c}"
+            lines.append(f"        d_{r}_{c} = {v}")
+        # column by column (a block of N entries each): the row loop has a compile-time length
+        lines.append("        for c in range(ncol):")
+        lines.append(f"            o = {n} * (1 + c)")
+        for r in range(n):
+            terms = [f"{dnames[r, k]} * x[o + {k}]" for k in range(n) if (r, k) in dnames]
+            lines.append(f"            out[o + {r}] = {' + '.join(terms) if terms else '0.0'}")
+        lines.append("        return")
+    lines.append("")
     gexprs = [prep(g.expr) for g in guards]
     emit("guard", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
     emit("guard_grad", "g, x, p, out",

@@ -3,7 +3,7 @@
 This module is *source text*. The code generator of the model layer (``hybavg._codegen``) writes one
 Python module per model: a header that defines the model's njit functions and constants (``N``,
 ``NP``, ``NG``, ``NM``, ``GUARD_MODE``, ``GUARD_TARGET``, ``GUARD_DIRECTION``, ``PHASE_INDEX``,
-``flow``, ``flow_jac``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac``),
+``flow``, ``flow_jac``, ``flow_var``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac``),
 followed by everything in this file after its marker line (KERNEL BEGIN). Numba can then
 disk-cache every function (``cache=True``), which it cannot do for a generic engine that takes the
 vector field as an argument.
@@ -17,7 +17,7 @@ Entry points for other compiled code (for instance an njit return map) are :func
 :func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants,
 ``info`` slots the ``INFO_*`` constants. Pass every argument of :func:`segment` with the types
 hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` as int64,
-``var`` as bool), so that a model compiles one specialisation only; ``fresh`` is 2 for the first
+``nvar`` as int64), so that a model compiles one specialisation only; ``fresh`` is 2 for the first
 segment of a run, 1 for a segment that starts from a reset (or on a section), 0 to resume.
 
 Algorithms: DOP853 and Dormand-Prince 5(4) with the step-size control and the starting step of
@@ -50,6 +50,13 @@ def flow(m, x, p, out):  # pragma: no cover - stand-in
 @njit
 def flow_jac(m, x, p, out):  # pragma: no cover - stand-in
     out[0, 0] = 0.0
+
+
+@njit
+def flow_var(m, x, p, out, ncol):  # pragma: no cover - stand-in
+    out[0] = 1.0
+    for c in range(ncol):
+        out[1 + c] = 0.0
 
 
 @njit
@@ -124,7 +131,7 @@ INFO_NOUT = 7
 INFO_AUX_T = 8
 INFO_SIZE = 10
 
-# rows of the float work array W (shape (_WROWS, D), D = N or N + N*N with the variational eq.)
+# rows of the float work array W (shape (_WROWS, D), D = N + N*nvar, nvar columns of the variational matrix)
 _NSTAGE_ROWS = 16        # stage derivatives K_0 .. K_15
 _YNEW = 16
 _YTMP = 17
@@ -360,24 +367,25 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # and faster. Callers must pass atol > 0 (the error scale atol + rtol |y| is then positive).
 # ---------------------------------------------------------------------------------------------
 # Right-hand side, optionally with the variational equation dX/dt = DF(x) X.
-# The augmented state is y = (x, X) with X stored row-major: y[N + i*N + j] = X[i, j].
+# The augmented state is y = (x, X) with X (N x nvar) stored column by column: y[N*(1 + j) + i] = X[i, j]
+# (blocks of N entries, so that loops over y run over blocks of compile-time length N).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def rhs(m, y, p, var, out, J):
-    """out = F_m(y[:N]); with ``var`` also out[N:] = vec(DF_m(x) X).
+# inline="always": the branch on nvar then sits in each caller, and the call with its four array
+# arguments (about 20 ns, as much as a small model's flow) disappears
+@njit(cache=True, error_model="numpy", inline="always")
+def rhs(m, y, p, nvar, out, J):
+    """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
+    column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
+    subexpressions, and zero entries of DF cost nothing).
 
-    The model functions index only x[0 .. N-1] and out[0 .. N-1], so the (longer) augmented arrays
-    are passed without slicing: a slice costs more than the flow itself on small models.
+    The model functions index only y[0 .. N-1] (flow_var: y[0 .. N + N*nvar - 1]), so the
+    (longer) augmented arrays are passed without slicing: a slice costs more than the flow itself on
+    small models. J is scratch of shape (N, N), unused here (kept for callers that need DF).
     """
-    flow(m, y, p, out)
-    if var:
-        flow_jac(m, y, p, J)
-        for i in range(N):
-            for j in range(N):
-                acc = 0.0
-                for k in range(N):
-                    acc += J[i, k] * y[N + k * N + j]
-                out[N + i * N + j] = acc
+    if nvar > 0:
+        flow_var(m, y, p, out, nvar)
+    else:
+        flow(m, y, p, out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -389,13 +397,14 @@ def _all_finite(v, n):
 
 
 @njit(cache=True, error_model="numpy")
-def make_workspace(var):
+def make_workspace(nvar):
     """Allocate the work arrays of :func:`segment` once (reuse them for many segments).
 
-    Returns (W, J, GW, gg, info): W (_WROWS, D), J (N, N), GW (max(NG, 1), _GWCOLS), gg (N,),
+    nvar : int, number of columns of the variational matrix X carried along (0: none).
+    Returns (W, J, GW, gg, info): W (_WROWS, D) with D = N + N*nvar, J (N, N), GW (max(NG, 1), _GWCOLS), gg (N,),
     info (INFO_SIZE,).
     """
-    D = N + N * N if var else N
+    D = N + N * nvar
     W = np.zeros((_WROWS, D))
     J = np.zeros((N, N))
     GW = np.zeros((max(NG, 1), _GWCOLS))
@@ -408,12 +417,14 @@ def make_workspace(var):
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def _stages_d8(m, h, p, W):
-    """DOP853 stages 1..11, ynew and K_12 = F(ynew) without the variational equation.
+@njit(cache=True, error_model="numpy", inline="always")
+def _stages_d8(m, h, p, nvar, W, J, D):
+    """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
     Written out (generated from _D8_A, zero weights skipped): with the tableau a compile-time
-    constant this runs about twice as fast as the loop over the tableau.
+    constant this runs about twice as fast as the loop over the tableau. The loops over the D
+    components run over blocks of N (the state, then each column of X), so that the inner loop
+    has a compile-time length that LLVM unrolls; a plain loop to the run-time D costs ~30% more.
     """
     y = W[_Y]
     ytmp = W[_YTMP]
@@ -431,58 +442,70 @@ def _stages_d8(m, h, p, W):
     K10 = W[10]
     K11 = W[11]
     K12 = W[12]
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
-    flow(m, ytmp, p, K1)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
-    flow(m, ytmp, p, K2)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
-    flow(m, ytmp, p, K3)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
-    flow(m, ytmp, p, K4)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
-    flow(m, ytmp, p, K5)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
-            _D8_A[6, 5] * K5[i])
-    flow(m, ytmp, p, K6)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
-            _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
-    flow(m, ytmp, p, K7)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
-            _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
-    flow(m, ytmp, p, K8)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
-            _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
-    flow(m, ytmp, p, K9)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
-            _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
-            _D8_A[10, 9] * K9[i])
-    flow(m, ytmp, p, K10)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
-            _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
-            _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
-    flow(m, ytmp, p, K11)
-    for i in range(N):
-        ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
-            _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
-            _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
-    flow(m, ynew, p, K12)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
+    rhs(m, ytmp, p, nvar, K1, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
+    rhs(m, ytmp, p, nvar, K2, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
+    rhs(m, ytmp, p, nvar, K3, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
+    rhs(m, ytmp, p, nvar, K4, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
+    rhs(m, ytmp, p, nvar, K5, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
+                _D8_A[6, 5] * K5[i])
+    rhs(m, ytmp, p, nvar, K6, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
+                _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
+    rhs(m, ytmp, p, nvar, K7, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
+                _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
+    rhs(m, ytmp, p, nvar, K8, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
+                _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
+    rhs(m, ytmp, p, nvar, K9, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
+                _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
+                _D8_A[10, 9] * K9[i])
+    rhs(m, ytmp, p, nvar, K10, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
+                _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
+                _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
+    rhs(m, ytmp, p, nvar, K11, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
+                _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
+                _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
+    rhs(m, ynew, p, nvar, K12, J)
 
 
 
 @njit(cache=True, error_model="numpy")
-def _extra_stages_d8(m, h, p, W):
-    """The three extra DOP853 stages 13..15 of the dense output, without the variational eq."""
+def _extra_stages_d8(m, h, p, nvar, W, J, D):
+    """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     y = W[_Y]
     ytmp = W[_YTMP]
     K0 = W[0]
@@ -497,32 +520,25 @@ def _extra_stages_d8(m, h, p, W):
     K13 = W[13]
     K14 = W[14]
     K15 = W[15]
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
-            _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
-            _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
-    flow(m, ytmp, p, K13)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
-            _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
-            _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
-    flow(m, ytmp, p, K14)
-    for i in range(N):
-        ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
-            _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
-            _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
-    flow(m, ytmp, p, K15)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
+                _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
+                _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
+    rhs(m, ytmp, p, nvar, K13, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
+                _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
+                _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
+    rhs(m, ytmp, p, nvar, K14, J)
+    for i0 in range(0, D, N):
+        for i in range(i0, i0 + N):
+            ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
+                _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
+                _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
+    rhs(m, ytmp, p, nvar, K15, J)
 
-
-
-@njit(cache=True, error_model="numpy")
-def _combine_d8(W, s, h, out, D):
-    """out = y + h * sum_{j < s} A[s, j] K_j for DOP853 (A a compile-time constant)."""
-    for i in range(D):
-        acc = 0.0
-        for j in range(s):
-            acc += _D8_A[s, j] * W[j, i]
-        out[i] = W[_Y, i] + h * acc
 
 
 @njit(cache=True, error_model="numpy")
@@ -536,47 +552,64 @@ def _combine_d5(W, s, h, out, D):
 
 
 @njit(cache=True, error_model="numpy")
-def _stages(method, m, h, p, var, W, J, D):
+def _stages(method, m, h, p, nvar, W, J, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
     Row s-1 of each tableau holds the weights b, so its combination is the new state.
     """
     if method == METHOD_DOP853:
-        if not var:
-            _stages_d8(m, h, p, W)
-            return 12
-        for s in range(1, 13):
-            out = W[_YNEW] if s == 12 else W[_YTMP]
-            _combine_d8(W, s, h, out, D)
-            rhs(m, out, p, var, W[s], J)
+        # _stages_d8 is inlined (Numba IR) at each call below, so that with literal nvar and D
+        # LLVM compiles the two common cases with compile-time loop lengths and no branch on nvar:
+        # the flow alone (simulate) and the N - 1 columns of a return map's Jacobian; any
+        # other column count takes the general copy. (~25% faster per step for small models.)
+        if nvar == 0:
+            _stages_d8(m, h, p, 0, W, J, N)
+        elif nvar == N - 1:
+            _stages_d8(m, h, p, N - 1, W, J, N * N)
+        else:
+            _stages_d8(m, h, p, nvar, W, J, D)
         return 12
     for s in range(1, 7):
         out = W[_YNEW] if s == 6 else W[_YTMP]
         _combine_d5(W, s, h, out, D)
-        rhs(m, out, p, var, W[s], J)
+        rhs(m, out, p, nvar, W[s], J)
     return 6
 
 
 @njit(cache=True, error_model="numpy")
 def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
+    """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
+    3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
+    K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
     e5 = 0.0
     e3 = 0.0
+    K0 = W[0]
+    K5 = W[5]
+    K6 = W[6]
+    K7 = W[7]
+    K8 = W[8]
+    K9 = W[9]
+    K10 = W[10]
+    K11 = W[11]
+    if method == METHOD_DOP853:
+        for i0 in range(lo, hi, N):  # blocks of N (lo, hi are multiples of N): see _stages_d8
+            for i in range(i0, i0 + N):
+                sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+                a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
+                      _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
+                a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
+                      _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+                e5 += a5 * a5
+                e3 += a3 * a3
+        return e5, e3
     for i in range(lo, hi):
         sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
         a5 = 0.0
-        a3 = 0.0
-        if method == METHOD_DOP853:
-            for j in range(13):
-                a5 += _D8_E5[j] * W[j, i]
-                a3 += _D8_E3[j] * W[j, i]
-        else:
-            for j in range(7):
-                a5 += _D5_E[j] * W[j, i]
+        for j in range(7):
+            a5 += _D5_E[j] * W[j, i]
         a5 /= sc
-        a3 /= sc
         e5 += a5 * a5
-        e3 += a3 * a3
-    return e5, e3
+    return e5, 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -630,21 +663,16 @@ def _dense_rows(W, h, lo, hi, method):
 
 
 @njit(cache=True, error_model="numpy")
-def _dense_coefficients(method, m, h, p, var, W, J, D):
+def _dense_coefficients(method, m, h, p, nvar, W, J, D):
     """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
     if method == METHOD_DOP853:
-        if var:
-            for s in range(13, 16):
-                _combine_d8(W, s, h, W[_YTMP], D)
-                rhs(m, W[_YTMP], p, var, W[s], J)
-        else:
-            _extra_stages_d8(m, h, p, W)
+        _extra_stages_d8(m, h, p, nvar, W, J, D)
     _dense_rows(W, h, 0, N, method)
-    if var:
+    if nvar > 0:
         _dense_rows(W, h, N, D, method)
     return 7 if method == METHOD_DOP853 else 4
 
@@ -680,7 +708,7 @@ def _dense_deriv(W, nf, theta, n, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _initial_step(method, m, p, var, W, J, D, rtol, atol, t_span, max_step):
+def _initial_step(method, m, p, nvar, W, J, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
     f0 = W[0]
@@ -701,7 +729,7 @@ def _initial_step(method, m, p, var, W, J, D, rtol, atol, t_span, max_step):
     for i in range(D):
         ytmp[i] = y[i] + h0 * f0[i]
     f1 = W[1]
-    rhs(m, ytmp, p, var, f1, J)
+    rhs(m, ytmp, p, nvar, f1, J)
     d2 = 0.0
     for i in range(D):
         sc = atol + abs(y[i]) * rtol
@@ -1107,7 +1135,7 @@ def _store(out_t, out_y, n_out, t, x):
 
 
 @njit(cache=True, error_model="numpy")
-def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, max_steps, fresh,
+def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
             W, J, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
@@ -1115,7 +1143,8 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     ----------
     m : int, mode.  t0, t_end : float.  p : (NP,) parameters.  rtol, atol, max_step : float.
     h_init : float, first step (<= 0: automatic, Hairer-Norsett-Wanner II.4).
-    method : METHOD_DOP853 or METHOD_RK45.  var : bool, integrate X' = DF X along (D = N + N*N).
+    method : METHOD_DOP853 or METHOD_RK45.  nvar : int, columns of X (N x nvar, column by column
+    in W[_Y, N:], X[i, j] = W[_Y, N*(1 + j) + i]) integrated along with X' = DF X (D = N + N*nvar); 0: none.
     nsamp : int, interpolant samples per step scanned for guard sign changes (1..MAX_SAMPLES).
     max_steps : int, step budget of this call.  fresh : int, 2: the first segment of a run, 1: a
     segment that starts from a reset, 0: resume after SEG_BUFFER_FULL / SEG_MAX_STEPS (same GW).
@@ -1146,7 +1175,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     guard fires to is then an event at the start time, the other way (or for 'either') is not.
     A guard that stays at zero never fires.
     """
-    D = N + N * N if var else N
+    D = N + N * nvar
     fsal = 12 if method == METHOD_DOP853 else 6
     nst = 12 if method == METHOD_DOP853 else 6
     expo = -1.0 / 8.0 if method == METHOD_DOP853 else -1.0 / 5.0
@@ -1164,7 +1193,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     y = W[_Y]
     ynew = W[_YNEW]
 
-    rhs(m, y, p, var, W[0], J)
+    rhs(m, y, p, nvar, W[0], J)
     nfev += 1
     if not (_all_finite(W[0], D) and _all_finite(y, D)):
         info[INFO_T] = t
@@ -1210,7 +1239,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
     if h_init > 0.0:
         h = h_init
     else:
-        h = _initial_step(method, m, p, var, W, J, D, rtol, atol, t_end - t, max_step)
+        h = _initial_step(method, m, p, nvar, W, J, D, rtol, atol, t_end - t, max_step)
         nfev += 1
     if has_guards:
         for g in range(NG):
@@ -1247,7 +1276,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
             if t_new > t_end:
                 t_new = t_end
             hh = t_new - t
-            _stages(method, m, hh, p, var, W, J, D)
+            _stages(method, m, hh, p, nvar, W, J, D)
             nfev += nst
             err = _error_norm(method, hh, rtol, atol, W, D)
             if not math.isfinite(err):
@@ -1279,7 +1308,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
         # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf = _dense_coefficients(method, m, hh, p, var, W, J, D)
+            nf = _dense_coefficients(method, m, hh, p, nvar, W, J, D)
             if method == METHOD_DOP853:
                 nfev += 3
 
@@ -1299,7 +1328,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
                     ns = GW[g, _G_SIGN]
                 else:
                     if nf == 0:
-                        nf = _dense_coefficients(method, m, hh, p, var, W, J, D)
+                        nf = _dense_coefficients(method, m, hh, p, nvar, W, J, D)
                         if method == METHOD_DOP853:
                             nfev += 3
                     kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
@@ -1370,9 +1399,10 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, var, nsamp, m
                 n_out = _store(out_t, out_y, n_out, t + th * hh, xs)
             n_out = _store(out_t, out_y, n_out, t_new, ynew)
         t = t_new
-        for i in range(D):
-            y[i] = ynew[i]
-            W[0, i] = W[fsal, i]
+        for i0 in range(0, D, N):
+            for i in range(i0, i0 + N):
+                y[i] = ynew[i]
+                W[0, i] = W[fsal, i]
         h = h_next
 
     info[INFO_T] = t

@@ -112,8 +112,8 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     info[1] = number of steps, info[2] = number of events. Returns a status code (RM_OK on success).
 
     Each flow segment is the engine's ``segment`` (DOP853, dense output, event location, phase-rate
-    check), with the variational equation when want_jac; X is carried as N x N with the section
-    derivative in its first nc columns.
+    check), with the variational equation when want_jac; X, the derivative of the state with respect
+    to the nc section coordinates, is carried as N x nc (the engine integrates only those columns).
     """
     n = xref.shape[0]  # == N, but a run-time size: LLVM then does not unroll every loop (compile time)
     kind = icfg[RM_I_KIND]
@@ -131,7 +131,8 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     meth = zero + METHOD_DOP853
     nsamp = zero + RM_NSAMP
     fresh = int(nc >= 0)
-    W, J, GW, gg, sinfo = make_workspace(want_jac)
+    nvar = nc if want_jac else zero
+    W, J, GW, gg, sinfo = make_workspace(nvar)
     out_t = np.zeros(0)
     out_y = np.zeros((0, n))
     x = np.empty(n)
@@ -199,10 +200,10 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
             W[_Y, i] = x[i]
         if want_jac:
             for i in range(n):
-                for j in range(n):
-                    W[_Y, n + i * n + j] = X[i, j]
+                for j in range(nc):
+                    W[_Y, n * (1 + j) + i] = X[i, j]
         sinfo[INFO_NOUT] = 0.0
-        code = segment(m, t, max_time, p, rtol, atol, max_step, -1.0, meth, want_jac, nsamp,
+        code = segment(m, t, max_time, p, rtol, atol, max_step, -1.0, meth, nvar, nsamp,
                        max_steps - nsteps, fresh, W, J, GW, gg, sinfo, out_t, out_y)
         t = sinfo[INFO_T]
         nsteps += int(sinfo[INFO_NSTEPS])
@@ -235,8 +236,8 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
         nevents += 1
         if want_jac:
             for i in range(n):
-                for j in range(n):
-                    Xs[i, j] = W[_Y, n + i * n + j]
+                for j in range(nc):
+                    Xs[i, j] = W[_Y, n * (1 + j) + i]
             # saltation, eq. (gradTTI): X <- (I - F Dgamma / (Dgamma . F)) X, F and Dgamma at x^-
             flow(m, x, p, fx)
             guard_grad(g, x, p, grad)

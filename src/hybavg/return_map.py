@@ -45,7 +45,7 @@ import enum
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import sympy as sp
@@ -158,6 +158,19 @@ def _map_error(status: Status, where: str) -> ReturnMapError:
 
 
 # ---------------------------------------------------------------------------------- results
+_T = TypeVar("_T")
+_F64 = np.dtype(np.float64)
+
+
+def _make(cls: type[_T], **fields: Any) -> _T:
+    """An instance of the frozen dataclass ``cls`` built without its ``__init__``, whose per-field
+    ``object.__setattr__`` costs a few microseconds: as much as a small model's whole compiled
+    cycle. Every field must be given (tests rebuild results with ``dataclasses.replace``)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
 def _fmt(v: np.ndarray) -> str:
     return np.array2string(np.asarray(v), precision=12, separator=", ")
 
@@ -436,6 +449,12 @@ class ReturnMap:
                           params={**dict(self.params), **values}, **self._options)
 
     def _point(self, x2: Any, what: str = "x2") -> np.ndarray:
+        if type(x2) is np.ndarray and x2.dtype is _F64 and x2.shape == (len(self.coords),):
+            # fast path (Newton loops, sweeps): a float vector of the right shape
+            u = x2.copy()
+            if not all(map(math.isfinite, u.tolist())):
+                raise ReturnMapError(f"{what} must be finite, got {u}")
+            return u
         if isinstance(x2, Mapping):
             missing = [c for c in self.coords if c not in x2]
             extra = [k for k in x2 if k not in self.coords]
@@ -459,18 +478,19 @@ class ReturnMap:
         u = self._point(x2)
         nc = self.dimension
         mod = self._compiled.module
-        out_u = np.full(nc, np.nan)
-        out_J = np.full((nc, nc), np.nan)
+        out_u = np.empty(nc)  # written by rm_cycle on success; NaN otherwise (below)
+        out_J = np.empty((nc, nc))
         out_x = np.full(len(self.reference), np.nan)
         info = np.zeros(3)
-        st = Status(int(mod.rm_cycle_safe(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
-                                       out_u, out_J, out_x, info)))
-        if st != Status.OK:
+        code = mod.rm_cycle_safe(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
+                                 out_u, out_J, out_x, info)
+        st = Status.OK if code == 0 else Status(int(code))
+        if code != 0:
             out_u[:] = np.nan
             out_J[:] = np.nan
-        return ReturnMapResult(x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
-                               flow_time=float(info[0]), x_end=out_x, status=st, steps=int(info[1]),
-                               events=int(info[2]))
+        ft, nst, nev = info.tolist()
+        return _make(ReturnMapResult, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
+                     flow_time=ft, x_end=out_x, status=st, steps=int(nst), events=int(nev))
 
     def __call__(self, x2: Any) -> np.ndarray:
         """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
@@ -527,9 +547,10 @@ class ReturnMap:
         out_J = np.empty((nc, nc))
         out_x = np.empty(len(self.reference))
         info = np.zeros(6)
-        st = Status(int(mod.rm_newton(u0, self._p, self._icfg, self._fcfg, self.reference, float(tol),
-                                      int(maxiter), out_u, out_J, out_x, info)))
-        if st != Status.OK:
+        code = mod.rm_newton(u0, self._p, self._icfg, self._fcfg, self.reference, float(tol), int(maxiter),
+                             out_u, out_J, out_x, info)
+        if code != 0:
+            st = Status(int(code))
             inner = Status(int(info[3])) if int(info[3]) else st
             what = (f"fixed point of the return map of {self.system.name!r} from "
                     f"{self._named(u0)}")
@@ -546,11 +567,11 @@ class ReturnMap:
             exc.status = inner  # type: ignore[attr-defined]
             raise exc
         eig = out_J[0].astype(complex) if nc == 1 else np.linalg.eigvals(out_J).astype(complex)
-        return FixedPoint(
-            x2=out_u, jacobian=out_J, eigenvalues=eig,
-            flow_time=float(info[2]), residual=float(info[1]), iterations=int(info[0]),
+        it, res, ft, _, nst, nev = info.tolist()
+        return _make(FixedPoint,
+            x2=out_u, jacobian=out_J, eigenvalues=eig, flow_time=ft, residual=res, iterations=int(it),
             coords=self.coords, section=self.section, on=self.on, state=out_x, params=dict(self.params),
-            model=self.system.name, steps=int(info[4]), events=int(info[5]))
+            model=self.system.name, steps=int(nst), events=int(nev), status=Status.OK)
 
     # ------------------------------------------------------------------ batches
     def batch(self, points: Any, params: Any = None, *, jacobian: bool = False) -> BatchResult:

@@ -432,7 +432,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     phase_index = int(getattr(mod, "PHASE_INDEX", -1))
     guard_target = np.asarray(mod.GUARD_TARGET)
 
-    W, J, GW, gg, info = mod.make_workspace(False)
+    W, J, GW, gg, info = mod.make_workspace(0)
     cap = 4096
     out_t = np.empty(cap)
     out_y = np.empty((cap, n))
@@ -464,7 +464,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         info[_INFO["nout"]] = 0.0
         budget = max_steps - n_steps
         code = int(mod.segment(m, t, float(t_max), p, float(rtol), float(atol), float(max_step),
-                               float(h_init), meth, False, nsamp, budget, fresh,
+                               float(h_init), meth, 0, nsamp, budget, fresh,
                                W, J, GW, gg, info, out_t, out_y))
         k = int(info[_INFO["nout"]])
         if k:
