@@ -9,8 +9,13 @@ the same tolerances (DOP853, rtol 1e-12, atol 1e-14; |P(a) - a| <= 1e-12):
   equation appended, the same saltation correction DR (I - F Dgamma/(Dgamma . F)) at the event, and
   the Newton loop in Python.
 
-Prints the medians over repeats (the two sides timed alternately, so that both see the same machine
-load) and the ratio (target: at least 100x). Run:
+Both integrate the one column d(psi, a)/da0 of the variational matrix that DP needs (4 components),
+so both control the error of the same quantities. SciPy's guard is the pole-free cos(psi) gamma; hybavg
+uses the model file's omega tan(psi) - eps (k/a - beta) and its step caps near the pole cost it about
+three steps more (30 against 27).
+
+Prints the medians over repeats (the two sides timed in alternating blocks, each after one untimed
+warm-up call, so that both see the same machine load) and the ratio (target: at least 100x). Run:
 
     PYTHONPATH=src python3 benchmarks/bench_fixed_point.py [--repeat 15] [--eps 2.0]
 """
@@ -18,6 +23,7 @@ load) and the ratio (target: at least 100x). Run:
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import statistics
 import time
@@ -110,17 +116,28 @@ def median_time(fn, repeat: int) -> float:
 
 
 def paired_medians(fa, fb, repeat: int, inner_a: int = 20) -> tuple[float, float]:
-    """Medians of fa and fb timed alternately (so that both see the same machine load); fa is
-    repeated inner_a times per sample (it is much faster)."""
+    """Medians of fa and fb timed in alternating blocks (so that both see the same machine load);
+    fa is repeated inner_a times per sample (it is much faster). Each block starts with one untimed
+    call: the first call after the other side's run pays for cold caches (about 35 us for hybavg
+    after a SciPy run, which is noise for SciPy's milliseconds), as any benchmark's warm-up does.
+    The garbage collector is off while timing, as in timeit."""
     ta, tb = [], []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(inner_a):
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(repeat):
             fa()
-        ta.append((time.perf_counter() - t0) / inner_a)
-        t0 = time.perf_counter()
-        fb()
-        tb.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for _ in range(inner_a):
+                fa()
+            ta.append((time.perf_counter() - t0) / inner_a)
+            fb()
+            t0 = time.perf_counter()
+            fb()
+            tb.append(time.perf_counter() - t0)
+    finally:
+        if enabled:
+            gc.enable()
     return statistics.median(ta), statistics.median(tb)
 
 

@@ -503,7 +503,7 @@ def _stages_d8(m, h, p, nvar, W, J, D):
 
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _extra_stages_d8(m, h, p, nvar, W, J, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     y = W[_Y]
@@ -670,7 +670,13 @@ def _dense_coefficients(method, m, h, p, nvar, W, J, D):
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
     if method == METHOD_DOP853:
-        _extra_stages_d8(m, h, p, nvar, W, J, D)
+        # literal column counts, as in _stages
+        if nvar == 0:
+            _extra_stages_d8(m, h, p, 0, W, J, N)
+        elif nvar == N - 1:
+            _extra_stages_d8(m, h, p, N - 1, W, J, N * N)
+        else:
+            _extra_stages_d8(m, h, p, nvar, W, J, D)
     _dense_rows(W, h, 0, N, method)
     if nvar > 0:
         _dense_rows(W, h, N, D, method)
@@ -1025,15 +1031,24 @@ def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     keeps the sign at the interior samples of the cubic Hermite interpolant built from the step's
     end values and derivatives (no dense output needed). Otherwise the step is scanned on the
     accurate interpolant by `_scan_guard`.
+
+    The samples are skipped when gamma's own cubic Hermite interpolant on the step (from the end
+    values gamma_0, gamma_1 and rates gamma'_0, gamma'_1, all known) keeps its sign with a margin
+    of 2: with theta in [0, 1] its value is h00 gamma_0 + h01 gamma_1 + h (h10 gamma'_0 + h11
+    gamma'_1), where h00, h01 >= 0 sum to 1 and |h10|, |h11| <= 4/27, so it cannot reach zero
+    when min(|gamma_0|, |gamma_1|) > (4/27) h (|gamma'_0| + |gamma'_1|); we ask for twice that.
     """
     s_ref = GW[g, _G_SIGN]
     noise = GW[g, _G_NOISE]
     if s_ref == 0.0 or not math.isfinite(gend):
         return True
-    if abs(gend) <= noise or _sign(gend) != s_ref or abs(GW[g, _G_VAL]) <= noise:
+    g0 = GW[g, _G_VAL]
+    if abs(gend) <= noise or _sign(gend) != s_ref or abs(g0) <= noise:
         return True
     if s_ref * GW[g, _G_DOT] < 0.0 and s_ref * gdot_end >= 0.0:
         return True
+    if min(abs(g0), abs(gend)) > (8.0 / 27.0) * h * (abs(GW[g, _G_DOT]) + abs(gdot_end)):
+        return False
     xs = W[_YS]
     for j in range(1, nsamp):
         th = j / nsamp

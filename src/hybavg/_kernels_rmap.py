@@ -104,8 +104,19 @@ RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings 
 
 
 @njit(cache=True, error_model="numpy")
-def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
-    """Evaluate the return map at section coordinates u.
+def rm_workspace(n, nc):
+    """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
+    once per Newton search or evaluation: a cycle itself allocates nothing)."""
+    W, J, GW, gg, sinfo = make_workspace(nc)
+    return (W, J, GW, gg, sinfo, np.zeros(0), np.zeros((0, n)), np.empty(n), np.zeros((n, n)),
+            np.zeros((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
+
+
+@njit(cache=True, error_model="numpy")
+def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
+    """Evaluate the return map at section coordinates u, with the work arrays ``ws`` of
+    :func:`rm_workspace` (every entry that is read is written first, so a reused workspace gives
+    the same bits as a fresh one).
 
     out_u[:] = P(u); out_J[:, :] = DP(u) when want_jac; out_x[:] = the full state where the cycle
     ends (after the section guard's reset for kind 0, before it for kind 1); info[0] = flow time,
@@ -132,16 +143,10 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     nsamp = zero + RM_NSAMP
     fresh = int(nc >= 0)
     nvar = nc if want_jac else zero
-    W, J, GW, gg, sinfo = make_workspace(nvar)
-    out_t = np.zeros(0)
-    out_y = np.zeros((0, n))
-    x = np.empty(n)
-    X = np.zeros((n, n))
-    Xs = np.zeros((n, n))
-    xo = np.empty(n)
-    DR = np.empty((n, n))
-    grad = np.empty(n)
-    fx = np.empty(n)
+    W, J, GW, gg, sinfo, out_t, out_y, x, X, Xs, xo, DR, grad, fx = ws
+    for i in range(n):
+        for j in range(n):
+            X[i, j] = 0.0
     info[0] = 0.0
     info[1] = 0.0
     info[2] = 0.0
@@ -307,12 +312,19 @@ def rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
 
 @njit(cache=True, error_model="numpy")
 def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
-    """rm_cycle, with an exception raised by a model function (e.g. a float division by zero under
-    Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton iteration
-    or a whole parallel batch. This is the entry point of single evaluations (called from Python)
-    and of each task of rm_batch, so both give the same bits."""
+    """:func:`rm_cycle_safe_ws` with a fresh workspace: the entry point of single evaluations
+    (called from Python) and of each map task of rm_batch, so both give the same bits."""
+    return rm_cycle_safe_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
+                            rm_workspace(xref.shape[0], icfg[RM_I_NC]))
+
+
+@njit(cache=True, error_model="numpy")
+def rm_cycle_safe_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
+    """rm_cycle_ws, with an exception raised by a model function (e.g. a float division by zero
+    under Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton
+    iteration or a whole parallel batch."""
     try:
-        return rm_cycle(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info)
+        return rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
     except Exception:  # noqa: BLE001
         return RM_MODEL_RAISED
 
@@ -392,8 +404,9 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     info[0] = 0.0
     info[1] = math.inf
     info[3] = 0.0
-    jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle twice)
-    st = rm_cycle_safe(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_)
+    jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle_ws twice)
+    ws = rm_workspace(n, nc)  # one workspace for every cycle of the search
+    st = rm_cycle_safe_ws(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_, ws)
     if st != RM_OK:
         info[3] = st
         return st
@@ -431,7 +444,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
         for _h in range(21):
             for i in range(nc):
                 ut[i] = u[i] + lam * dvec[i]
-            st = rm_cycle_safe(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t)
+            st = rm_cycle_safe_ws(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t, ws)
             if st == RM_OK:
                 nt = 0.0
                 for i in range(nc):

@@ -42,6 +42,7 @@ Examples
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -162,12 +163,13 @@ _T = TypeVar("_T")
 _F64 = np.dtype(np.float64)
 
 
-def _make(cls: type[_T], **fields: Any) -> _T:
+def _make(cls: type[_T], common: Mapping[str, Any], **fields: Any) -> _T:
     """An instance of the frozen dataclass ``cls`` built without its ``__init__``, whose per-field
-    ``object.__setattr__`` costs a few microseconds: as much as a small model's whole compiled
-    cycle. Every field must be given (tests rebuild results with ``dataclasses.replace``)."""
+    ``object.__setattr__`` costs a microsecond or two: a tenth of a small model's whole compiled
+    cycle. ``common`` holds the fields shared by every result of one map. Every field must be
+    given (tests rebuild results with ``dataclasses.replace``, which calls ``__init__``)."""
     obj = object.__new__(cls)
-    obj.__dict__.update(fields)
+    obj.__dict__.update(common, **fields)
     return obj
 
 
@@ -478,7 +480,7 @@ class ReturnMap:
         u = self._point(x2)
         nc = self.dimension
         mod = self._compiled.module
-        out_u = np.empty(nc)  # written by rm_cycle on success; NaN otherwise (below)
+        out_u = np.empty(nc)  # written by rm_cycle_ws on success; NaN otherwise (below)
         out_J = np.empty((nc, nc))
         out_x = np.full(len(self.reference), np.nan)
         info = np.zeros(3)
@@ -489,7 +491,7 @@ class ReturnMap:
             out_u[:] = np.nan
             out_J[:] = np.nan
         ft, nst, nev = info.tolist()
-        return _make(ReturnMapResult, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
+        return _make(ReturnMapResult, {}, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
                      flow_time=ft, x_end=out_x, status=st, steps=int(nst), events=int(nev))
 
     def __call__(self, x2: Any) -> np.ndarray:
@@ -568,10 +570,15 @@ class ReturnMap:
             raise exc
         eig = out_J[0].astype(complex) if nc == 1 else np.linalg.eigvals(out_J).astype(complex)
         it, res, ft, _, nst, nev = info.tolist()
-        return _make(FixedPoint,
-            x2=out_u, jacobian=out_J, eigenvalues=eig, flow_time=ft, residual=res, iterations=int(it),
-            coords=self.coords, section=self.section, on=self.on, state=out_x, params=dict(self.params),
-            model=self.system.name, steps=int(nst), events=int(nev), status=Status.OK)
+        return _make(FixedPoint, self._fixed_point_common, x2=out_u, jacobian=out_J, eigenvalues=eig,
+                     flow_time=ft, residual=res, iterations=int(it), state=out_x, params=dict(self.params),
+                     steps=int(nst), events=int(nev))
+
+    @functools.cached_property
+    def _fixed_point_common(self) -> dict[str, Any]:
+        """The fields of a :class:`FixedPoint` that are the same for every fixed point of this map."""
+        return {"coords": self.coords, "section": self.section, "on": self.on, "model": self.system.name,
+                "status": Status.OK}
 
     # ------------------------------------------------------------------ batches
     def batch(self, points: Any, params: Any = None, *, jacobian: bool = False) -> BatchResult:
