@@ -136,6 +136,21 @@ def test_hopper_newton_from_25_percent_off(hopper, eps):
         assert fp.as_dict() == {"a": fp.x2[0]}
 
 
+def test_results_carry_every_field(hopper):
+    """Results are built without their dataclass __init__ (speed): every field must be there, which
+    dataclasses.replace (it calls __init__ with all current values) checks; the values agree."""
+    import dataclasses
+
+    fp = hopper.fixed_point(np.array([0.045]))
+    again = dataclasses.replace(fp)
+    assert {f.name for f in dataclasses.fields(FixedPoint)} == set(vars(fp))
+    assert again.params == fp.params and again.params is not hopper.params and again.status == Status.OK
+    assert (again.coords, again.section, again.on, again.model) == (("a",), "liftoff", "reset", "vertical-hopper")
+    res = hopper.evaluate(np.array([0.045]), jacobian=True)
+    assert {f.name for f in dataclasses.fields(res)} == set(vars(res))
+    assert dataclasses.replace(res).steps == res.steps > 0
+
+
 def test_hopper_guess_mapping_and_to_dict(hopper):
     fp = hopper.fixed_point({"a": 0.045})
     d = fp.to_dict()
