@@ -100,6 +100,7 @@ RM_F_PHASE = 3       # kind 0: value of the phase on the section (Def. 1(v)(a): 
 RM_F_MAXSTEP = 4
 
 RM_EPS = 2.220446049250313e-16
+RM_CHUNK = 16        # rm_batch: tasks per workspace (and per unit of parallel work)
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
 
@@ -313,7 +314,8 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
 @njit(cache=True, error_model="numpy")
 def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """:func:`rm_cycle_safe_ws` with a fresh workspace: the entry point of single evaluations
-    (called from Python) and of each map task of rm_batch, so both give the same bits."""
+    (called from Python). rm_batch calls rm_cycle_safe_ws itself, with a workspace per chunk of
+    tasks; the bits are the same."""
     return rm_cycle_safe_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
                             rm_workspace(xref.shape[0], icfg[RM_I_NC]))
 
@@ -498,10 +500,15 @@ def rm_batch(op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out_J, 
     op RM_OP_NEWTON runs rm_newton from the guess U[q]. Outputs are indexed by task; out_info has
     6 columns (the map uses the first 3)."""
     M = U.shape[0]
-    for q in prange(M):
-        if op == RM_OP_MAP:
-            out_status[q] = rm_cycle_safe(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q], out_X[q],
-                                          out_info[q])
-        else:
-            out_status[q] = rm_newton(U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q], out_X[q],
-                                      out_info[q])
+    nchunk = (M + RM_CHUNK - 1) // RM_CHUNK
+    for c in prange(nchunk):
+        # one workspace per chunk of tasks (a reused workspace gives the same bits as a fresh one,
+        # so the result does not depend on the chunking or on the number of threads)
+        ws = rm_workspace(xref.shape[0], icfg[RM_I_NC])
+        for q in range(c * RM_CHUNK, min(M, (c + 1) * RM_CHUNK)):
+            if op == RM_OP_MAP:
+                out_status[q] = rm_cycle_safe_ws(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
+                                                 out_X[q], out_info[q], ws)
+            else:
+                out_status[q] = rm_newton(U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
+                                          out_X[q], out_info[q])
