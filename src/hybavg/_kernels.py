@@ -1072,8 +1072,8 @@ def _step_cap(g, GW, gval, gdot, h):
     Quadratic model q(s) = gamma + gamma' s + c s^2/2 with c from the change of gamma' over the
     last step. One predicted root s1 ahead: cap 3 s1 (the root falls in the first third of the
     step, which the interior samples and the turning test of `_needs_scan` then watch); two roots
-    ahead: the vertex between them, at most 3 s1; no root but an extremum towards zero ahead: the
-    vertex. (With
+    ahead: the vertex between them, at most 3 s1; no root but an extremum towards zero ahead that
+    comes within half the distance to zero: the vertex. (With
     3 s1 the hopper stance takes exactly scipy's DOP853 steps; 2 s1 cost one step more.)
 
     Whatever the model predicts, a step never exceeds the guard's own time scale
@@ -1137,7 +1137,12 @@ def _step_cap(g, GW, gval, gdot, h):
         return cap
     sv = -gdot / c
     if sv > 0.0 and gval * gdot < 0.0:
-        return min(cap, sv)
+        # the model's extremum q(sv) = gamma + gamma' sv / 2 (= gamma - gamma'^2 / (2 c)): stop at
+        # the vertex only when it comes within half the distance to zero (a possible touch); an
+        # extremum far from zero says no more than the time scale above (after a pole of tan, say,
+        # the secant curvature overstates c and the vertex would throttle several steps)
+        if abs(gval + 0.5 * gdot * sv) < 0.5 * abs(gval):
+            return min(cap, sv)
     return cap
 
 
