@@ -11,8 +11,8 @@ the same tolerances (DOP853, rtol 1e-12, atol 1e-14; |P(a) - a| <= 1e-12):
 
 Both integrate the one column d(psi, a)/da0 of the variational matrix that DP needs (4 components),
 so both control the error of the same quantities. SciPy's guard is the pole-free cos(psi) gamma; hybavg
-uses the model file's omega tan(psi) - eps (k/a - beta) and its step caps near the pole cost it about
-three steps more (30 against 27).
+uses the model file's omega tan(psi) - eps (k/a - beta) and its step caps after the pole cost it about
+two steps more (29 against 27).
 
 Prints the medians over repeats (the two sides timed in alternating blocks, each after one untimed
 warm-up call, so that both see the same machine load) and the ratio (target: at least 100x). Run:
