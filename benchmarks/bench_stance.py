@@ -72,7 +72,7 @@ def main() -> None:
     y0 = np.array([z0, -args.a * omega])
     rtol, atol = args.rtol, args.atol
     stance = cm.mode_names.index("stance")
-    W, J, GW, gg, info = mod.make_workspace(0)
+    W, GW, gg, info = mod.make_workspace(0)
     no_t = np.empty(0)
     no_y = np.empty((0, 2))
     seg = mod.segment
@@ -83,7 +83,7 @@ def main() -> None:
         W[Y, 0] = y0[0]
         W[Y, 1] = y0[1]
         return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
-                   W, J, GW, gg, info, no_t, no_y)
+                   W, GW, gg, info, no_t, no_y)
 
     code = one_stance()
     t_compile = time.perf_counter() - t_c
@@ -92,19 +92,19 @@ def main() -> None:
     steps_ours = int(info[2])
 
     @njit
-    def loop(n, W, J, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y):
+    def loop(n, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y):
         acc = 0.0
         for _ in range(n):
             W[Y, 0] = y0[0]
             W[Y, 1] = y0[1]
             seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
-                W, J, GW, gg, info, no_t, no_y)
+                W, GW, gg, info, no_t, no_y)
             acc += info[0]
         return acc
 
     n_loop = 2000
-    loop(1, W, J, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y)
-    t_loop = median_time(lambda: loop(n_loop, W, J, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y),
+    loop(1, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y)
+    t_loop = median_time(lambda: loop(n_loop, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y),
                          21, 1) / n_loop
     t_call = median_time(one_stance, 7, 500)
     x0 = {"z": float(y0[0]), "zdot": float(y0[1])}

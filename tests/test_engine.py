@@ -170,21 +170,21 @@ def test_dense_samples_are_accurate(eng):
 
 def test_variational_equation_is_the_rotation(eng):
     mod = eng.module
-    W, J, GW, gg, info = mod.make_workspace(2)
+    W, GW, gg, info = mod.make_workspace(2)
     W[K._Y, :2] = [1.0, 0.0]
     W[K._Y, 2:] = [1.0, 0.0, 0.0, 1.0]
     p = eng.params_array()
     code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 2, 4, 10000, 2,
-                       W, J, GW, gg, info, np.empty(0), np.empty((0, 2)))
+                       W, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     X = W[K._Y, 2:].reshape(2, 2).T  # stored column by column
     c, s = math.cos(3.0), math.sin(3.0)
     np.testing.assert_allclose(X, [[c, s], [-s, c]], atol=1e-10)
     # one column only (what a return map with one section coordinate carries): the first column
-    W, J, GW, gg, info = mod.make_workspace(1)
+    W, GW, gg, info = mod.make_workspace(1)
     W[K._Y, :] = [1.0, 0.0, 1.0, 0.0]
     code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 1, 4, 10000, 2,
-                       W, J, GW, gg, info, np.empty(0), np.empty((0, 2)))
+                       W, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     np.testing.assert_allclose(W[K._Y, 2:], [c, -s], atol=1e-10)
 

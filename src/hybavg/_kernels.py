@@ -370,17 +370,17 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # The augmented state is y = (x, X) with X (N x nvar) stored column by column: y[N*(1 + j) + i] = X[i, j]
 # (blocks of N entries, so that loops over y run over blocks of compile-time length N).
 # ---------------------------------------------------------------------------------------------
-# inline="always": the branch on nvar then sits in each caller, and the call with its four array
+# inline="always": the branch on nvar then sits in each caller, and the call with its three array
 # arguments (about 20 ns, as much as a small model's flow) disappears
 @njit(cache=True, error_model="numpy", inline="always")
-def rhs(m, y, p, nvar, out, J):
+def rhs(m, y, p, nvar, out):
     """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
     column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
     subexpressions, and zero entries of DF cost nothing).
 
     The model functions index only y[0 .. N-1] (flow_var: y[0 .. N + N*nvar - 1]), so the
     (longer) augmented arrays are passed without slicing: a slice costs more than the flow itself on
-    small models. J is scratch of shape (N, N), unused here (kept for callers that need DF).
+    small models.
     """
     if nvar > 0:
         flow_var(m, y, p, out, nvar)
@@ -401,16 +401,15 @@ def make_workspace(nvar):
     """Allocate the work arrays of :func:`segment` once (reuse them for many segments).
 
     nvar : int, number of columns of the variational matrix X carried along (0: none).
-    Returns (W, J, GW, gg, info): W (_WROWS, D) with D = N + N*nvar, J (N, N), GW (max(NG, 1), _GWCOLS), gg (N,),
+    Returns (W, GW, gg, info): W (_WROWS, D) with D = N + N*nvar, GW (max(NG, 1), _GWCOLS), gg (N,),
     info (INFO_SIZE,).
     """
     D = N + N * nvar
     W = np.zeros((_WROWS, D))
-    J = np.zeros((N, N))
     GW = np.zeros((max(NG, 1), _GWCOLS))
     gg = np.zeros(N)
     info = np.zeros(INFO_SIZE)
-    return W, J, GW, gg, info
+    return W, GW, gg, info
 
 
 # ---------------------------------------------------------------------------------------------
@@ -418,7 +417,7 @@ def make_workspace(nvar):
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy", inline="always")
-def _stages_d8(m, h, p, nvar, W, J, D):
+def _stages_d8(m, h, p, nvar, W, D):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
     Written out (generated from _D8_A, zero weights skipped): with the tableau a compile-time
@@ -445,66 +444,66 @@ def _stages_d8(m, h, p, nvar, W, J, D):
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
-    rhs(m, ytmp, p, nvar, K1, J)
+    rhs(m, ytmp, p, nvar, K1)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
-    rhs(m, ytmp, p, nvar, K2, J)
+    rhs(m, ytmp, p, nvar, K2)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
-    rhs(m, ytmp, p, nvar, K3, J)
+    rhs(m, ytmp, p, nvar, K3)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
-    rhs(m, ytmp, p, nvar, K4, J)
+    rhs(m, ytmp, p, nvar, K4)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
-    rhs(m, ytmp, p, nvar, K5, J)
+    rhs(m, ytmp, p, nvar, K5)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
                 _D8_A[6, 5] * K5[i])
-    rhs(m, ytmp, p, nvar, K6, J)
+    rhs(m, ytmp, p, nvar, K6)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
                 _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
-    rhs(m, ytmp, p, nvar, K7, J)
+    rhs(m, ytmp, p, nvar, K7)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
                 _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
-    rhs(m, ytmp, p, nvar, K8, J)
+    rhs(m, ytmp, p, nvar, K8)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
                 _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
-    rhs(m, ytmp, p, nvar, K9, J)
+    rhs(m, ytmp, p, nvar, K9)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
                 _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
                 _D8_A[10, 9] * K9[i])
-    rhs(m, ytmp, p, nvar, K10, J)
+    rhs(m, ytmp, p, nvar, K10)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
                 _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
                 _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
-    rhs(m, ytmp, p, nvar, K11, J)
+    rhs(m, ytmp, p, nvar, K11)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
                 _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
                 _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
-    rhs(m, ynew, p, nvar, K12, J)
+    rhs(m, ynew, p, nvar, K12)
 
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _extra_stages_d8(m, h, p, nvar, W, J, D):
+def _extra_stages_d8(m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     y = W[_Y]
     ytmp = W[_YTMP]
@@ -525,19 +524,19 @@ def _extra_stages_d8(m, h, p, nvar, W, J, D):
             ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
                 _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
                 _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
-    rhs(m, ytmp, p, nvar, K13, J)
+    rhs(m, ytmp, p, nvar, K13)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
                 _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
                 _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
-    rhs(m, ytmp, p, nvar, K14, J)
+    rhs(m, ytmp, p, nvar, K14)
     for i0 in range(0, D, N):
         for i in range(i0, i0 + N):
             ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
                 _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
                 _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
-    rhs(m, ytmp, p, nvar, K15, J)
+    rhs(m, ytmp, p, nvar, K15)
 
 
 
@@ -552,7 +551,7 @@ def _combine_d5(W, s, h, out, D):
 
 
 @njit(cache=True, error_model="numpy")
-def _stages(method, m, h, p, nvar, W, J, D):
+def _stages(method, m, h, p, nvar, W, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
     Row s-1 of each tableau holds the weights b, so its combination is the new state.
@@ -563,16 +562,16 @@ def _stages(method, m, h, p, nvar, W, J, D):
         # the flow alone (simulate) and the N - 1 columns of a return map's Jacobian; any
         # other column count takes the general copy. (~25% faster per step for small models.)
         if nvar == 0:
-            _stages_d8(m, h, p, 0, W, J, N)
+            _stages_d8(m, h, p, 0, W, N)
         elif nvar == N - 1:
-            _stages_d8(m, h, p, N - 1, W, J, N * N)
+            _stages_d8(m, h, p, N - 1, W, N * N)
         else:
-            _stages_d8(m, h, p, nvar, W, J, D)
+            _stages_d8(m, h, p, nvar, W, D)
         return 12
     for s in range(1, 7):
         out = W[_YNEW] if s == 6 else W[_YTMP]
         _combine_d5(W, s, h, out, D)
-        rhs(m, out, p, nvar, W[s], J)
+        rhs(m, out, p, nvar, W[s])
     return 6
 
 
@@ -663,7 +662,7 @@ def _dense_rows(W, h, lo, hi, method):
 
 
 @njit(cache=True, error_model="numpy")
-def _dense_coefficients(method, m, h, p, nvar, W, J, D):
+def _dense_coefficients(method, m, h, p, nvar, W, D):
     """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
@@ -672,11 +671,11 @@ def _dense_coefficients(method, m, h, p, nvar, W, J, D):
     if method == METHOD_DOP853:
         # literal column counts, as in _stages
         if nvar == 0:
-            _extra_stages_d8(m, h, p, 0, W, J, N)
+            _extra_stages_d8(m, h, p, 0, W, N)
         elif nvar == N - 1:
-            _extra_stages_d8(m, h, p, N - 1, W, J, N * N)
+            _extra_stages_d8(m, h, p, N - 1, W, N * N)
         else:
-            _extra_stages_d8(m, h, p, nvar, W, J, D)
+            _extra_stages_d8(m, h, p, nvar, W, D)
     _dense_rows(W, h, 0, N, method)
     if nvar > 0:
         _dense_rows(W, h, N, D, method)
@@ -714,7 +713,7 @@ def _dense_deriv(W, nf, theta, n, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _initial_step(method, m, p, nvar, W, J, D, rtol, atol, t_span, max_step):
+def _initial_step(method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
     f0 = W[0]
@@ -735,7 +734,7 @@ def _initial_step(method, m, p, nvar, W, J, D, rtol, atol, t_span, max_step):
     for i in range(D):
         ytmp[i] = y[i] + h0 * f0[i]
     f1 = W[1]
-    rhs(m, ytmp, p, nvar, f1, J)
+    rhs(m, ytmp, p, nvar, f1)
     d2 = 0.0
     for i in range(D):
         sc = atol + abs(y[i]) * rtol
@@ -1156,7 +1155,7 @@ def _store(out_t, out_y, n_out, t, x):
 
 @njit(cache=True, error_model="numpy")
 def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
-            W, J, GW, gg, info, out_t, out_y):
+            W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
     Parameters (all positional, numba types fixed by the Python wrapper)
@@ -1168,7 +1167,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     nsamp : int, interpolant samples per step scanned for guard sign changes (1..MAX_SAMPLES).
     max_steps : int, step budget of this call.  fresh : int, 2: the first segment of a run, 1: a
     segment that starts from a reset, 0: resume after SEG_BUFFER_FULL / SEG_MAX_STEPS (same GW).
-    W, J, GW, gg, info : work arrays from :func:`make_workspace`; W[_Y, :D] holds the initial
+    W, GW, gg, info : work arrays from :func:`make_workspace`; W[_Y, :D] holds the initial
     state on entry and the final state on exit (x_minus at an event).
     out_t (cap,), out_y (cap, N) : sample buffer (cap = 0 disables it); info[INFO_NOUT] holds the
     number of samples already stored on entry and on exit.
@@ -1213,7 +1212,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     y = W[_Y]
     ynew = W[_YNEW]
 
-    rhs(m, y, p, nvar, W[0], J)
+    rhs(m, y, p, nvar, W[0])
     nfev += 1
     if not (_all_finite(W[0], D) and _all_finite(y, D)):
         info[INFO_T] = t
@@ -1259,7 +1258,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     if h_init > 0.0:
         h = h_init
     else:
-        h = _initial_step(method, m, p, nvar, W, J, D, rtol, atol, t_end - t, max_step)
+        h = _initial_step(method, m, p, nvar, W, D, rtol, atol, t_end - t, max_step)
         nfev += 1
     if has_guards:
         for g in range(NG):
@@ -1296,7 +1295,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
             if t_new > t_end:
                 t_new = t_end
             hh = t_new - t
-            _stages(method, m, hh, p, nvar, W, J, D)
+            _stages(method, m, hh, p, nvar, W, D)
             nfev += nst
             err = _error_norm(method, hh, rtol, atol, W, D)
             if not math.isfinite(err):
@@ -1328,7 +1327,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
         # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf = _dense_coefficients(method, m, hh, p, nvar, W, J, D)
+            nf = _dense_coefficients(method, m, hh, p, nvar, W, D)
             if method == METHOD_DOP853:
                 nfev += 3
 
@@ -1348,7 +1347,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
                     ns = GW[g, _G_SIGN]
                 else:
                     if nf == 0:
-                        nf = _dense_coefficients(method, m, hh, p, nvar, W, J, D)
+                        nf = _dense_coefficients(method, m, hh, p, nvar, W, D)
                         if method == METHOD_DOP853:
                             nfev += 3
                     kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,

@@ -108,8 +108,8 @@ RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings 
 def rm_workspace(n, nc):
     """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
     once per Newton search or evaluation: a cycle itself allocates nothing)."""
-    W, J, GW, gg, sinfo = make_workspace(nc)
-    return (W, J, GW, gg, sinfo, np.zeros(0), np.zeros((0, n)), np.empty(n), np.zeros((n, n)),
+    W, GW, gg, sinfo = make_workspace(nc)
+    return (W, GW, gg, sinfo, np.zeros(0), np.zeros((0, n)), np.empty(n), np.zeros((n, n)),
             np.zeros((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
 
 
@@ -144,7 +144,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
     nsamp = zero + RM_NSAMP
     fresh = int(nc >= 0)
     nvar = nc if want_jac else zero
-    W, J, GW, gg, sinfo, out_t, out_y, x, X, Xs, xo, DR, grad, fx = ws
+    W, GW, gg, sinfo, out_t, out_y, x, X, Xs, xo, DR, grad, fx = ws
     for i in range(n):
         for j in range(n):
             X[i, j] = 0.0
@@ -210,7 +210,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
                     W[_Y, n * (1 + j) + i] = X[i, j]
         sinfo[INFO_NOUT] = 0.0
         code = segment(m, t, max_time, p, rtol, atol, max_step, -1.0, meth, nvar, nsamp,
-                       max_steps - nsteps, fresh, W, J, GW, gg, sinfo, out_t, out_y)
+                       max_steps - nsteps, fresh, W, GW, gg, sinfo, out_t, out_y)
         t = sinfo[INFO_T]
         nsteps += int(sinfo[INFO_NSTEPS])
         for i in range(n):

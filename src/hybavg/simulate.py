@@ -432,7 +432,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     phase_index = int(getattr(mod, "PHASE_INDEX", -1))
     guard_target = np.asarray(mod.GUARD_TARGET)
 
-    W, J, GW, gg, info = mod.make_workspace(0)
+    W, GW, gg, info = mod.make_workspace(0)
     cap = 4096
     out_t = np.empty(cap)
     out_y = np.empty((cap, n))
@@ -465,7 +465,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         budget = max_steps - n_steps
         code = int(mod.segment(m, t, float(t_max), p, float(rtol), float(atol), float(max_step),
                                float(h_init), meth, 0, nsamp, budget, fresh,
-                               W, J, GW, gg, info, out_t, out_y))
+                               W, GW, gg, info, out_t, out_y))
         k = int(info[_INFO["nout"]])
         if k:
             seg_t.append(out_t[:k].copy())
