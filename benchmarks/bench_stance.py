@@ -66,45 +66,48 @@ def main() -> None:
     system = hybavg.load_model("hopper-physical")
     t_c = time.perf_counter()
     cm = system.compile()
-    mod = cm.module
-    p = cm.params_array()
+    from hybavg._engine import kernels
+    from hybavg._engine.contract import INFO_NSTEPS, INFO_T, SEG_EVENT, W_Y
+
+    md = cm.md
+    p = cm.kernel_params(cm.params_array())
     omega, k, beta, eps, z0 = (system.params[n] for n in ("omega", "k", "beta", "eps", "z0"))
     y0 = np.array([z0, -args.a * omega])
     rtol, atol = args.rtol, args.atol
     stance = cm.mode_names.index("stance")
-    W, GW, gg, info = mod.make_workspace(0)
+    W, GW, gg, info = kernels.make_workspace(md, 0)
     no_t = np.empty(0)
     no_y = np.empty((0, 2))
-    seg = mod.segment
-    Y = mod._Y
+    seg = kernels.segment
+    Y = W_Y
     nsamp = args.nsamp
 
     def one_stance() -> int:
         W[Y, 0] = y0[0]
         W[Y, 1] = y0[1]
-        return seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
+        return seg(md, stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
                    W, GW, gg, info, no_t, no_y)
 
     code = one_stance()
     t_compile = time.perf_counter() - t_c
-    assert code == mod.SEG_EVENT, code
-    t_lo, z_lo, zd_lo = info[0], W[Y, 0], W[Y, 1]
-    steps_ours = int(info[2])
+    assert code == SEG_EVENT, code
+    t_lo, z_lo, zd_lo = info[INFO_T], W[Y, 0], W[Y, 1]
+    steps_ours = int(info[INFO_NSTEPS])
 
     @njit
-    def loop(n, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y):
+    def loop(n, md, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y):
         acc = 0.0
         for _ in range(n):
             W[Y, 0] = y0[0]
             W[Y, 1] = y0[1]
-            seg(stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
+            seg(md, stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
                 W, GW, gg, info, no_t, no_y)
-            acc += info[0]
+            acc += info[INFO_T]
         return acc
 
     n_loop = 2000
-    loop(1, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y)
-    t_loop = median_time(lambda: loop(n_loop, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y),
+    loop(1, md, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y)
+    t_loop = median_time(lambda: loop(n_loop, md, W, GW, gg, info, p, y0, rtol, atol, nsamp, no_t, no_y),
                          21, 1) / n_loop
     t_call = median_time(one_stance, 7, 500)
     x0 = {"z": float(y0[0]), "zdot": float(y0[1])}

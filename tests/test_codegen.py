@@ -183,21 +183,21 @@ def test_parameters_are_data_not_code() -> None:
     b = a.with_params(eps=0.1, omega=20.0)
     assert generate_source(a) == generate_source(b)
     ca, cb = compile_model(a), compile_model(b)
-    assert ca.path == cb.path and ca.functions is cb.functions
+    assert ca.path == cb.path and ca.generated is cb.generated
     assert list(cb.params_array()) == [20.0, 0.4, 10.0, 9.81, 0.1]
     assert cb.params_array(k=1.0)[1] == 1.0
 
 
 def test_second_process_loads_from_disk_cache(tmp_path) -> None:
+    """The model's C functions are compiled by the first process and loaded by the second."""
     script = textwrap.dedent("""
         import json, numpy as np, hybavg
         c = hybavg.load_model("hopper").compile()
         m = c.functions
         x = np.array([3.0, 0.04]); p = c.params_array(); out = np.empty(2); J = np.empty((2, 2))
         m.flow(0, x, p, out); m.flow_jac(0, x, p, J); m.guard(0, x, p); m.reset(0, x, p, out)
-        stats = {n: (sum(getattr(m, n).stats.cache_hits.values()), sum(getattr(m, n).stats.cache_misses.values()))
-                 for n in ("flow", "flow_jac", "guard", "reset")}
-        print(json.dumps({"path": c.path, "stats": stats}))
+        hits = {n: getattr(c.generated, n).cache_hits for n in ("flow", "flow_jac", "guard", "reset")}
+        print(json.dumps({"path": c.path, "hits": hits, "out": out.tolist()}))
     """)
     env = dict(os.environ, HYBAVG_CACHE_DIR=str(tmp_path))
     src = os.path.join(os.path.dirname(__file__), "..", "src")
@@ -206,6 +206,7 @@ def test_second_process_loads_from_disk_cache(tmp_path) -> None:
                                       capture_output=True, text=True).stdout)
     second = json.loads(subprocess.run([sys.executable, "-c", script], env=env, check=True,
                                        capture_output=True, text=True).stdout)
-    assert first["path"] == second["path"] and first["path"].startswith(str(tmp_path))
-    assert all(misses == 1 and hits == 0 for hits, misses in first["stats"].values())
-    assert all(hits == 1 and misses == 0 for hits, misses in second["stats"].values())
+    assert first["path"] == second["path"] and first["path"].startswith(str(tmp_path.resolve()))
+    assert all(h == 0 for h in first["hits"].values())
+    assert all(h == 1 for h in second["hits"].values())
+    assert first["out"] == second["out"]

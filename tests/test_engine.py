@@ -1,7 +1,7 @@
-"""Tests of the compiled engine (hybavg._kernels) on hand-written model headers.
+"""Tests of the compiled engine (hybavg._engine) on hand-written model functions.
 
-Every model here is built by tests/_kernel_harness.py (header + kernel text, as the code generator
-does), compiled once per session and disk-cached.
+Every model here is built by tests/_kernel_harness.py (C functions of the kernel contract, as the
+code generator writes them), compiled once and disk-cached.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.stats import linregress
 
-from hybavg import _kernels as K
+from hybavg._engine import kernels as K
 from hybavg.simulate import Status, simulate
 
 from ._kernel_harness import GuardSpec, ModeSpec, harness_model
@@ -169,22 +169,21 @@ def test_dense_samples_are_accurate(eng):
 
 
 def test_variational_equation_is_the_rotation(eng):
-    mod = eng.module
-    W, GW, gg, info = mod.make_workspace(2)
+    W, GW, gg, info = K.make_workspace(eng.md, 2)
     W[K._Y, :2] = [1.0, 0.0]
     W[K._Y, 2:] = [1.0, 0.0, 0.0, 1.0]
     p = eng.params_array()
-    code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 2, 4, 10000, 2,
-                       W, GW, gg, info, np.empty(0), np.empty((0, 2)))
+    code = K.segment(eng.md, _mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 2, 4, 10000, 2,
+                     W, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     X = W[K._Y, 2:].reshape(2, 2).T  # stored column by column
     c, s = math.cos(3.0), math.sin(3.0)
     np.testing.assert_allclose(X, [[c, s], [-s, c]], atol=1e-10)
     # one column only (what a return map with one section coordinate carries): the first column
-    W, GW, gg, info = mod.make_workspace(1)
+    W, GW, gg, info = K.make_workspace(eng.md, 1)
     W[K._Y, :] = [1.0, 0.0, 1.0, 0.0]
-    code = mod.segment(_mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 1, 4, 10000, 2,
-                       W, GW, gg, info, np.empty(0), np.empty((0, 2)))
+    code = K.segment(eng.md, _mode(eng, "free"), 0.0, 3.0, p, 1e-11, 1e-13, np.inf, 0.0, 0, 1, 4, 10000, 2,
+                     W, GW, gg, info, np.empty(0), np.empty((0, 2)))
     assert code == K.SEG_T_END
     np.testing.assert_allclose(W[K._Y, 2:], [c, -s], atol=1e-10)
 
@@ -193,8 +192,8 @@ def test_saltation_jacobian_of_a_linear_flow_through_a_plane(eng):
     """x' = (1, 1), guard x - 1, reset R(x) = (0, y): the map (x0, y0) -> y at x = 1 is y0 + 1 - x0."""
     out = np.zeros((2, 2))
     g = eng.guard_names.index("plane")
-    denom = eng.module.saltation_jacobian(_mode(eng, "plane"), g, np.array([1.0, 0.5]), np.eye(2),
-                                          eng.params_array(), out)
+    denom = K.saltation_jacobian(eng.md, _mode(eng, "plane"), g, np.array([1.0, 0.5]), np.eye(2),
+                                 eng.params_array(), out)
     assert denom == 1.0
     np.testing.assert_allclose(out, [[0.0, 0.0], [-1.0, 1.0]], atol=1e-15)
 

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import logging as _logging
+
 from . import errors as errors
 from . import plotting as plotting
 from .averaging import AveragingReport as AveragingReport
@@ -43,6 +45,10 @@ from .simulate import Status as Status
 from .simulate import simulate as simulate
 
 __version__ = "0.1.0"
+
+# Progress messages (compiles, report stages) go to the 'hybavg' logger at INFO; nothing is printed
+# unless the application configures logging (the CLI prints them on stderr unless --quiet).
+_logging.getLogger("hybavg").addHandler(_logging.NullHandler())
 
 __all__ = [
     "Averaging",

@@ -1,60 +1,58 @@
-"""Compiled numeric form of a :class:`~hybavg.model.HybridSystem`.
+"""Compiled numeric form of a :class:`~hybavg.model.HybridSystem`: the model's own small functions.
 
-From the symbolic spec we generate one Python source file per model: model-specific functions for the
-flow and its Jacobian, the guards and their gradients, the ``where`` regions, the resets and their
-Jacobians (each differentiated once by SymPy, with common-subexpression elimination), followed by the
-text of the engine kernels (``_kernels*.py`` after their marker line). Every function is
-``numba.njit(cache=True)``, so the machine code is cached on disk beside the generated file
-(``__pycache__``) and a second process loads it instead of recompiling. A generic engine that took the
-vector field as an argument could not be disk-cached; a model-specific module can.
+From the symbolic spec we generate one Python source file per model structure: the flow and its
+Jacobian, the flow fused with the variational product, the guards and their gradients, the
+``where`` regions, the resets and their Jacobians, each differentiated once by SymPy with
+common-subexpression elimination, each a Numba ``cfunc`` (C calling convention, see
+:mod:`hybavg._engine.contract` for the signatures). The engine (:mod:`hybavg._engine`) is compiled
+once for all models and calls these functions through their addresses, which travel in the model
+descriptor ``md``; so a new or edited model compiles only its own functions, in about a second.
 
-The file name is the SHA-256 of its own source text, so any change of the model's structure, of the
-kernels or of this generator gives a new file, and parameter values (passed as an array) never do.
-
-Generated interface (the contract the kernels rely on)::
-
-    N, NP, NG, NM                 numbers of states, parameters, guards (over all modes), modes
-    GUARD_MODE, GUARD_TARGET      int64 arrays: mode of each guard, mode entered after its reset
-    GUARD_DIRECTION               int64 array: +1 rising, -1 falling, 0 either
-    PHASE_INDEX                   index of the averaging phase state, -1 when none
-    flow(m, x, p, out)            out[:] = F_m(x; p)
-    flow_jac(m, x, p, out)        out[i, j] = dF_i/dx_j
-    flow_var(m, y, p, out, ncol)  out[:N] = F_m(x), out[N*(1 + j) + i] = (DF_m(x) X)_ij for the
-                                  augmented state y = (x, X): X (N x ncol) column by column in y[N:]
-    guard(g, x, p) -> float       gamma_g(x; p)
-    guard_grad(g, x, p, out)      out[:] = d gamma_g/dx
-    guard_active(g, x, p) -> bool every strict inequality of the guard's 'where' holds
-    reset(g, x, p, out)           out[:] = R_g(x; p)
-    reset_jac(g, x, p, out)       out[i, j] = dR_g,i/dx_j
+The generated text holds the model's mathematics and nothing else: no model, state, parameter,
+guard or mode name, no parameter value, and only the parameters its expressions use (indexed in
+declaration order among those; :attr:`CompiledModel.used_params`). Its file name is the SHA-256 of
+the text, so renaming a model, describing it anew, changing parameter values or adding an unused
+parameter reuses the compiled code, while any change of its mathematics or of this generator gives
+a new file. The files live in hybavg's private cache directory (:mod:`hybavg._cache`), are written
+atomically, and are compiled from their text (never from a ``.pyc``).
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
-import os
+import logging
 import sys
-import tempfile
 import threading
+import time
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
+from . import _cache
+from ._engine.contract import (
+    MD_HEADER,
+    MD_N,
+    MD_NG,
+    MD_NM,
+    MD_NP,
+    MD_PHASE,
+    MODEL_FUNCTION_SLOTS,
+    MODEL_FUNCTIONS,
+)
 from .errors import ModelError, ParameterError
 
 if TYPE_CHECKING:
     from .model import HybridSystem
 
-GENERATOR_VERSION = "3"
-KERNEL_MARKER = "# ==== KERNEL BEGIN ===="
-KERNEL_FILES = ("_kernels.py", "_kernels_rmap.py")
+#: version of the generated text and of its calling convention (part of every file's hash)
+GENERATOR_VERSION = "4"
 
+logger = logging.getLogger("hybavg")
 _lock = threading.Lock()
 _loaded: dict[str, ModuleType] = {}
 
@@ -98,15 +96,255 @@ def _cse_body(exprs: list[sp.Basic], printer: _Printer, indent: str) -> tuple[li
     return lines, [printer.doprint(e) for e in reduced]
 
 
-@dataclass(frozen=True, eq=False)
-class CompiledModel:
-    """The compiled numeric form of a system.
+def _used_parameters(system: HybridSystem, exprs: list[sp.Basic]) -> tuple[int, ...]:
+    """Indices (declaration order) of the parameters that the expressions use."""
+    free: set[sp.Basic] = set()
+    for e in exprs:
+        free |= e.free_symbols
+    return tuple(j for j, s in enumerate(system.param_symbols) if s in free)
 
-    ``functions`` is the generated module of model functions (see the module docstring); ``module``
-    is the engine module: the same names (star-imported) plus the kernels, imported on first use.
+
+def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
+    """The generated module text for ``system`` and the indices of the parameters it uses."""
+    printer = _Printer()
+    n = len(system.states)
+    xs = sp.symbols(f"x_0:{n}", real=True) if n > 1 else (sp.Symbol("x_0", real=True),)
+    guards = system.guards
+    flows_raw = [[system.expand(e) for e in m.flow] for m in system.modes]
+    gexprs_raw = [system.expand(g.expr) for g in guards]
+    wheres_raw = [[system.expand(w) for w in g.where] for g in guards]
+    resets_raw = [[system.expand(e) for e in g.reset] for g in guards]
+    every = [e for f in flows_raw for e in f] + gexprs_raw + [e for r in resets_raw for e in r]
+    every += [e for w in wheres_raw for e in w]
+    used = _used_parameters(system, every)
+    ps = [sp.Symbol(f"p_{k}", real=True) for k in range(len(used))]
+    sub: dict[sp.Basic, sp.Basic] = dict(zip(system.state_symbols, xs, strict=True))
+    sub.update({system.param_symbols[j]: ps[k] for k, j in enumerate(used)})
+    state_vec = sp.Matrix(xs)
+
+    def prep(e: sp.Basic) -> sp.Basic:
+        return e.xreplace(sub)
+
+    unpack = [f"    x_{i} = x[{i}]" for i in range(n)] + [f"    p_{k} = p[{k}]" for k in range(len(used))]
+    lines = [
+        f"# Generated by hybavg._codegen (generator {GENERATOR_VERSION}): a model's compiled functions.",
+        "# Do not edit: the file name is the hash of this text (see hybavg._engine.contract).",
+        "import math",
+        "from numba import cfunc, types",
+        "",
+        "_P = types.CPointer(types.float64)",
+        "_VOID = types.void(types.int64, _P, _P, _P)",
+        "_VOID_NCOL = types.void(types.int64, _P, _P, _P, types.int64)",
+        "_FLOAT = types.float64(types.int64, _P, _P)",
+        "_INT = types.int64(types.int64, _P, _P)",
+        "",
+    ]
+
+    def emit(name: str, sig: str, args: str, cases: list[tuple[str, list[sp.Basic], str]], ret: str | None) -> None:
+        """cases: (condition, expressions, kind), kind 'vec', 'mat', 'scalar' or 'all_pos'."""
+        lines.append(f'@cfunc({sig}, cache=True, error_model="numpy")')
+        lines.append(f"def {name}({args}):")
+        lines.extend(unpack)
+        for cond, exprs, kind in cases:
+            lines.append(f"    if {cond}:")
+            if not exprs:
+                lines.append("        return 1" if kind == "all_pos" else "        return")
+                continue
+            body, printed = _cse_body(exprs, printer, "        ")
+            lines.extend(body)
+            if kind in ("vec", "mat"):  # a matrix is written row-major: out[i N + j]
+                lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(printed))
+                lines.append("        return")
+            elif kind == "scalar":
+                lines.append(f"        return {printed[0]}")
+            elif kind == "all_pos":
+                cond_all = " and ".join(f"({v}) > 0.0" for v in printed)
+                lines.append(f"        return 1 if {cond_all} else 0")
+        if ret is not None:
+            lines.append(f"    return {ret}")
+        lines.append("")
+
+    flows = [[prep(e) for e in f] for f in flows_raw]
+    emit("flow", "_VOID", "m, x, p, out", [(f"m == {i}", f, "vec") for i, f in enumerate(flows)], None)
+    emit("flow_jac", "_VOID", "m, x, p, out",
+         [(f"m == {i}", list(sp.Matrix(f).jacobian(state_vec)), "mat") for i, f in enumerate(flows)], None)
+    # flow_var: the variational right-hand side dX/dt = DF(x) X fused with the flow, so that F and
+    # DF share their common subexpressions and structurally zero entries of DF cost nothing
+    lines.append('@cfunc(_VOID_NCOL, cache=True, error_model="numpy")')
+    lines.append("def flow_var(m, x, p, out, ncol):")
+    lines.extend(unpack)
+    for i, f in enumerate(flows):
+        jac = sp.Matrix(f).jacobian(state_vec)
+        nz = [(r, c) for r in range(n) for c in range(n) if jac[r, c] != 0]
+        lines.append(f"    if m == {i}:")
+        body, printed = _cse_body(list(f) + [jac[r, c] for r, c in nz], printer, "        ")
+        lines.extend(body)
+        lines.extend(f"        out[{r}] = {v}" for r, v in enumerate(printed[:n]))
+        dnames = {}
+        for (r, c), v in zip(nz, printed[n:], strict=True):
+            dnames[r, c] = f"d_{r}_{c}"
+            lines.append(f"        d_{r}_{c} = {v}")
+        lines.append("        for c in range(ncol):")
+        lines.append(f"            o = {n} * (1 + c)")
+        for r in range(n):
+            terms = [f"{dnames[r, k]} * x[o + {k}]" for k in range(n) if (r, k) in dnames]
+            lines.append(f"            out[o + {r}] = {' + '.join(terms) if terms else '0.0'}")
+        lines.append("        return")
+    lines.append("")
+    gexprs = [prep(e) for e in gexprs_raw]
+    emit("guard", "_FLOAT", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
+    emit("guard_grad", "_VOID", "g, x, p, out",
+         [(f"g == {i}", list(sp.Matrix([e]).jacobian(state_vec)), "vec") for i, e in enumerate(gexprs)], None)
+    region = []
+    for i, ws in enumerate(wheres_raw):
+        # each strict inequality lhs < rhs becomes rhs - lhs > 0
+        pos = []
+        for w in ws:
+            w = prep(w)
+            pos.append(w.rhs - w.lhs if isinstance(w, sp.StrictLessThan) else w.lhs - w.rhs)
+        region.append((f"g == {i}", pos, "all_pos"))
+    emit("guard_active", "_INT", "g, x, p", region, "0")
+    resets = [[prep(e) for e in r] for r in resets_raw]
+    emit("reset", "_VOID", "g, x, p, out", [(f"g == {i}", r, "vec") for i, r in enumerate(resets)], None)
+    emit("reset_jac", "_VOID", "g, x, p, out",
+         [(f"g == {i}", list(sp.Matrix(r).jacobian(state_vec)), "mat") for i, r in enumerate(resets)], None)
+    return "\n".join(lines) + "\n", used
+
+
+def generate_source(system: HybridSystem) -> str:
+    """The generated module text for ``system``."""
+    return generate(system)[0]
+
+
+def source_key(source: str) -> str:
+    """The cache key of a generated text: its SHA-256 (first 24 hex digits)."""
+    return hashlib.sha256(source.encode()).hexdigest()[:24]
+
+
+def cache_dir() -> Path:
+    """Where generated model modules and their Numba caches live (see :mod:`hybavg._cache`)."""
+    return _cache.models_dir()
+
+
+def _marker(path: Path) -> Path:
+    return path.with_suffix(".compiled")
+
+
+def _load_module(source: str, modname: str, path: Path) -> ModuleType:
+    """Compile the generated text (the file's own bytes, never a .pyc) into a module."""
+    _cache.install_numba_hooks()
+    module = ModuleType(modname)
+    module.__file__ = str(path)
+    sys.modules[modname] = module
+    try:
+        exec(compile(source, str(path), "exec"), module.__dict__)  # noqa: S102 - our own generated text
+    except BaseException:
+        sys.modules.pop(modname, None)
+        raise
+    return module
+
+
+def _import_generated(source: str, label: str) -> ModuleType:
+    """The module of a generated text: written (atomically) into the cache and compiled, or loaded
+    from Numba's cache of an earlier process. A compile is announced on the 'hybavg' logger."""
+    key = source_key(source)
+    modname = f"hybavg_model_{key}"
+    with _lock:
+        module = _loaded.get(modname)
+        if module is not None:
+            return module
+        d = cache_dir()
+        path = d / f"{modname}.py"
+        try:
+            current = path.read_text(encoding="utf-8") if path.is_file() else None
+        except (OSError, UnicodeDecodeError):
+            current = None
+        if current != source:  # absent, or damaged: (re)write it
+            _cache.atomic_write(path, source.encode())
+            _marker(path).unlink(missing_ok=True)
+        fresh = not _marker(path).is_file()
+        t0 = time.perf_counter()
+        if fresh:
+            logger.info("compiling kernels for %r (first use of this model structure; cached in %s)", label, d)
+        module = _load_module(source, modname, path)
+        if fresh:
+            _cache.atomic_write(_marker(path), b"ok\n")
+            logger.info("compiled kernels for %r in %.1f s", label, time.perf_counter() - t0)
+        _loaded[modname] = module
+    return module
+
+
+class ModelFunctions:
+    """The model's compiled functions, callable from Python with the full parameter vector
+    (declaration order), as the engine calls them (for tests and diagnostics).
+
+    Attributes ``N``, ``NP`` (declared parameters), ``NG``, ``NM``, ``PHASE_INDEX``, ``GUARD_MODE``,
+    ``GUARD_TARGET``, ``GUARD_DIRECTION``; methods ``flow``, ``flow_jac``, ``flow_var``, ``guard``,
+    ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac`` with the signatures of the
+    contract (matrices as N x N arrays).
     """
 
-    functions: ModuleType
+    def __init__(self, compiled: CompiledModel) -> None:
+        from ._engine import calls
+
+        self._c = compiled
+        self._calls = calls
+        md = compiled.md
+        ng = int(md[MD_NG])
+        self.N = int(md[MD_N])
+        self.NP = len(compiled.param_names)
+        self.NG = ng
+        self.NM = int(md[MD_NM])
+        self.PHASE_INDEX = int(md[MD_PHASE])
+        self.GUARD_MODE = md[MD_HEADER:MD_HEADER + ng].copy()
+        self.GUARD_TARGET = md[MD_HEADER + ng:MD_HEADER + 2 * ng].copy()
+        self.GUARD_DIRECTION = md[MD_HEADER + 2 * ng:MD_HEADER + 3 * ng].copy()
+
+    def _p(self, p: Any) -> np.ndarray:
+        return self._c.kernel_params(np.asarray(p, dtype=np.float64))
+
+    @staticmethod
+    def _a(x: Any) -> np.ndarray:
+        a = np.asarray(x)
+        if a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise TypeError("model functions take C-contiguous float64 arrays")
+        return a
+
+    def flow(self, m: int, x: Any, p: Any, out: np.ndarray) -> None:
+        self._calls.mf_flow(self._c.md, int(m), self._a(x), self._p(p), self._a(out))
+
+    def flow_jac(self, m: int, x: Any, p: Any, out: np.ndarray) -> None:
+        self._calls.mf_flow_jac(self._c.md, int(m), self._a(x), self._p(p), self._a(out))
+
+    def flow_var(self, m: int, y: Any, p: Any, out: np.ndarray, ncol: int) -> None:
+        self._calls.mf_flow_var(self._c.md, int(m), self._a(y), self._p(p), self._a(out), int(ncol))
+
+    def guard(self, g: int, x: Any, p: Any) -> float:
+        return float(self._calls.mf_guard(self._c.md, int(g), self._a(x), self._p(p)))
+
+    def guard_grad(self, g: int, x: Any, p: Any, out: np.ndarray) -> None:
+        self._calls.mf_guard_grad(self._c.md, int(g), self._a(x), self._p(p), self._a(out))
+
+    def guard_active(self, g: int, x: Any, p: Any) -> bool:
+        return bool(self._calls.mf_guard_active(self._c.md, int(g), self._a(x), self._p(p)))
+
+    def reset(self, g: int, x: Any, p: Any, out: np.ndarray) -> None:
+        self._calls.mf_reset(self._c.md, int(g), self._a(x), self._p(p), self._a(out))
+
+    def reset_jac(self, g: int, x: Any, p: Any, out: np.ndarray) -> None:
+        self._calls.mf_reset_jac(self._c.md, int(g), self._a(x), self._p(p), self._a(out))
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledModel:
+    """The compiled numeric form of a system: its generated functions and the descriptor ``md``
+    through which the engine calls them (:mod:`hybavg._engine.contract`).
+
+    ``used_params`` are the indices (declaration order) of the parameters the model's expressions
+    use: the kernels take the vector ``kernel_params(p)`` of those only.
+    """
+
+    generated: ModuleType
     key: str
     path: str
     state_names: tuple[str, ...]
@@ -114,15 +352,32 @@ class CompiledModel:
     guard_names: tuple[str, ...]
     mode_names: tuple[str, ...]
     default_params: tuple[float, ...]
+    used_params: np.ndarray
+    md: np.ndarray
 
     @property
-    def module(self) -> ModuleType:
-        """Model functions and engine kernels in one module (generated and imported on first use)."""
-        cached = self.__dict__.get("_engine")
+    def phase_index(self) -> int:
+        """Index of the averaging phase state, -1 when none."""
+        return int(self.md[MD_PHASE])
+
+    @property
+    def guard_target(self) -> np.ndarray:
+        """Mode entered after each guard's reset."""
+        ng = int(self.md[MD_NG])
+        return self.md[MD_HEADER + ng:MD_HEADER + 2 * ng]
+
+    @property
+    def functions(self) -> ModelFunctions:
+        """The model's compiled functions, callable from Python (see :class:`ModelFunctions`)."""
+        cached = self.__dict__.get("_functions")
         if cached is None:
-            cached = _engine_module(self.functions.__name__)
-            object.__setattr__(self, "_engine", cached)
+            cached = ModelFunctions(self)
+            object.__setattr__(self, "_functions", cached)
         return cached
+
+    def kernel_params(self, p: np.ndarray) -> np.ndarray:
+        """The parameters the kernels take (the used ones) from full vectors (NP,) or (M, NP)."""
+        return np.ascontiguousarray(p[..., self.used_params], dtype=np.float64)
 
     def params_array(self, **overrides: float) -> np.ndarray:
         """Parameter vector (declaration order) with overrides applied."""
@@ -154,214 +409,52 @@ class CompiledModel:
         except ValueError:
             raise ModelError(f"no mode {name!r} (modes: {', '.join(self.mode_names)})") from None
 
-    @property
-    def cache_hits(self) -> int:
-        """Total numba disk-cache hits over the generated model functions so far (for tests)."""
-        total = 0
-        for name in ("flow", "flow_jac", "guard", "guard_grad", "guard_active", "reset", "reset_jac"):
-            stats = getattr(getattr(self.functions, name), "stats", None)
-            if stats is not None:
-                total += sum(stats.cache_hits.values())
-        return total
 
-
-def kernel_source() -> str:
-    """Text of the engine kernels that follows the model header in every generated module."""
-    parts = []
-    pkg = resources.files("hybavg")
-    for fname in KERNEL_FILES:
-        entry = pkg.joinpath(fname)
-        if not entry.is_file():
-            continue
-        text = entry.read_text(encoding="utf-8")
-        if KERNEL_MARKER in text:
-            text = text.split(KERNEL_MARKER, 1)[1]
-        else:
-            continue
-        parts.append(f"# ---- from hybavg/{fname} ----\n{text}")
-    return "\n".join(parts)
-
-
-def generate_source(system: HybridSystem) -> str:
-    """The generated module text for ``system`` (without the kernels)."""
-    printer = _Printer()
-    n = len(system.states)
-    xs = sp.symbols(f"x_0:{n}", real=True) if n > 1 else (sp.Symbol("x_0", real=True),)
-    np_ = len(system.params)
-    ps = sp.symbols(f"p_0:{np_}", real=True) if np_ > 1 else ((sp.Symbol("p_0", real=True),) if np_ else ())
-    sub = dict(zip(system.state_symbols, xs, strict=True))
-    sub.update(zip(system.param_symbols, ps, strict=True))
-    state_vec = sp.Matrix(xs)
-
-    def prep(e: sp.Basic) -> sp.Basic:
-        return system.expand(e).xreplace(sub)
-
-    unpack = [f"    x_{i} = x[{i}]" for i in range(n)] + [f"    p_{j} = p[{j}]" for j in range(np_)]
+def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.ndarray:
     guards = system.guards
+    ng = len(guards)
     mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
-    lines = [
-        f"# Generated by hybavg._codegen (version {GENERATOR_VERSION}) for model {system.name!r}.",
-        "# Do not edit: the file name is the hash of this text.",
-        f"# states: {', '.join(system.states)}",
-        f"# parameters: {', '.join(system.params)}",
-        "import math",
-        "import numpy as np",
-        "from numba import njit, prange",
-        "",
-        f"N = {n}",
-        f"NP = {np_}",
-        f"NG = {len(guards)}",
-        f"NM = {len(system.modes)}",
-        f"GUARD_MODE = np.array({[mode_of[g.name] for g in guards]!r}, dtype=np.int64)",
-        f"GUARD_TARGET = np.array({[system.mode_names.index(g.target) for g in guards]!r}, dtype=np.int64)",
-        f"GUARD_DIRECTION = np.array({[g.direction_sign for g in guards]!r}, dtype=np.int64)",
-        "PHASE_INDEX = "
-        f"{system.states.index(system.averaging.phase) if system.averaging is not None else -1}",
-        "",
-    ]
-    def emit(name: str, args: str, cases: list[tuple[str, list[sp.Basic], str]], ret: str | None) -> None:
-        """cases: (condition, expressions, kind) where kind is 'vec', 'mat', 'scalar' or 'all_pos'."""
-        lines.append("@njit(cache=True, error_model=\"numpy\")")
-        lines.append(f"def {name}({args}):")
-        lines.extend(unpack)
-        for cond, exprs, kind in cases:
-            lines.append(f"    if {cond}:")
-            if not exprs:
-                lines.append("        return True" if kind == "all_pos" else "        return")
-                continue
-            body, printed = _cse_body(exprs, printer, "        ")
-            lines.extend(body)
-            if kind == "vec":
-                lines.extend(f"        out[{i}] = {v}" for i, v in enumerate(printed))
-                lines.append("        return")
-            elif kind == "mat":
-                for k, v in enumerate(printed):
-                    lines.append(f"        out[{k // n}, {k % n}] = {v}")
-                lines.append("        return")
-            elif kind == "scalar":
-                lines.append(f"        return {printed[0]}")
-            elif kind == "all_pos":
-                lines.append("        return " + " and ".join(f"({v}) > 0.0" for v in printed))
-        if ret is not None:
-            lines.append(f"    return {ret}")
-        lines.append("")
-
-    flows = [[prep(e) for e in m.flow] for m in system.modes]
-    emit("flow", "m, x, p, out", [(f"m == {i}", f, "vec") for i, f in enumerate(flows)], None)
-    emit("flow_jac", "m, x, p, out",
-         [(f"m == {i}", list(sp.Matrix(f).jacobian(state_vec)), "mat") for i, f in enumerate(flows)], None)
-    # flow_var: the variational right-hand side dX/dt = DF(x) X fused with the flow, so that F and
-    # DF share their common subexpressions and structurally zero entries of DF cost nothing
-    lines.append("@njit(cache=True, error_model=\"numpy\")")
-    lines.append("def flow_var(m, x, p, out, ncol):")
-    lines.extend(unpack)
-    for i, f in enumerate(flows):
-        jac = sp.Matrix(f).jacobian(state_vec)
-        nz = [(r, c) for r in range(n) for c in range(n) if jac[r, c] != 0]
-        lines.append(f"    if m == {i}:")
-        body, printed = _cse_body(list(f) + [jac[r, c] for r, c in nz], printer, "        ")
-        lines.extend(body)
-        lines.extend(f"        out[{r}] = {v}" for r, v in enumerate(printed[:n]))
-        dnames = {}
-        for (r, c), v in zip(nz, printed[n:], strict=True):
-            dnames[r, c] = f"d_{r}_{c}"
-            lines.append(f"        d_{r}_{c} = {v}")
-        # column by column (a block of N entries each): the row loop has a compile-time length
-        lines.append("        for c in range(ncol):")
-        lines.append(f"            o = {n} * (1 + c)")
-        for r in range(n):
-            terms = [f"{dnames[r, k]} * x[o + {k}]" for k in range(n) if (r, k) in dnames]
-            lines.append(f"            out[o + {r}] = {' + '.join(terms) if terms else '0.0'}")
-        lines.append("        return")
-    lines.append("")
-    gexprs = [prep(g.expr) for g in guards]
-    emit("guard", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
-    emit("guard_grad", "g, x, p, out",
-         [(f"g == {i}", list(sp.Matrix([e]).jacobian(state_vec)), "vec") for i, e in enumerate(gexprs)], None)
-    region = []
-    for i, g in enumerate(guards):
-        # each strict inequality lhs < rhs becomes rhs - lhs > 0
-        pos = []
-        for w in g.where:
-            w = system.expand(w).xreplace(sub)
-            pos.append(w.rhs - w.lhs if isinstance(w, sp.StrictLessThan) else w.lhs - w.rhs)
-        region.append((f"g == {i}", pos, "all_pos"))
-    emit("guard_active", "g, x, p", region, "False")
-    resets = [[prep(e) for e in g.reset] for g in guards]
-    emit("reset", "g, x, p, out", [(f"g == {i}", r, "vec") for i, r in enumerate(resets)], None)
-    emit("reset_jac", "g, x, p, out",
-         [(f"g == {i}", list(sp.Matrix(r).jacobian(state_vec)), "mat") for i, r in enumerate(resets)], None)
-    return "\n".join(lines) + "\n"
+    md = np.zeros(MD_HEADER + 3 * ng, dtype=np.int64)
+    md[MD_N] = len(system.states)
+    md[MD_NP] = n_used
+    md[MD_NG] = ng
+    md[MD_NM] = len(system.modes)
+    md[MD_PHASE] = system.states.index(system.averaging.phase) if system.averaging is not None else -1
+    for name, slot in zip(MODEL_FUNCTIONS, MODEL_FUNCTION_SLOTS, strict=True):
+        md[slot] = getattr(generated, name).address
+    for g, guard in enumerate(guards):
+        md[MD_HEADER + g] = mode_of[guard.name]
+        md[MD_HEADER + ng + g] = system.mode_names.index(guard.target)
+        md[MD_HEADER + 2 * ng + g] = guard.direction_sign
+    md.flags.writeable = False
+    return md
 
 
-def cache_dir() -> Path:
-    """Where generated modules and their numba caches live (``HYBAVG_CACHE_DIR`` overrides)."""
-    env = os.environ.get("HYBAVG_CACHE_DIR")
-    if env:
-        base = Path(env)
-    else:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        base = (Path(xdg) if xdg else Path.home() / ".cache") / "hybavg"
-    try:
-        base.mkdir(parents=True, exist_ok=True)
-        probe = base / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError:
-        base = Path(tempfile.gettempdir()) / f"hybavg-cache-{os.getuid() if hasattr(os, 'getuid') else 0}"
-        base.mkdir(parents=True, exist_ok=True)
-    return base
-
-
-def _import_file(path: Path, modname: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(modname, path)
-    if spec is None or spec.loader is None:  # pragma: no cover
-        raise ModelError(f"cannot import generated module {path}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[modname] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def _write_and_import(source: str, prefix: str) -> ModuleType:
-    key = hashlib.sha256(source.encode()).hexdigest()[:24]
-    modname = f"{prefix}_{key}"
-    with _lock:
-        module = _loaded.get(modname)
-        if module is None:
-            path = cache_dir() / f"{modname}.py"
-            if not path.is_file() or path.read_text(encoding="utf-8") != source:
-                tmp = path.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(source, encoding="utf-8")
-                os.replace(tmp, path)
-            module = _import_file(path, modname)
-            _loaded[modname] = module
-    return module
-
-
-def _engine_module(functions_modname: str) -> ModuleType:
-    """The engine module of a model: its functions (star-imported, so they are globals) + kernels.
-
-    Numba caches a function that calls another module's njit function; since file names are content
-    hashes, the callee never changes under a cached caller.
-    """
-    source = (f"# Generated by hybavg._codegen: engine kernels for {functions_modname}.\n"
-              f"from {functions_modname} import *  # noqa: F403\n"
-              f"from {functions_modname} import N, NP, NG, NM, GUARD_MODE, GUARD_TARGET, GUARD_DIRECTION, "
-              "PHASE_INDEX  # noqa: F401\n" + kernel_source())
-    return _write_and_import(source, "hybavg_engine")
+_generated_by_structure: dict[str, tuple[str, tuple[int, ...]]] = {}
 
 
 def compile_model(system: HybridSystem) -> CompiledModel:
-    """Generate (or find on disk) and import the compiled model functions of ``system``."""
-    functions = _write_and_import(generate_source(system), "hybavg_model")
+    """Generate (or find in the cache) and load the compiled functions of ``system``.
+
+    The generated text depends on the system's structure only, so it is remembered by
+    :meth:`HybridSystem.structure_key` for the process: a system with other parameter values (an
+    eps scan, a sweep) costs no SymPy work at all.
+    """
+    skey = system.structure_key()
+    hit = _generated_by_structure.get(skey)
+    if hit is None:
+        hit = _generated_by_structure[skey] = generate(system)
+    source, used = hit
+    generated = _import_generated(source, system.name)
     return CompiledModel(
-        functions=functions,
-        key=functions.__name__.rsplit("_", 1)[1],
-        path=str(functions.__file__),
+        generated=generated,
+        key=source_key(source),
+        path=str(generated.__file__),
         state_names=tuple(system.states),
         param_names=tuple(system.params),
         guard_names=tuple(g.name for g in system.guards),
         mode_names=system.mode_names,
         default_params=tuple(float(v) for v in system.params.values()),
+        used_params=np.array(used, dtype=np.int64),
+        md=_descriptor(system, generated, len(used)),
     )

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
+import logging
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -20,7 +21,8 @@ from .model import HybridSystem
 from .modelfile import builtin_models
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
-_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_hopper", "_cli_sweep")
+# A module listed here that cannot be imported is an error, not a missing command.
+_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze")
 
 
 # ---------------------------------------------------------------------------- models / show
@@ -107,6 +109,41 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warmup(args: argparse.Namespace) -> int:
+    from ._engine.warmup import ensure_engine
+
+    t0 = time.perf_counter()
+    ensure_engine()
+    if not args.quiet:
+        print(f"hybavg: the engine is compiled and cached ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    return 0
+
+
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Progress messages of the 'hybavg' logger on stderr, one line each."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+        self.setFormatter(logging.Formatter("hybavg: %(message)s"))
+
+
+def _configure_logging(quiet: bool) -> None:
+    log = logging.getLogger("hybavg")
+    for h in list(log.handlers):
+        if isinstance(h, _StderrHandler):
+            log.removeHandler(h)
+    if not quiet:
+        h = _StderrHandler()
+        h.setLevel(logging.INFO)
+        log.addHandler(h)
+        log.setLevel(logging.INFO)
+    else:
+        h = _StderrHandler()
+        h.setLevel(logging.WARNING)
+        log.addHandler(h)
+    log.propagate = False
+
+
 # ---------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available subcommand."""
@@ -114,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hybavg",
         description="Hybrid dynamical averaging (De, Burden, Koditschek): analysis, simulation, return maps.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress messages on stderr (compiles, stages); errors are still printed")
     parser.add_argument("--version", action="version", version=f"hybavg {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("models", help="list the built-in models")
@@ -123,13 +162,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_model_arguments(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_show)
+    p = sub.add_parser("warmup", help="compile the engine now (it is compiled once per installation, on first use "
+                                      "otherwise)")
+    p.set_defaults(func=_cmd_warmup)
     for modname in _COMMAND_MODULES:
-        if importlib.util.find_spec(f"hybavg.{modname}") is None:
-            continue
         mod = importlib.import_module(f"hybavg.{modname}")
         adder: Callable[[Any], Any] | None = getattr(mod, "add_parsers", None) or getattr(mod, "add_parser", None)
-        if adder is not None:
-            adder(sub)
+        if adder is None:
+            raise RuntimeError(f"hybavg.{modname} defines no add_parser(s)")
+        adder(sub)
     return parser
 
 
@@ -146,6 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    _configure_logging(bool(args.quiet))
     try:
         return int(args.func(args) or 0)
     except HybavgError as exc:

@@ -28,7 +28,7 @@ section the start chart is the embedding x2 -> (0, x2) and the result is read of
 section the start chart has the tangent columns e_c - e_j (d gamma/dx_c)/(d gamma/dx_j) and the end
 is the projected Jacobian (I - F Dgamma/(Dgamma . F)) X, which is tangent to the guard, read off the
 coordinate rows. The result is exact up to the integration tolerance (see
-:mod:`hybavg._kernels_rmap`).
+:mod:`hybavg._engine.rmap`).
 
 Examples
 --------
@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 import sympy as sp
 
+from ._engine import contract as _c
 from .errors import (
     DomainError,
     FixedPointError,
@@ -69,25 +70,26 @@ __all__ = ["BatchResult", "FixedPoint", "FixedPointBatch", "ReturnMap", "ReturnM
 
 
 class Status(enum.IntEnum):
-    """Outcome of one return-map evaluation or fixed-point search (codes of ``_kernels_rmap``)."""
+    """Outcome of one return-map evaluation or fixed-point search (the ``RM_*`` codes of
+    :mod:`hybavg._engine.contract`)."""
 
-    OK = 0
-    GUARD_NOT_REACHED = 1
-    MAX_STEPS = 2
-    FLOW_NONFINITE = 3
-    RESET_NONFINITE = 4
-    STEP_UNDERFLOW = 5
-    MAX_EVENTS = 6
-    SECTION_START = 7
-    OFF_SECTION = 8
-    PHASE_RATE = 10
-    TANGENTIAL = 11
-    MODEL_RAISED = 12
-    VAR_OVERFLOW = 13
-    NEWTON_MAXITER = 20
-    NEWTON_STAGNATED = 21
-    NEWTON_SINGULAR = 22
-    NEWTON_DIVERGED = 23
+    OK = _c.RM_OK
+    GUARD_NOT_REACHED = _c.RM_GUARD_NOT_REACHED
+    MAX_STEPS = _c.RM_MAX_STEPS
+    FLOW_NONFINITE = _c.RM_FLOW_NONFINITE
+    RESET_NONFINITE = _c.RM_RESET_NONFINITE
+    STEP_UNDERFLOW = _c.RM_STEP_UNDERFLOW
+    MAX_EVENTS = _c.RM_MAX_EVENTS
+    SECTION_START = _c.RM_SECTION_START
+    OFF_SECTION = _c.RM_OFF_SECTION
+    PHASE_RATE = _c.RM_PHASE_RATE
+    TANGENTIAL = _c.RM_TANGENTIAL
+    MODEL_RAISED = _c.RM_MODEL_RAISED
+    VAR_OVERFLOW = _c.RM_VAR_OVERFLOW
+    NEWTON_MAXITER = _c.RM_NEWTON_MAXITER
+    NEWTON_STAGNATED = _c.RM_NEWTON_STAGNATED
+    NEWTON_SINGULAR = _c.RM_NEWTON_SINGULAR
+    NEWTON_DIVERGED = _c.RM_NEWTON_DIVERGED
 
     @property
     def message(self) -> str:
@@ -401,8 +403,65 @@ class FixedPointBatch:
 
 
 # ---------------------------------------------------------------------------------- the map
-_I_SIZE = 6  # icfg header length (RM_I_COORDS in _kernels_rmap)
-_OP_MAP, _OP_NEWTON = 0, 1  # RM_OP_MAP, RM_OP_NEWTON
+_I_SIZE = _c.RM_I_COORDS  # icfg header length
+_OP_MAP, _OP_NEWTON = _c.RM_OP_MAP, _c.RM_OP_NEWTON
+
+
+def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.ndarray, fcfg: np.ndarray,
+              ref: np.ndarray, want_jac: bool, tol: float, maxiter: int, out_U: np.ndarray, out_J: np.ndarray,
+              out_X: np.ndarray, out_info: np.ndarray, out_status: np.ndarray, *, workers: int | None = None,
+              progress: Any = None) -> None:
+    """Run the tasks of a batch (``rm_batch``) in ranges on a pool of ``workers`` threads (default:
+    the number of CPUs); the compiled kernel releases the GIL. Between ranges the main thread
+    reacts to Ctrl-C (ranges not yet started are dropped) and calls ``progress(n_done)``.
+    Every task is computed by the same code whatever the split, so results are identical bit for
+    bit for any number of workers."""
+    import concurrent.futures as cf
+    import os
+
+    rm = _rmap()
+    M = int(U.shape[0])
+    if M == 0:
+        return
+    nw = max(1, int(workers) if workers else (os.cpu_count() or 1))
+    unit = max(_BATCH_UNIT_MIN, min(_BATCH_UNIT_MAX, -(-M // (8 * nw))))
+    ranges = [(q, min(M, q + unit)) for q in range(0, M, unit)]
+
+    def work(r: tuple[int, int]) -> int:
+        rm.rm_batch(md, op, U, PPk, icfg, fcfg, ref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info,
+                    out_status, r[0], r[1])
+        return r[1] - r[0]
+
+    if nw == 1 or len(ranges) == 1:
+        for r in ranges:
+            n = work(r)
+            if progress is not None:
+                progress(n)
+        return
+    pool = cf.ThreadPoolExecutor(max_workers=nw, thread_name_prefix="hybavg-batch")
+    try:
+        pending = {pool.submit(work, r) for r in ranges}
+        while pending:
+            done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                n = f.result()
+                if progress is not None:
+                    progress(n)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+_BATCH_UNIT_MIN = 16     # tasks per call of the compiled batch kernel (one workspace each) ...
+_BATCH_UNIT_MAX = 2048   # ... and at most this many, so that Ctrl-C and progress stay prompt
+
+
+def _rmap():  # type: ignore[no-untyped-def]
+    """The compiled return-map kernels (imported, and compiled if need be, on first use)."""
+    from ._engine import rmap
+    from ._engine.warmup import ensure_engine
+
+    ensure_engine()
+    return rmap
 
 
 @dataclass(frozen=True, eq=False)
@@ -431,6 +490,7 @@ class ReturnMap:
     _icfg: np.ndarray = field(repr=False)
     _fcfg: np.ndarray = field(repr=False)
     _p: np.ndarray = field(repr=False)
+    _pk: np.ndarray = field(repr=False)
     _options: Mapping[str, Any] = field(repr=False, default_factory=dict)
 
     # ------------------------------------------------------------------ basics
@@ -479,13 +539,12 @@ class ReturnMap:
         """Evaluate P (and DP) at x2 without raising on failure; see :class:`ReturnMapResult`."""
         u = self._point(x2)
         nc = self.dimension
-        mod = self._compiled.module
         out_u = np.empty(nc)  # written by rm_cycle_ws on success; NaN otherwise (below)
         out_J = np.empty((nc, nc))
         out_x = np.full(len(self.reference), np.nan)
         info = np.zeros(3)
-        code = mod.rm_cycle_safe(u, self._p, self._icfg, self._fcfg, self.reference, bool(jacobian),
-                                 out_u, out_J, out_x, info)
+        code = _rmap().rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg, self.reference,
+                                     bool(jacobian), out_u, out_J, out_x, info)
         st = Status.OK if code == 0 else Status(int(code))
         if code != 0:
             out_u[:] = np.nan
@@ -544,13 +603,12 @@ class ReturnMap:
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
         u0 = self._point(self.default_guess() if guess is None else guess, "guess")
         nc = self.dimension
-        mod = self._compiled.module
         out_u = np.empty(nc)  # every entry is written by rm_newton
         out_J = np.empty((nc, nc))
         out_x = np.empty(len(self.reference))
         info = np.zeros(6)
-        code = mod.rm_newton(u0, self._p, self._icfg, self._fcfg, self.reference, float(tol), int(maxiter),
-                             out_u, out_J, out_x, info)
+        code = _rmap().rm_newton(self._compiled.md, u0, self._pk, self._icfg, self._fcfg, self.reference,
+                                 float(tol), int(maxiter), out_u, out_J, out_x, info)
         if code != 0:
             st = Status(int(code))
             inner = Status(int(info[3])) if int(info[3]) else st
@@ -581,8 +639,9 @@ class ReturnMap:
                 "status": Status.OK}
 
     # ------------------------------------------------------------------ batches
-    def batch(self, points: Any, params: Any = None, *, jacobian: bool = False) -> BatchResult:
-        """Evaluate P (and DP) at many points and/or parameter sets in one parallel compiled call.
+    def batch(self, points: Any, params: Any = None, *, jacobian: bool = False,
+              workers: int | None = None) -> BatchResult:
+        """Evaluate P (and DP) at many points and/or parameter sets, in parallel compiled code.
 
         Parameters
         ----------
@@ -594,6 +653,8 @@ class ReturnMap:
             parameter vectors in declaration order (:attr:`param_names`).
         jacobian : bool
             Also compute DP at every point.
+        workers : int, optional
+            Threads to use (default: one per CPU); the results do not depend on it.
 
         Returns
         -------
@@ -623,8 +684,9 @@ class ReturnMap:
         out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            self._compiled.module.rm_batch(_OP_MAP, U, PP, self._icfg, self._fcfg, self.reference, bool(jacobian),
-                                           1.0, 0, out_U, out_J, out_X, out_info, out_status)
+            run_batch(self._compiled.md, _OP_MAP, U, self._compiled.kernel_params(PP), self._icfg,
+                      self._fcfg, self.reference, bool(jacobian), 1.0, 0, out_U, out_J, out_X, out_info,
+                      out_status, workers=workers)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
@@ -633,12 +695,13 @@ class ReturnMap:
                            param_names=self.param_names)
 
     def fixed_point_batch(self, guesses: Any = None, params: Any = None, *, tol: float = 1e-12,
-                          maxiter: int = 50) -> FixedPointBatch:
+                          maxiter: int = 50, workers: int | None = None) -> FixedPointBatch:
         """:meth:`fixed_point` for many guesses and/or parameter sets in one parallel compiled call.
 
         ``guesses`` (M, nc) or (nc,) (default: :meth:`default_guess`) and ``params`` broadcast as in
         :meth:`batch`. Failures are reported per entry in ``status``; each entry is computed by the
-        same compiled Newton iteration as :meth:`fixed_point`, so the results are identical bit for bit.
+        same compiled Newton iteration as :meth:`fixed_point`, so the results are identical bit for bit
+        (for any ``workers``: threads, default one per CPU).
         """
         if not (tol > 0 and math.isfinite(tol)):
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
@@ -661,8 +724,9 @@ class ReturnMap:
         out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            self._compiled.module.rm_batch(_OP_NEWTON, U, PP, self._icfg, self._fcfg, self.reference, True,
-                                           float(tol), int(maxiter), out_U, out_J, out_X, out_info, out_status)
+            run_batch(self._compiled.md, _OP_NEWTON, U, self._compiled.kernel_params(PP), self._icfg,
+                      self._fcfg, self.reference, True, float(tol), int(maxiter), out_U, out_J, out_X,
+                      out_info, out_status, workers=workers)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
@@ -867,4 +931,5 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
                      params=dict(values), reference=ref, rtol=float(rtol), atol=float(atol),
                      max_time=float(max_time), max_step=float(max_step), max_steps=int(max_steps),
                      max_events=int(max_events), _compiled=compiled, _icfg=icfg, _fcfg=fcfg, _p=p,
+                     _pk=compiled.kernel_params(p),
                      _options=options)

@@ -1,7 +1,7 @@
 """Hybrid simulation: flows, events, resets, Zeno detection.
 
-The numerics run in the compiled engine (``hybavg._kernels``, appended to every generated model
-module); this module drives it from event to event, applies the resets, checks them, detects Zeno
+The numerics run in the compiled engine (:mod:`hybavg._engine.kernels`, compiled once for every
+model); this module drives it from event to event, applies the resets, checks them, detects Zeno
 behaviour and packs the result into frozen dataclasses.
 
 Event rules (what the engine guarantees)
@@ -51,19 +51,26 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["Event", "HybridTrajectory", "Segment", "Status", "simulate", "resolve_compiled"]
 
-# segment codes of the kernel (must match _kernels.py)
-_SEG_T_END = 0
-_SEG_EVENT = 1
-_SEG_GRAZING = 2
-_SEG_FLOW_NONFINITE = 3
-_SEG_PHASE_RATE = 4
-_SEG_STEP_TOO_SMALL = 5
-_SEG_MAX_STEPS = 6
-_SEG_BUFFER_FULL = 7
-_Y_ROW = 25
-_INFO = {"t": 0, "h": 1, "nsteps": 2, "nrej": 3, "nfev": 4, "guard": 5, "aux": 6, "nout": 7, "aux_t": 8}
-
-_METHODS = {"DOP853": 0, "RK45": 1}
+from ._engine.contract import (
+    INFO_AUX,
+    INFO_AUX_T,
+    INFO_GUARD,
+    INFO_H,
+    INFO_NFEV,
+    INFO_NOUT,
+    INFO_NREJECT,
+    INFO_NSTEPS,
+    INFO_T,
+    METHODS,
+    SEG_BUFFER_FULL,
+    SEG_FLOW_NONFINITE,
+    SEG_GRAZING,
+    SEG_MAX_STEPS,
+    SEG_PHASE_RATE,
+    SEG_STEP_TOO_SMALL,
+    SEG_T_END,
+    W_Y,
+)
 
 # Zeno detection: this many consecutive inter-event ratios must agree
 _ZENO_WINDOW = 6
@@ -262,13 +269,13 @@ def resolve_compiled(model: Any, params: Mapping[str, float] | None = None) -> t
     """(compiled model, model name, parameter array, parameter dict) for a model argument.
 
     ``model`` is a HybridSystem, a built-in name or path (loaded with :func:`hybavg.load_model`), or
-    an already compiled model (anything with ``module`` and ``params_array``).
+    an already compiled model (:class:`hybavg._codegen.CompiledModel`).
     """
     if isinstance(model, str) or hasattr(model, "__fspath__"):
         from .modelfile import load_model
 
         model = load_model(model)
-    if hasattr(model, "compile") and not hasattr(model, "module"):
+    if hasattr(model, "compile") and not hasattr(model, "md"):
         name = str(getattr(model, "name", "model"))
         compiled = model.compile()
     else:
@@ -393,14 +400,13 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     See the module docstring for the event rules.
     """
     compiled, name, p, pdict = resolve_compiled(model, params)
-    mod = compiled.module
     names = tuple(compiled.state_names)
     mode_names = tuple(compiled.mode_names)
     guard_names = tuple(compiled.guard_names)
     n = len(names)
     x = _initial_state(x0, names)
-    if method not in _METHODS:
-        raise SimulationError(f"method {method!r} is not one of {', '.join(_METHODS)}")
+    if method not in METHODS:
+        raise SimulationError(f"method {method!r} is not one of {', '.join(METHODS)}")
     for label, val in (("t_max", t_max), ("rtol", rtol), ("atol", atol), ("t0", t0)):
         if not math.isfinite(float(val)):
             raise SimulationError(f"{label} = {val} is not finite")
@@ -429,10 +435,15 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         until_index = guard_names.index(until)
     nsamp = int(max(1, min(int(samples_per_step), 64)))
     h_first = float(first_step) if first_step else 0.0
-    phase_index = int(getattr(mod, "PHASE_INDEX", -1))
-    guard_target = np.asarray(mod.GUARD_TARGET)
+    phase_index = compiled.phase_index
+    guard_target = compiled.guard_target
+    md = compiled.md
+    pk = compiled.kernel_params(p)
+    from ._engine import kernels
+    from ._engine.warmup import ensure_engine
 
-    W, GW, gg, info = mod.make_workspace(0)
+    ensure_engine()
+    W, GW, gg, info = kernels.make_workspace(md, 0)
     cap = 4096
     out_t = np.empty(cap)
     out_y = np.empty((cap, n))
@@ -447,10 +458,10 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     message = ""
     zeno_time: float | None = None
     grazing_guard: str | None = None
-    fresh = 2          # first segment of the run (see _kernels.segment)
+    fresh = 2          # first segment of the run (see _engine.kernels.segment)
     h_init = h_first
-    W[_Y_ROW, :n] = x
-    meth = _METHODS[method]
+    W[W_Y, :n] = x
+    meth = METHODS[method]
 
     def close_segment() -> None:
         if seg_t:
@@ -461,25 +472,25 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         seg_x.clear()
 
     while status is None:
-        info[_INFO["nout"]] = 0.0
+        info[INFO_NOUT] = 0.0
         budget = max_steps - n_steps
-        code = int(mod.segment(m, t, float(t_max), p, float(rtol), float(atol), float(max_step),
-                               float(h_init), meth, 0, nsamp, budget, fresh,
-                               W, GW, gg, info, out_t, out_y))
-        k = int(info[_INFO["nout"]])
+        code = int(kernels.segment(md, m, t, float(t_max), pk, float(rtol), float(atol), float(max_step),
+                                   float(h_init), meth, 0, nsamp, budget, fresh,
+                                   W, GW, gg, info, out_t, out_y))
+        k = int(info[INFO_NOUT])
         if k:
             seg_t.append(out_t[:k].copy())
             seg_x.append(out_y[:k].copy())
-        n_steps += int(info[_INFO["nsteps"]])
-        n_rej += int(info[_INFO["nrej"]])
-        n_fev += int(info[_INFO["nfev"]])
-        t = float(info[_INFO["t"]])
-        x = W[_Y_ROW, :n].copy()
-        if code == _SEG_BUFFER_FULL or (code == _SEG_MAX_STEPS and n_steps < max_steps):
+        n_steps += int(info[INFO_NSTEPS])
+        n_rej += int(info[INFO_NREJECT])
+        n_fev += int(info[INFO_NFEV])
+        t = float(info[INFO_T])
+        x = W[W_Y, :n].copy()
+        if code == SEG_BUFFER_FULL or (code == SEG_MAX_STEPS and n_steps < max_steps):
             fresh = 0
-            h_init = float(info[_INFO["h"]])
+            h_init = float(info[INFO_H])
             continue
-        if code == _SEG_T_END:
+        if code == SEG_T_END:
             close_segment()
             if until_index >= 0:
                 status = Status.GUARD_NOT_REACHED
@@ -489,33 +500,33 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
                 status = Status.T_MAX
                 message = f"reached t_max = {t_max:g} after {len(events)} events"
             break
-        if code == _SEG_MAX_STEPS:
+        if code == SEG_MAX_STEPS:
             close_segment()
             status = Status.MAX_STEPS
             message = f"step budget max_steps = {max_steps} spent at t = {t:.17g}"
             break
-        if code == _SEG_STEP_TOO_SMALL:
+        if code == SEG_STEP_TOO_SMALL:
             close_segment()
             status = Status.STEP_TOO_SMALL
             message = (f"step size fell below the time resolution at t = {t:.17g}, "
                        f"x = {_fmt_state(names, x)} in mode {mode_names[m]!r}")
             break
-        if code == _SEG_FLOW_NONFINITE:
+        if code == SEG_FLOW_NONFINITE:
             close_segment()
             _raise(FlowError, f"the flow of mode {mode_names[m]!r} is not finite at t = {t:.17g}, "
                    f"x = {_fmt_state(names, x)}", t=t, x=x, mode=mode_names[m])
-        if code == _SEG_PHASE_RATE:
+        if code == SEG_PHASE_RATE:
             close_segment()
-            rate = float(info[_INFO["aux"]])
-            t_bad = float(info[_INFO["aux_t"]])
+            rate = float(info[INFO_AUX])
+            t_bad = float(info[INFO_AUX_T])
             ph = names[phase_index] if 0 <= phase_index < n else "phase"
             _raise(PhaseRateError,
                    f"phase rate d{ph}/dt = {rate:.6g} is not positive at t = {t_bad:.10g} "
                    f"(step from x = {_fmt_state(names, x)}) in mode {mode_names[m]!r}; "
                    "the averaging form needs a positive phase rate (reduce eps or check the region)",
                    t=t_bad, x=x, rate=rate, mode=mode_names[m])
-        g = int(info[_INFO["guard"]])
-        if code == _SEG_GRAZING:
+        g = int(info[INFO_GUARD])
+        if code == SEG_GRAZING:
             close_segment()
             status = Status.GRAZING
             grazing_guard = guard_names[g]
@@ -523,7 +534,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
                        f"(grazing) at t = {t:.17g}, x = {_fmt_state(names, x)}; not reset")
             break
         # ---- an event
-        ok = bool(mod.apply_reset(g, x, p, xplus))
+        ok = bool(kernels.apply_reset(md, g, x, pk, xplus))
         if not ok:
             close_segment()
             _raise(ResetError,
@@ -536,7 +547,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         close_segment()
         m = m_to
         x = xplus.copy()
-        W[_Y_ROW, :n] = x
+        W[W_Y, :n] = x
         fresh = 1
         h_init = h_first
         if g == until_index:

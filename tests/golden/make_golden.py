@@ -69,7 +69,8 @@ def golden() -> dict:
     out["rm/bouncing-ball/impact/DP"] = _hex(P.jacobian(np.array([-3.0])))
     cmp = hybavg.compare("hopper", [0.01, 0.02, 0.05, 0.1])
     out["compare/hopper"] = {"true": _hex(np.asarray(cmp.true_eigenvalues)),
-                             "error": _hex(cmp.error), "slope": _hex(cmp.slope), "fixed": _hex(np.asarray(cmp.true_fixed_points))}
+                             "error": _hex(cmp.error), "slope": _hex(cmp.slope),
+                             "fixed": _hex(np.asarray(cmp.true_fixed_points))}
     return out
 
 

@@ -1,16 +1,12 @@
 """Compiled return-map kernels: one cycle through the guards, its exact Jacobian, Newton, batches.
 
-The text below the marker line is appended to every generated model module (see
-:mod:`hybavg._codegen`), after the engine kernels of ``_kernels.py``; there the model functions
-``flow``, ``flow_jac``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac`` and the
-constants ``N``, ``NG``, ``GUARD_MODE``, ``GUARD_TARGET``, ``GUARD_DIRECTION`` are globals. Above the
-marker are stand-ins so that this file imports and lints on its own; they are never used.
-Every global defined below the marker starts with ``rm_`` or ``RM_`` so that it cannot clash with
-the engine's names.
+Compiled once for every model, like :mod:`hybavg._engine.kernels`: the model arrives as the
+descriptor ``md`` (:mod:`hybavg._engine.contract`) and its functions are called through their
+addresses (:mod:`hybavg._engine.calls`).
 
 Mathematics
 -----------
-Each flow segment is the engine's :func:`hybavg._kernels.segment` (DOP853 with its dense output,
+Each flow segment is the engine's :func:`hybavg._engine.kernels.segment` (DOP853 with its dense output,
 guard-crossing detection by direction and 'where' region, root location on the interpolant, the
 phase-rate check of averageable models), with the variational equation dX/dt = DF(x) X alongside
 when the Jacobian is wanted. The cycle starts on the section, resets at every event and stops at
@@ -31,90 +27,75 @@ guard; the projected Jacobian at the end lies in ker Dgamma, so reading off the 
 the derivative in the chart.
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-# ---------------------------------------------------------------- stand-ins (never used)
-from hybavg._kernels import (  # noqa: F401
-    _Y,
-    GUARD_TARGET,
+from .calls import guard_target, mf_flow, mf_guard, mf_guard_active, mf_guard_grad, mf_reset, mf_reset_jac
+from .contract import (
     INFO_GUARD,
     INFO_NOUT,
     INFO_NSTEPS,
     INFO_T,
     METHOD_DOP853,
+    RM_F_ATOL,
+    RM_F_MAXSTEP,
+    RM_F_MAXTIME,
+    RM_F_PHASE,
+    RM_F_RTOL,
+    RM_FLOW_NONFINITE,
+    RM_GUARD_NOT_REACHED,
+    RM_I_COORDS,
+    RM_I_ELIM,
+    RM_I_GUARD,
+    RM_I_KIND,
+    RM_I_MAXEVENTS,
+    RM_I_MAXSTEPS,
+    RM_I_NC,
+    RM_MAX_EVENTS,
+    RM_MAX_STEPS,
+    RM_MODEL_RAISED,
+    RM_NEWTON_DIVERGED,
+    RM_NEWTON_MAXITER,
+    RM_NEWTON_SINGULAR,
+    RM_NEWTON_STAGNATED,
+    RM_OFF_SECTION,
+    RM_OK,
+    RM_OP_MAP,
+    RM_PHASE_RATE,
+    RM_RESET_NONFINITE,
+    RM_SECTION_START,
+    RM_STEP_UNDERFLOW,
+    RM_TANGENTIAL,
+    RM_VAR_OVERFLOW,
     SEG_EVENT,
     SEG_FLOW_NONFINITE,
     SEG_GRAZING,
     SEG_MAX_STEPS,
     SEG_PHASE_RATE,
     SEG_T_END,
-    N,
-    flow,
-    guard,
-    guard_active,
-    guard_grad,
-    make_workspace,
-    reset,
-    reset_jac,
-    segment,
 )
-
-# ==== KERNEL BEGIN ====
-# (math, np, njit and prange come from the engine text above this one in the generated module)
-# ---------------------------------------------------------------- return-map kernels (hybavg/_kernels_rmap.py)
-# status codes (mirrored by hybavg.return_map.Status)
-RM_OK = 0
-RM_GUARD_NOT_REACHED = 1
-RM_MAX_STEPS = 2
-RM_FLOW_NONFINITE = 3
-RM_RESET_NONFINITE = 4
-RM_STEP_UNDERFLOW = 5
-RM_MAX_EVENTS = 6
-RM_SECTION_START = 7
-RM_OFF_SECTION = 8
-RM_PHASE_RATE = 10
-RM_TANGENTIAL = 11
-RM_MODEL_RAISED = 12
-RM_VAR_OVERFLOW = 13
-RM_NEWTON_MAXITER = 20
-RM_NEWTON_STAGNATED = 21
-RM_NEWTON_SINGULAR = 22
-RM_NEWTON_DIVERGED = 23
-
-# integer configuration vector (icfg) layout
-RM_I_KIND = 0        # 0: section = reset image of the section guard; 1: section = the guard itself
-RM_I_GUARD = 1       # global index of the section guard
-RM_I_ELIM = 2        # kind 1: state solved from gamma = 0; kind 0: the phase state
-RM_I_MAXSTEPS = 3
-RM_I_MAXEVENTS = 4
-RM_I_NC = 5          # number of section coordinates
-RM_I_COORDS = 6      # icfg[6 : 6 + nc] state indices of the coordinates
-# float configuration vector (fcfg) layout
-RM_F_RTOL = 0
-RM_F_ATOL = 1
-RM_F_MAXTIME = 2
-RM_F_PHASE = 3       # kind 0: value of the phase on the section (Def. 1(v)(a): 0)
-RM_F_MAXSTEP = 4
+from .contract import W_Y as _Y
+from .kernels import make_workspace, segment
 
 RM_EPS = 2.220446049250313e-16
-RM_CHUNK = 16        # rm_batch: tasks per workspace (and per unit of parallel work)
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
 
 @njit(cache=True, error_model="numpy")
-def rm_workspace(n, nc):
+def rm_workspace(md, n, nc):
     """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
     once per Newton search or evaluation: a cycle itself allocates nothing)."""
-    W, GW, gg, sinfo = make_workspace(nc)
+    W, GW, gg, sinfo = make_workspace(md, nc)
     return (W, GW, gg, sinfo, np.zeros(0), np.zeros((0, n)), np.empty(n), np.zeros((n, n)),
             np.zeros((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
 
 
 @njit(cache=True, error_model="numpy")
-def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
+def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
     """Evaluate the return map at section coordinates u, with the work arrays ``ws`` of
     :func:`rm_workspace` (every entry that is read is written first, so a reused workspace gives
     the same bits as a fresh one).
@@ -165,8 +146,8 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
         # chart u -> x(u) on gamma_gs = 0: solve for x_jel by Newton from the reference value
         ok = False
         for _it in range(60):
-            gv = guard(gs, x, p)
-            guard_grad(gs, x, p, grad)
+            gv = mf_guard(md, gs, x, p)
+            mf_guard_grad(md, gs, x, p, grad)
             if not (math.isfinite(gv) and math.isfinite(grad[jel])) or grad[jel] == 0.0:
                 break
             dxj = gv / grad[jel]
@@ -174,20 +155,20 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
             if gv == 0.0 or abs(dxj) <= 4.0 * RM_EPS * abs(x[jel]):
                 ok = True
                 break
-        if not ok or not guard_active(gs, x, p):
+        if not ok or not mf_guard_active(md, gs, x, p):
             for i in range(n):
                 out_x[i] = x[i]
             return RM_SECTION_START
         # Dx/du: column c is e_{coord c} - e_jel (dgamma/dx_coord) / (dgamma/dx_jel), tangent to G;
         # then through the section's reset: X0 = DR_gs Dx/du
-        guard_grad(gs, x, p, grad)
-        reset(gs, x, p, xo)
+        mf_guard_grad(md, gs, x, p, grad)
+        mf_reset(md, gs, x, p, xo)
         for i in range(n):
             if not math.isfinite(xo[i]):
                 for i2 in range(n):
                     out_x[i2] = x[i2]
                 return RM_RESET_NONFINITE
-        reset_jac(gs, x, p, DR)
+        mf_reset_jac(md, gs, x, p, DR)
         for c in range(nc):
             jc = icfg[RM_I_COORDS + c]
             s = -grad[jc] / grad[jel]
@@ -195,7 +176,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
                 X[i, c] = DR[i, jc] + DR[i, jel] * s
         for i in range(n):
             x[i] = xo[i]
-    m = GUARD_TARGET[gs]
+    m = guard_target(md, gs)
     # ------------------------------------------------------------ flow through the guards
     t = 0.0
     nsteps = 0
@@ -209,7 +190,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
                 for j in range(nc):
                     W[_Y, n * (1 + j) + i] = X[i, j]
         sinfo[INFO_NOUT] = 0.0
-        code = segment(m, t, max_time, p, rtol, atol, max_step, -1.0, meth, nvar, nsamp,
+        code = segment(md, m, t, max_time, p, rtol, atol, max_step, -1.0, meth, nvar, nsamp,
                        max_steps - nsteps, fresh, W, GW, gg, sinfo, out_t, out_y)
         t = sinfo[INFO_T]
         nsteps += int(sinfo[INFO_NSTEPS])
@@ -224,7 +205,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
                 status = RM_FLOW_NONFINITE
                 if want_jac:
                     # a finite state with a finite field: only the variational matrix overflowed
-                    flow(m, x, p, fx)
+                    mf_flow(md, m, x, p, fx)
                     okx = True
                     for i in range(n):
                         if not (math.isfinite(x[i]) and math.isfinite(fx[i])):
@@ -245,8 +226,8 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
                 for j in range(nc):
                     Xs[i, j] = W[_Y, n * (1 + j) + i]
             # saltation, eq. (gradTTI): X <- (I - F Dgamma / (Dgamma . F)) X, F and Dgamma at x^-
-            flow(m, x, p, fx)
-            guard_grad(g, x, p, grad)
+            mf_flow(md, m, x, p, fx)
+            mf_guard_grad(md, g, x, p, grad)
             den = 0.0
             for i in range(n):
                 den += grad[i] * fx[i]
@@ -269,7 +250,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
             status = RM_OK
             break
         # reset; D(R o Phi) = DR (I - F Dgamma/(Dgamma . F)) Phi_x, eq. (npDRgeneral)
-        reset(g, x, p, xo)
+        mf_reset(md, g, x, p, xo)
         bad = False
         for i in range(n):
             if not math.isfinite(xo[i]):
@@ -278,7 +259,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
             status = RM_RESET_NONFINITE
             break
         if want_jac:
-            reset_jac(g, x, p, DR)
+            mf_reset_jac(md, g, x, p, DR)
             for i in range(n):
                 for k in range(nc):
                     s = 0.0
@@ -293,7 +274,7 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
         if nevents >= max_events:
             status = RM_MAX_EVENTS
             break
-        m = GUARD_TARGET[g]
+        m = guard_target(md, g)
     info[0] = t
     info[1] = nsteps
     info[2] = nevents
@@ -312,21 +293,21 @@ def rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
 
 
 @njit(cache=True, error_model="numpy")
-def rm_cycle_safe(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
+def rm_cycle_safe(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
     """:func:`rm_cycle_safe_ws` with a fresh workspace: the entry point of single evaluations
     (called from Python). rm_batch calls rm_cycle_safe_ws itself, with a workspace per chunk of
     tasks; the bits are the same."""
-    return rm_cycle_safe_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
-                            rm_workspace(xref.shape[0], icfg[RM_I_NC]))
+    return rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
+                            rm_workspace(md, xref.shape[0], icfg[RM_I_NC]))
 
 
 @njit(cache=True, error_model="numpy")
-def rm_cycle_safe_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
+def rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
     """rm_cycle_ws, with an exception raised by a model function (e.g. a float division by zero
     under Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton
     iteration or a whole parallel batch."""
     try:
-        return rm_cycle_ws(u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
+        return rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
     except Exception:  # noqa: BLE001
         return RM_MODEL_RAISED
 
@@ -378,7 +359,7 @@ def rm_norm(v):
 
 
 @njit(cache=True, error_model="numpy")
-def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
+def rm_newton(md, u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
 
     Converged when |P(u) - u|_inf <= tol max(1, |u|_inf) and Newton's correction (the estimated
@@ -407,8 +388,8 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     info[1] = math.inf
     info[3] = 0.0
     jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle_ws twice)
-    ws = rm_workspace(n, nc)  # one workspace for every cycle of the search
-    st = rm_cycle_safe_ws(u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_, ws)
+    ws = rm_workspace(md, n, nc)  # one workspace for every cycle of the search
+    st = rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_, ws)
     if st != RM_OK:
         info[3] = st
         return st
@@ -446,7 +427,7 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
         for _h in range(21):
             for i in range(nc):
                 ut[i] = u[i] + lam * dvec[i]
-            st = rm_cycle_safe_ws(ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t, ws)
+            st = rm_cycle_safe_ws(md, ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t, ws)
             if st == RM_OK:
                 nt = 0.0
                 for i in range(nc):
@@ -489,26 +470,21 @@ def rm_newton(u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     return status
 
 
-RM_OP_MAP = 0
-RM_OP_NEWTON = 1
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def rm_batch(op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info, out_status):
-    """M independent tasks in parallel (one prange loop, so one parallel compilation per model):
-    op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_safe),
+@njit(cache=True, nogil=True, error_model="numpy")
+def rm_batch(md, op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info, out_status,
+             q0, q1):
+    """Tasks q0 .. q1-1 of a batch, without the GIL (the Python layer runs ranges of tasks on a
+    pool of threads, checking for interrupts and reporting progress between them):
+    op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_safe_ws),
     op RM_OP_NEWTON runs rm_newton from the guess U[q]. Outputs are indexed by task; out_info has
-    6 columns (the map uses the first 3)."""
-    M = U.shape[0]
-    nchunk = (M + RM_CHUNK - 1) // RM_CHUNK
-    for c in prange(nchunk):
-        # one workspace per chunk of tasks (a reused workspace gives the same bits as a fresh one,
-        # so the result does not depend on the chunking or on the number of threads)
-        ws = rm_workspace(xref.shape[0], icfg[RM_I_NC])
-        for q in range(c * RM_CHUNK, min(M, (c + 1) * RM_CHUNK)):
-            if op == RM_OP_MAP:
-                out_status[q] = rm_cycle_safe_ws(U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
-                                                 out_X[q], out_info[q], ws)
-            else:
-                out_status[q] = rm_newton(U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
-                                          out_X[q], out_info[q])
+    6 columns (the map uses the first 3). One workspace serves the range (a reused workspace gives
+    the same bits as a fresh one, so no result depends on how the tasks are split or on the number
+    of threads)."""
+    ws = rm_workspace(md, xref.shape[0], icfg[RM_I_NC])
+    for q in range(q0, q1):
+        if op == RM_OP_MAP:
+            out_status[q] = rm_cycle_safe_ws(md, U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
+                                             out_X[q], out_info[q], ws)
+        else:
+            out_status[q] = rm_newton(md, U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
+                                      out_X[q], out_info[q])

@@ -1,23 +1,16 @@
-"""Compiled flow-and-event engine of hybavg.
+"""The compiled flow-and-event engine: DOP853 / Dormand-Prince 5(4), dense output, event location.
 
-This module is *source text*. The code generator of the model layer (``hybavg._codegen``) writes one
-Python module per model: a header that defines the model's njit functions and constants (``N``,
-``NP``, ``NG``, ``NM``, ``GUARD_MODE``, ``GUARD_TARGET``, ``GUARD_DIRECTION``, ``PHASE_INDEX``,
-``flow``, ``flow_jac``, ``flow_var``, ``guard``, ``guard_grad``, ``guard_active``, ``reset``, ``reset_jac``),
-followed by everything in this file after its marker line (KERNEL BEGIN). Numba can then
-disk-cache every function (``cache=True``), which it cannot do for a generic engine that takes the
-vector field as an argument.
+Compiled once (``numba.njit(cache=True)``) for every model: a model reaches it as the descriptor
+``md`` (an int64 array, :mod:`hybavg._engine.contract`), whose slots hold the model's sizes, its
+guard tables and the addresses of its compiled functions (called through
+:mod:`hybavg._engine.calls`).
 
-Above the marker are stand-ins for the header names, so that this file can be imported, linted and
-type-checked on its own; they describe a one-state model ``x' = 1`` with the guard ``x``. Below the
-marker the code may import only ``math``, ``numpy`` and ``numba``.
-
-Entry points for other compiled code (for instance an njit return map) are :func:`segment`,
-:func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
+Entry points for other compiled code (for instance the return maps of :mod:`hybavg._engine.rmap`) are
+:func:`segment`, :func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
 :func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants,
-``info`` slots the ``INFO_*`` constants. Pass every argument of :func:`segment` with the types
-hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` as int64,
-``nvar`` as int64), so that a model compiles one specialisation only; ``fresh`` is 2 for the first
+``info`` slots the ``INFO_*`` constants of the contract. Pass every argument of :func:`segment` with
+the types hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` and
+``nvar`` as int64), so that one specialisation serves every caller; ``fresh`` is 2 for the first
 segment of a run, 1 for a segment that starts from a reset (or on a section), 0 to resume.
 
 Algorithms: DOP853 and Dormand-Prince 5(4) with the step-size control and the starting step of
@@ -28,128 +21,86 @@ quadratic model of each guard along the solution (see `_step_cap`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-# --------------------------------------------------------------------------- stand-in header
-N = 1
-NP = 1
-NG = 1
-NM = 1
-GUARD_MODE = np.zeros(1, dtype=np.int64)
-GUARD_TARGET = np.zeros(1, dtype=np.int64)
-GUARD_DIRECTION = np.zeros(1, dtype=np.int64)
-PHASE_INDEX = -1
-
-
-@njit
-def flow(m, x, p, out):  # pragma: no cover - stand-in
-    out[0] = 1.0
-
-
-@njit
-def flow_jac(m, x, p, out):  # pragma: no cover - stand-in
-    out[0, 0] = 0.0
-
-
-@njit
-def flow_var(m, x, p, out, ncol):  # pragma: no cover - stand-in
-    out[0] = 1.0
-    for c in range(ncol):
-        out[1 + c] = 0.0
-
-
-@njit
-def guard(g, x, p):  # pragma: no cover - stand-in
-    return x[0]
-
-
-@njit
-def guard_grad(g, x, p, out):  # pragma: no cover - stand-in
-    out[0] = 1.0
-
-
-@njit
-def guard_active(g, x, p):  # pragma: no cover - stand-in
-    return True
-
-
-@njit
-def reset(g, x, p, out):  # pragma: no cover - stand-in
-    out[0] = x[0]
-
-
-@njit
-def reset_jac(g, x, p, out):  # pragma: no cover - stand-in
-    out[0, 0] = 1.0
-
-
-KERNEL_MARKER = "# ==== KERNEL " + "BEGIN ===="  # split: the text itself must appear once
-
-
-def kernel_source() -> str:
-    """Return the text of this file after the marker line (what gets appended to a model module)."""
-    from pathlib import Path
-
-    text = Path(__file__).read_text(encoding="utf-8")
-    head, sep, tail = text.partition(KERNEL_MARKER + "\n")
-    if not sep:  # pragma: no cover - the marker is in this file
-        raise RuntimeError("kernel marker not found in _kernels.py")
-    return tail
-
-
-# ==== KERNEL BEGIN ====
-import math  # noqa: E402
-
-import numpy as np  # noqa: E402, F811
-from numba import njit, prange  # noqa: E402, F401, F811
-
-# ---------------------------------------------------------------------------------------------
-# Methods, status codes and layout of the work arrays.
-# ---------------------------------------------------------------------------------------------
-METHOD_DOP853 = 0
-METHOD_RK45 = 1
-
-SEG_T_END = 0            # reached t_end
-SEG_EVENT = 1            # a guard fired; yout = x_minus, info[5] = guard index
-SEG_GRAZING = 2          # a guard was touched tangentially (within the integration tolerance)
-SEG_FLOW_NONFINITE = 3   # the flow gave NaN/inf at the state in yout
-SEG_PHASE_RATE = 4       # averageable model: phase rate <= 0 (info[6] = rate, info[8] = time)
-SEG_STEP_TOO_SMALL = 5   # the step size fell below the time resolution
-SEG_MAX_STEPS = 6        # the step budget of this call is spent (resumable)
-SEG_BUFFER_FULL = 7      # the sample buffer is full (resumable)
-
-# info[] slots filled by `segment`
-INFO_T = 0
-INFO_H = 1
-INFO_NSTEPS = 2
-INFO_NREJECT = 3
-INFO_NFEV = 4
-INFO_GUARD = 5
-INFO_AUX = 6
-INFO_NOUT = 7
-INFO_AUX_T = 8
-INFO_SIZE = 10
-
-# rows of the float work array W (shape (_WROWS, D), D = N + N*nvar, nvar columns of the variational matrix)
-_NSTAGE_ROWS = 16        # stage derivatives K_0 .. K_15
-_YNEW = 16
-_YTMP = 17
-_F0 = 18                 # 7 rows of dense-output coefficients
-_Y = 25                  # current state
-_YS = 26                 # scratch: interpolated state
-_YS2 = 27                # scratch: derivative of the interpolant
-_WROWS = 28
-
-# columns of the per-guard work array GW (shape (NG, _GWCOLS))
-_G_SIGN = 0              # reference sign of the guard (0: undetermined, the state sits on it)
-_G_VAL = 1               # guard value at the start of the current step
-_G_DOT = 2               # d gamma/dt at the start of the current step
-_G_NOISE = 3             # rounding level of gamma near the current state
-_G_CURV = 4              # decaying memory of |d^2 gamma/dt^2| (see `_step_cap`)
-_GWCOLS = 5
-
-MAX_SAMPLES = 64         # upper bound of interior samples per step
+from .calls import (
+    guard_direction,
+    guard_mode,
+    mf_flow,
+    mf_flow_var,
+    mf_guard,
+    mf_guard_active,
+    mf_guard_grad,
+    mf_reset,
+    mf_reset_jac,
+)
+from .contract import (
+    GW_COLS as _GWCOLS,
+)
+from .contract import (
+    GW_CURV as _G_CURV,
+)
+from .contract import (
+    GW_DOT as _G_DOT,
+)
+from .contract import (
+    GW_NOISE as _G_NOISE,
+)
+from .contract import (
+    GW_SIGN as _G_SIGN,
+)
+from .contract import (
+    GW_VAL as _G_VAL,
+)
+from .contract import (
+    INFO_AUX,
+    INFO_AUX_T,
+    INFO_GUARD,
+    INFO_H,
+    INFO_NFEV,
+    INFO_NOUT,
+    INFO_NREJECT,
+    INFO_NSTEPS,
+    INFO_SIZE,
+    INFO_T,
+    MAX_SAMPLES,
+    MD_N,
+    MD_NG,
+    MD_PHASE,
+    METHOD_DOP853,
+    SEG_BUFFER_FULL,
+    SEG_EVENT,
+    SEG_FLOW_NONFINITE,
+    SEG_GRAZING,
+    SEG_MAX_STEPS,
+    SEG_PHASE_RATE,
+    SEG_STEP_TOO_SMALL,
+    SEG_T_END,
+)
+from .contract import (
+    W_F0 as _F0,
+)
+from .contract import (
+    W_ROWS as _WROWS,
+)
+from .contract import (
+    W_Y as _Y,
+)
+from .contract import (
+    W_YNEW as _YNEW,
+)
+from .contract import (
+    W_YS as _YS,
+)
+from .contract import (
+    W_YS2 as _YS2,
+)
+from .contract import (
+    W_YTMP as _YTMP,
+)
 
 _SAFETY = 0.9
 _MIN_FACTOR = 0.2
@@ -158,6 +109,8 @@ _EPS = 2.220446049250313e-16
 _NOISE_FACTOR = 64.0     # guard values within this many ulps of the natural scale count as zero
 _POLE_RATIO = 1e-2       # a root must shrink |gamma| by this factor relative to its bracket
 _GRAZE_FACTOR = 10.0     # tangential touch within this multiple of the integration tolerance
+
+
 
 # ---------------------------------------------------------------------------------------------
 # DOP853: explicit Runge-Kutta pair of order 8(5,3) with a dense output of order 7.
@@ -373,7 +326,7 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # inline="always": the branch on nvar then sits in each caller, and the call with its three array
 # arguments (about 20 ns, as much as a small model's flow) disappears
 @njit(cache=True, error_model="numpy", inline="always")
-def rhs(m, y, p, nvar, out):
+def rhs(md, m, y, p, nvar, out):
     """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
     column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
     subexpressions, and zero entries of DF cost nothing).
@@ -383,9 +336,9 @@ def rhs(m, y, p, nvar, out):
     small models.
     """
     if nvar > 0:
-        flow_var(m, y, p, out, nvar)
+        mf_flow_var(md, m, y, p, out, nvar)
     else:
-        flow(m, y, p, out)
+        mf_flow(md, m, y, p, out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -397,16 +350,17 @@ def _all_finite(v, n):
 
 
 @njit(cache=True, error_model="numpy")
-def make_workspace(nvar):
+def make_workspace(md, nvar):
     """Allocate the work arrays of :func:`segment` once (reuse them for many segments).
 
     nvar : int, number of columns of the variational matrix X carried along (0: none).
-    Returns (W, GW, gg, info): W (_WROWS, D) with D = N + N*nvar, GW (max(NG, 1), _GWCOLS), gg (N,),
+    Returns (W, GW, gg, info): W (_WROWS, D) with D = N + N*nvar, GW (max(md[MD_NG], 1), _GWCOLS), gg (N,),
     info (INFO_SIZE,).
     """
+    N = md[MD_N]
     D = N + N * nvar
     W = np.zeros((_WROWS, D))
-    GW = np.zeros((max(NG, 1), _GWCOLS))
+    GW = np.zeros((max(md[MD_NG], 1), _GWCOLS))
     gg = np.zeros(N)
     info = np.zeros(INFO_SIZE)
     return W, GW, gg, info
@@ -417,7 +371,7 @@ def make_workspace(nvar):
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy", inline="always")
-def _stages_d8(m, h, p, nvar, W, D):
+def _stages_d8(md, m, h, p, nvar, W, D):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
     Written out (generated from _D8_A, zero weights skipped): with the tableau a compile-time
@@ -441,69 +395,57 @@ def _stages_d8(m, h, p, nvar, W, D):
     K10 = W[10]
     K11 = W[11]
     K12 = W[12]
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
-    rhs(m, ytmp, p, nvar, K1)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
-    rhs(m, ytmp, p, nvar, K2)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
-    rhs(m, ytmp, p, nvar, K3)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
-    rhs(m, ytmp, p, nvar, K4)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
-    rhs(m, ytmp, p, nvar, K5)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
-                _D8_A[6, 5] * K5[i])
-    rhs(m, ytmp, p, nvar, K6)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
-                _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
-    rhs(m, ytmp, p, nvar, K7)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
-                _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
-    rhs(m, ytmp, p, nvar, K8)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
-                _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
-    rhs(m, ytmp, p, nvar, K9)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
-                _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
-                _D8_A[10, 9] * K9[i])
-    rhs(m, ytmp, p, nvar, K10)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
-                _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
-                _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
-    rhs(m, ytmp, p, nvar, K11)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
-                _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
-                _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
-    rhs(m, ynew, p, nvar, K12)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
+    rhs(md, m, ytmp, p, nvar, K1)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
+    rhs(md, m, ytmp, p, nvar, K2)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
+    rhs(md, m, ytmp, p, nvar, K3)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
+    rhs(md, m, ytmp, p, nvar, K4)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
+    rhs(md, m, ytmp, p, nvar, K5)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
+            _D8_A[6, 5] * K5[i])
+    rhs(md, m, ytmp, p, nvar, K6)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
+            _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
+    rhs(md, m, ytmp, p, nvar, K7)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
+            _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
+    rhs(md, m, ytmp, p, nvar, K8)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
+            _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
+    rhs(md, m, ytmp, p, nvar, K9)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
+            _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
+            _D8_A[10, 9] * K9[i])
+    rhs(md, m, ytmp, p, nvar, K10)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
+            _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
+            _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
+    rhs(md, m, ytmp, p, nvar, K11)
+    for i in range(D):
+        ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
+            _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
+            _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
+    rhs(md, m, ynew, p, nvar, K12)
 
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _extra_stages_d8(m, h, p, nvar, W, D):
+def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     y = W[_Y]
     ytmp = W[_YTMP]
@@ -519,24 +461,21 @@ def _extra_stages_d8(m, h, p, nvar, W, D):
     K13 = W[13]
     K14 = W[14]
     K15 = W[15]
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
-                _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
-                _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
-    rhs(m, ytmp, p, nvar, K13)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
-                _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
-                _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
-    rhs(m, ytmp, p, nvar, K14)
-    for i0 in range(0, D, N):
-        for i in range(i0, i0 + N):
-            ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
-                _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
-                _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
-    rhs(m, ytmp, p, nvar, K15)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
+            _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
+            _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
+    rhs(md, m, ytmp, p, nvar, K13)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
+            _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
+            _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
+    rhs(md, m, ytmp, p, nvar, K14)
+    for i in range(D):
+        ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
+            _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
+            _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
+    rhs(md, m, ytmp, p, nvar, K15)
 
 
 
@@ -551,32 +490,23 @@ def _combine_d5(W, s, h, out, D):
 
 
 @njit(cache=True, error_model="numpy")
-def _stages(method, m, h, p, nvar, W, D):
+def _stages(md, method, m, h, p, nvar, W, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
     Row s-1 of each tableau holds the weights b, so its combination is the new state.
     """
     if method == METHOD_DOP853:
-        # _stages_d8 is inlined (Numba IR) at each call below, so that with literal nvar and D
-        # LLVM compiles the two common cases with compile-time loop lengths and no branch on nvar:
-        # the flow alone (simulate) and the N - 1 columns of a return map's Jacobian; any
-        # other column count takes the general copy. (~25% faster per step for small models.)
-        if nvar == 0:
-            _stages_d8(m, h, p, 0, W, N)
-        elif nvar == N - 1:
-            _stages_d8(m, h, p, N - 1, W, N * N)
-        else:
-            _stages_d8(m, h, p, nvar, W, D)
+        _stages_d8(md, m, h, p, nvar, W, D)
         return 12
     for s in range(1, 7):
         out = W[_YNEW] if s == 6 else W[_YTMP]
         _combine_d5(W, s, h, out, D)
-        rhs(m, out, p, nvar, W[s])
+        rhs(md, m, out, p, nvar, W[s])
     return 6
 
 
 @njit(cache=True, error_model="numpy")
-def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
+def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
     """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
     3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
     K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
@@ -591,15 +521,14 @@ def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
     K10 = W[10]
     K11 = W[11]
     if method == METHOD_DOP853:
-        for i0 in range(lo, hi, N):  # blocks of N (lo, hi are multiples of N): see _stages_d8
-            for i in range(i0, i0 + N):
-                sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-                a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
-                      _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
-                a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
-                      _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
-                e5 += a5 * a5
-                e3 += a3 * a3
+        for i in range(lo, hi):
+            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+            a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
+                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
+            a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
+                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+            e5 += a5 * a5
+            e3 += a3 * a3
         return e5, e3
     for i in range(lo, hi):
         sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
@@ -612,13 +541,14 @@ def _error_sums(W, y, ynew, rtol, atol, lo, hi, method):
 
 
 @njit(cache=True, error_model="numpy")
-def _error_norm(method, h, rtol, atol, W, D):
+def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
+    N = md[MD_N]
     y = W[_Y]
     ynew = W[_YNEW]
-    e5, e3 = _error_sums(W, y, ynew, rtol, atol, 0, N, method)
+    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method)
     if D > N:
-        f5, f3 = _error_sums(W, y, ynew, rtol, atol, N, D, method)
+        f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method)
         e5 += f5
         e3 += f3
     if method == METHOD_DOP853:
@@ -662,20 +592,15 @@ def _dense_rows(W, h, lo, hi, method):
 
 
 @njit(cache=True, error_model="numpy")
-def _dense_coefficients(method, m, h, p, nvar, W, D):
+def _dense_coefficients(md, method, m, h, p, nvar, W, D):
     """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
+    N = md[MD_N]
     if method == METHOD_DOP853:
-        # literal column counts, as in _stages
-        if nvar == 0:
-            _extra_stages_d8(m, h, p, 0, W, N)
-        elif nvar == N - 1:
-            _extra_stages_d8(m, h, p, N - 1, W, N * N)
-        else:
-            _extra_stages_d8(m, h, p, nvar, W, D)
+        _extra_stages_d8(md, m, h, p, nvar, W, D)
     _dense_rows(W, h, 0, N, method)
     if nvar > 0:
         _dense_rows(W, h, N, D, method)
@@ -713,7 +638,7 @@ def _dense_deriv(W, nf, theta, n, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _initial_step(method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
+def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
     f0 = W[0]
@@ -734,7 +659,7 @@ def _initial_step(method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     for i in range(D):
         ytmp[i] = y[i] + h0 * f0[i]
     f1 = W[1]
-    rhs(m, ytmp, p, nvar, f1)
+    rhs(md, m, ytmp, p, nvar, f1)
     d2 = 0.0
     for i in range(D):
         sc = atol + abs(y[i]) * rtol
@@ -754,9 +679,10 @@ def _initial_step(method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
 # Guards.
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
-def _guard_rate(g, x, f, p, gg):
+def _guard_rate(md, g, x, f, p, gg):
     """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
-    guard_grad(g, x, p, gg)
+    N = md[MD_N]
+    mf_guard_grad(md, g, x, p, gg)
     rate = 0.0
     scale = 0.0
     for i in range(N):
@@ -766,9 +692,10 @@ def _guard_rate(g, x, f, p, gg):
 
 
 @njit(cache=True, error_model="numpy")
-def _guard_tol(g, x, p, gg, rtol, atol):
+def _guard_tol(md, g, x, p, gg, rtol, atol):
     """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
-    guard_grad(g, x, p, gg)
+    N = md[MD_N]
+    mf_guard_grad(md, g, x, p, gg)
     s = 0.0
     for i in range(N):
         s += abs(gg[i]) * (atol + rtol * abs(x[i]))
@@ -785,8 +712,9 @@ def _sign(v):
 
 
 @njit(cache=True, error_model="numpy")
-def _gamma_at(g, W, nf, theta, p):
+def _gamma_at(md, g, W, nf, theta, p):
     """gamma on the interpolant at theta (theta = 1: the new state itself)."""
+    N = md[MD_N]
     xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
@@ -801,17 +729,18 @@ def _gamma_at(g, W, nf, theta, p):
                 else:
                     acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
             xs[i] = W[_Y, i] + acc
-    return guard(g, xs, p)
+    return mf_guard(md, g, xs, p)
 
 
 @njit(cache=True, error_model="numpy")
-def _gamma_dtheta(g, W, nf, theta, p, gg):
+def _gamma_dtheta(md, g, W, nf, theta, p, gg):
     """d gamma(x(theta))/d theta on the interpolant."""
+    N = md[MD_N]
     xs = W[_YS]
     dx = W[_YS2]
     dense_eval(W, nf, theta, N, xs)
     _dense_deriv(W, nf, theta, N, dx)
-    guard_grad(g, xs, p, gg)
+    mf_guard_grad(md, g, xs, p, gg)
     acc = 0.0
     for i in range(N):
         acc += gg[i] * dx[i]
@@ -819,7 +748,7 @@ def _gamma_dtheta(g, W, nf, theta, p, gg):
 
 
 @njit(cache=True, error_model="numpy")
-def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
+def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
     """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
 
     Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174), safeguarded by
@@ -841,7 +770,7 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
                 c = 0.5 * (a + b)
         if it % 3 == 0:
             width_ref = b - a
-        fc = _gamma_at(g, W, nf, c, p)
+        fc = _gamma_at(md, g, W, nf, c, p)
         if not math.isfinite(fc):
             return c, fc
         if fc == 0.0:
@@ -862,15 +791,15 @@ def _locate(g, W, nf, a, fa, b, fb, p, tol_theta):
             side = -1
     if not moved:
         # b is the caller's end point: evaluate it here (also leaves W[_YS] at x(b))
-        return b, _gamma_at(g, W, nf, b, p)
+        return b, _gamma_at(md, g, W, nf, b, p)
     return b, fb_true
 
 
 @njit(cache=True, error_model="numpy")
-def _extremum(g, W, nf, a, b, p, gg):
+def _extremum(md, g, W, nf, a, b, p, gg):
     """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
-    fa = _gamma_dtheta(g, W, nf, a, p, gg)
-    fb = _gamma_dtheta(g, W, nf, b, p, gg)
+    fa = _gamma_dtheta(md, g, W, nf, a, p, gg)
+    fb = _gamma_dtheta(md, g, W, nf, b, p, gg)
     if fa == 0.0:
         return a
     if fb == 0.0 or _sign(fa) == _sign(fb):
@@ -885,7 +814,7 @@ def _extremum(g, W, nf, a, b, p, gg):
             c = b - fb * (b - a) / (fb - fa)
             if not (a < c < b):
                 c = 0.5 * (a + b)
-        fc = _gamma_dtheta(g, W, nf, c, p, gg)
+        fc = _gamma_dtheta(md, g, W, nf, c, p, gg)
         if fc == 0.0 or not math.isfinite(fc):
             return c
         if _sign(fc) == _sign(fb):
@@ -904,29 +833,31 @@ def _extremum(g, W, nf, a, b, p, gg):
 
 
 @njit(cache=True, error_model="numpy")
-def _direction_ok(g, new_sign):
-    d = GUARD_DIRECTION[g]
+def _direction_ok(md, g, new_sign):
+    d = guard_direction(md, g)
     return d == 0 or (d > 0 and new_sign > 0.0) or (d < 0 and new_sign < 0.0)
 
 
 @njit(cache=True, error_model="numpy")
-def _active_at(g, W, nf, theta, p):
+def _active_at(md, g, W, nf, theta, p):
+    N = md[MD_N]
     xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
             xs[i] = W[_YNEW, i]
     else:
         dense_eval(W, nf, theta, N, xs)
-    return guard_active(g, xs, p)
+    return mf_guard_active(md, g, xs, p)
 
 
 @njit(cache=True, error_model="numpy")
-def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
+def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
     """Look for the first event of guard g inside the accepted step.
 
     Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
     reference sign at the end of the step when nothing happened.
     """
+    N = md[MD_N]
     s_ref = GW[g, _G_SIGN]
     noise = GW[g, _G_NOISE]
     th_last = 0.0
@@ -934,7 +865,7 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
     have_last = s_ref != 0.0 and abs(f_last) > noise and _sign(f_last) == s_ref
     for j in range(1, nsamp + 1):
         th = j / nsamp
-        fj = _gamma_at(g, W, nf, th, p)
+        fj = _gamma_at(md, g, W, nf, th, p)
         if not math.isfinite(fj) or abs(fj) <= noise:
             continue
         sj = _sign(fj)
@@ -943,7 +874,7 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
             # the side a directional guard fires to, that is an event at the start (a ball reset
             # onto the floor with zero velocity falls through it otherwise); towards the other
             # side, or for an 'either' guard, it is not an event
-            if GUARD_DIRECTION[g] != 0 and _direction_ok(g, sj) and _active_at(g, W, nf, 0.0, p):
+            if guard_direction(md, g) != 0 and _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
                 return 1, 0.0, sj
             s_ref = sj
             th_last = th
@@ -963,32 +894,32 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
             tt = th
             for _q in range(64):
                 tt *= 0.5
-                ft = _gamma_at(g, W, nf, tt, p)
+                ft = _gamma_at(md, g, W, nf, tt, p)
                 if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
                     th_last = tt
                     f_last = ft
                     have_last = True
                     break
             if not have_last:
-                if _direction_ok(g, sj) and _active_at(g, W, nf, 0.0, p):
+                if _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
                     return 1, 0.0, sj
                 s_ref = sj
                 th_last = th
                 f_last = fj
                 have_last = True
                 continue
-        if _direction_ok(g, sj):
-            thr, fr = _locate(g, W, nf, th_last, f_last, th, fj, p, tol_theta)
+        if _direction_ok(md, g, sj):
+            thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
             ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
                                         or abs(fr) <= noise)
-            if ok and _active_at(g, W, nf, thr, p):
+            if ok and _active_at(md, g, W, nf, thr, p):
                 # transversality: a crossing whose excursion beyond zero stays within the
                 # integration tolerance is a graze, not an event
-                rate = _gamma_dtheta(g, W, nf, thr, p, gg) / h
+                rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
                 curv = (gdot_end - GW[g, _G_DOT]) / h
                 if rate * curv < 0.0:
                     excursion = rate * rate / (2.0 * abs(curv))
-                    gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
+                    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
                     if excursion <= gtol:
                         return 2, thr, sj
                 return 1, thr, sj
@@ -999,30 +930,30 @@ def _scan_guard(g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_thet
     # no crossing found on the samples: look for an extremum towards zero (grazing, or a crossing
     # pair that the samples straddled)
     if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0:
-        the = _extremum(g, W, nf, 0.0, 1.0, p, gg)
-        fe = _gamma_at(g, W, nf, the, p)
+        the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
+        fe = _gamma_at(md, g, W, nf, the, p)
         if math.isfinite(fe):
             if _sign(fe) == -s_ref and abs(fe) > noise:
                 # missed crossing pair: one root in [0, the] (to -s_ref), one in [the, 1] (back)
                 f0 = GW[g, _G_VAL]
-                if _direction_ok(g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
-                    thr, fr = _locate(g, W, nf, 0.0, f0, the, fe, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(g, W, nf, thr, p):
+                if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
+                    thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, tol_theta)
+                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
                         return 1, thr, -s_ref
-                f1 = _gamma_at(g, W, nf, 1.0, p)
-                if _direction_ok(g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
-                    thr, fr = _locate(g, W, nf, the, fe, 1.0, f1, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(g, W, nf, thr, p):
+                f1 = _gamma_at(md, g, W, nf, 1.0, p)
+                if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
+                    thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, tol_theta)
+                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
                         return 1, thr, s_ref
-            elif _direction_ok(g, -s_ref):
-                gtol = _GRAZE_FACTOR * _guard_tol(g, W[_YS, :N], p, gg, rtol, atol)
-                if abs(fe) <= gtol and _active_at(g, W, nf, the, p):
+            elif _direction_ok(md, g, -s_ref):
+                gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
+                if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
                     return 2, the, s_ref
     return 0, 1.0, s_ref
 
 
 @njit(cache=True, error_model="numpy")
-def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
+def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     """Cheap test whether guard g may cross or touch zero in the step just accepted.
 
     False only when the guard has a reference sign, is away from zero (beyond its rounding level)
@@ -1037,6 +968,7 @@ def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     gamma'_1), where h00, h01 >= 0 sum to 1 and |h10|, |h11| <= 4/27, so it cannot reach zero
     when min(|gamma_0|, |gamma_1|) > (4/27) h (|gamma'_0| + |gamma'_1|); we ask for twice that.
     """
+    N = md[MD_N]
     s_ref = GW[g, _G_SIGN]
     noise = GW[g, _G_NOISE]
     if s_ref == 0.0 or not math.isfinite(gend):
@@ -1058,7 +990,7 @@ def _needs_scan(g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
         h11 = th2 * th - th2
         for i in range(N):
             xs[i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
-        gj = guard(g, xs, p)
+        gj = mf_guard(md, g, xs, p)
         if not math.isfinite(gj) or abs(gj) <= noise or _sign(gj) != s_ref:
             return True
     return False
@@ -1146,7 +1078,8 @@ def _step_cap(g, GW, gval, gdot, h):
 
 
 @njit(cache=True, error_model="numpy")
-def _store(out_t, out_y, n_out, t, x):
+def _store(md, out_t, out_y, n_out, t, x):
+    N = md[MD_N]
     out_t[n_out] = t
     for i in range(N):
         out_y[n_out, i] = x[i]
@@ -1154,7 +1087,7 @@ def _store(out_t, out_y, n_out, t, x):
 
 
 @njit(cache=True, error_model="numpy")
-def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
             W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
@@ -1194,6 +1127,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     guard fires to is then an event at the start time, the other way (or for 'either') is not.
     A guard that stays at zero never fires.
     """
+    N = md[MD_N]
     D = N + N * nvar
     fsal = 12 if method == METHOD_DOP853 else 6
     nst = 12 if method == METHOD_DOP853 else 6
@@ -1212,28 +1146,28 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     y = W[_Y]
     ynew = W[_YNEW]
 
-    rhs(m, y, p, nvar, W[0])
+    rhs(md, m, y, p, nvar, W[0])
     nfev += 1
     if not (_all_finite(W[0], D) and _all_finite(y, D)):
         info[INFO_T] = t
         info[INFO_NFEV] = nfev
         info[INFO_NOUT] = n_out
         return SEG_FLOW_NONFINITE
-    if PHASE_INDEX >= 0 and not W[0, PHASE_INDEX] > 0.0:
+    if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
         info[INFO_T] = t
-        info[INFO_AUX] = W[0, PHASE_INDEX]
+        info[INFO_AUX] = W[0, md[MD_PHASE]]
         info[INFO_AUX_T] = t
         info[INFO_NFEV] = nfev
         info[INFO_NOUT] = n_out
         return SEG_PHASE_RATE
 
     has_guards = False
-    for g in range(NG):
-        if GUARD_MODE[g] != m:
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) != m:
             continue
         has_guards = True
-        gv = guard(g, y, p)
-        rate, scale = _guard_rate(g, y, W[0], p, gg)
+        gv = mf_guard(md, g, y, p)
+        rate, scale = _guard_rate(md, g, y, W[0], p, gg)
         GW[g, _G_VAL] = gv
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
@@ -1242,12 +1176,12 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
             elif rate != 0.0 and math.isfinite(rate) and (
-                    fresh == 1 or GUARD_DIRECTION[g] == 0 or not _direction_ok(g, _sign(rate))):
+                    fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
                 GW[g, _G_SIGN] = _sign(rate)
             else:
                 GW[g, _G_SIGN] = 0.0
     if fresh != 0 and cap > 0 and n_out < cap:
-        n_out = _store(out_t, out_y, n_out, t, y)
+        n_out = _store(md, out_t, out_y, n_out, t, y)
 
     if t >= t_end:
         info[INFO_T] = t
@@ -1258,11 +1192,11 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
     if h_init > 0.0:
         h = h_init
     else:
-        h = _initial_step(method, m, p, nvar, W, D, rtol, atol, t_end - t, max_step)
+        h = _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_end - t, max_step)
         nfev += 1
     if has_guards:
-        for g in range(NG):
-            if GUARD_MODE[g] == m:
+        for g in range(md[MD_NG]):
+            if guard_mode(md, g) == m:
                 c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
                 if c0 < h:
                     h = c0
@@ -1295,9 +1229,9 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
             if t_new > t_end:
                 t_new = t_end
             hh = t_new - t
-            _stages(method, m, hh, p, nvar, W, D)
+            _stages(md, method, m, hh, p, nvar, W, D)
             nfev += nst
-            err = _error_norm(method, hh, rtol, atol, W, D)
+            err = _error_norm(md, method, hh, rtol, atol, W, D)
             if not math.isfinite(err):
                 nonfinite = True
                 rejected = True
@@ -1327,7 +1261,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
         # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf = _dense_coefficients(method, m, hh, p, nvar, W, D)
+            nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
             if method == METHOD_DOP853:
                 nfev += 3
 
@@ -1336,21 +1270,21 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
         ev_g = -1
         if has_guards:
             tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
-            for g in range(NG):
-                if GUARD_MODE[g] != m:
+            for g in range(md[MD_NG]):
+                if guard_mode(md, g) != m:
                     continue
-                gend = guard(g, ynew, p)
-                rate_end, scale_end = _guard_rate(g, ynew, W[fsal], p, gg)
-                if nf == 0 and not _needs_scan(g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
+                gend = mf_guard(md, g, ynew, p)
+                rate_end, scale_end = _guard_rate(md, g, ynew, W[fsal], p, gg)
+                if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
                     kind = 0
                     th = 1.0
                     ns = GW[g, _G_SIGN]
                 else:
                     if nf == 0:
-                        nf = _dense_coefficients(method, m, hh, p, nvar, W, D)
+                        nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
                         if method == METHOD_DOP853:
                             nfev += 3
-                    kind, th, ns = _scan_guard(g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
+                    kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
                                                tol_theta)
                 if kind != 0 and th < ev_theta:
                     ev_kind = kind
@@ -1364,22 +1298,22 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
                 GW[g, _G_DOT] = rate_end
                 GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
 
-        if PHASE_INDEX >= 0:
+        if md[MD_PHASE] >= 0:
             lim = ev_theta if ev_kind != 0 else 1.0
             bad = -1
             for s in range(nst + 1):
                 c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
-                if c_s <= lim and not W[s, PHASE_INDEX] > 0.0:
+                if c_s <= lim and not W[s, md[MD_PHASE]] > 0.0:
                     bad = s
                     break
             if bad < 0 and method == METHOD_DOP853 and nf > 0:
                 for s in range(13, 16):
-                    if _D8_C[s] <= lim and not W[s, PHASE_INDEX] > 0.0:
+                    if _D8_C[s] <= lim and not W[s, md[MD_PHASE]] > 0.0:
                         bad = s
                         break
             if bad >= 0:
                 c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
-                info[INFO_AUX] = W[bad, PHASE_INDEX]
+                info[INFO_AUX] = W[bad, md[MD_PHASE]]
                 info[INFO_AUX_T] = t + c_s * hh
                 code = SEG_PHASE_RATE
                 break
@@ -1392,7 +1326,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
                     if th >= ev_theta:
                         break
                     dense_eval(W, nf, th, N, xs)
-                    n_out = _store(out_t, out_y, n_out, t + th * hh, xs)
+                    n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
             if ev_theta >= 1.0:
                 t_ev = t_new
                 for i in range(D):
@@ -1401,7 +1335,7 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
                 t_ev = t + ev_theta * hh
                 dense_eval(W, nf, ev_theta, D, xs)
             if cap > 0:
-                n_out = _store(out_t, out_y, n_out, t_ev, xs)
+                n_out = _store(md, out_t, out_y, n_out, t_ev, xs)
             for i in range(D):
                 y[i] = xs[i]
             t = t_ev
@@ -1415,13 +1349,12 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
             for j in range(1, nsamp):
                 th = j / nsamp
                 dense_eval(W, nf, th, N, xs)
-                n_out = _store(out_t, out_y, n_out, t + th * hh, xs)
-            n_out = _store(out_t, out_y, n_out, t_new, ynew)
+                n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
+            n_out = _store(md, out_t, out_y, n_out, t_new, ynew)
         t = t_new
-        for i0 in range(0, D, N):
-            for i in range(i0, i0 + N):
-                y[i] = ynew[i]
-                W[0, i] = W[fsal, i]
+        for i in range(D):
+            y[i] = ynew[i]
+            W[0, i] = W[fsal, i]
         h = h_next
 
     info[INFO_T] = t
@@ -1434,26 +1367,28 @@ def segment(m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, 
 
 
 @njit(cache=True, error_model="numpy")
-def apply_reset(g, x, p, out):
+def apply_reset(md, g, x, p, out):
     """out[:N] = R_g(x); returns False when the result is not finite."""
-    reset(g, x[:N], p, out[:N])
+    N = md[MD_N]
+    mf_reset(md, g, x[:N], p, out[:N])
     return _all_finite(out, N)
 
 
 @njit(cache=True, error_model="numpy")
-def saltation_jacobian(m, g, x, X, p, out):
+def saltation_jacobian(md, m, g, x, X, p, out):
     """Jacobian of the event-to-event map across guard g of mode m at the event state x.
 
     out = DR_g(x) (I - F Dgamma / (Dgamma . F)) X, with F = F_m(x) and X the flow's state-transition
     matrix up to the event (Aizerman & Gantmacher's saltation correction; e.g. Burden, Revzen &
     Sastry, IEEE TAC 60 (2015), eq. (20)). Returns Dgamma . F (zero or tiny: grazing).
     """
+    N = md[MD_N]
     f = np.empty(N)
     gg = np.empty(N)
     tmp = np.empty((N, N))
     RJ = np.empty((N, N))
-    flow(m, x, p, f)
-    guard_grad(g, x, p, gg)
+    mf_flow(md, m, x, p, f)
+    mf_guard_grad(md, g, x, p, gg)
     denom = 0.0
     for i in range(N):
         denom += gg[i] * f[i]
@@ -1463,7 +1398,7 @@ def saltation_jacobian(m, g, x, X, p, out):
             gx += gg[k] * X[k, j]
         for i in range(N):
             tmp[i, j] = X[i, j] - f[i] * gx / denom
-    reset_jac(g, x, p, RJ)
+    mf_reset_jac(md, g, x, p, RJ)
     for i in range(N):
         for j in range(N):
             acc = 0.0
@@ -1471,15 +1406,3 @@ def saltation_jacobian(m, g, x, X, p, out):
                 acc += RJ[i, k] * tmp[k, j]
             out[i, j] = acc
     return denom
-
-
-@njit(cache=True, error_model="numpy")
-def flow_eval(m, x, p, out):
-    """out = F_m(x) (convenience for Python callers)."""
-    flow(m, x[:N], p, out[:N])
-
-
-@njit(cache=True, error_model="numpy")
-def guard_eval(g, x, p):
-    """gamma_g(x) (convenience for Python callers)."""
-    return guard(g, x, p)

@@ -1,0 +1,76 @@
+"""Per-call overhead of the Python layer: P(x) and P.jacobian(x) against the same compiled cycle
+called from a compiled loop, in one process (the hopper's return map at a*, DOP853, rtol 1e-12).
+
+Run: python benchmarks/bench_call.py [--cpu]. Prints medians (us per call) and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import statistics
+import time
+
+import numpy as np
+from numba import njit
+
+import hybavg
+from hybavg._engine import rmap
+
+CLOCK = time.perf_counter
+
+
+def median_time(fn, repeat: int, number: int) -> float:
+    fn()
+    out = []
+    gc.disable()
+    try:
+        for _ in range(repeat):
+            t = CLOCK()
+            for _ in range(number):
+                fn()
+            out.append((CLOCK() - t) / number)
+    finally:
+        gc.enable()
+    return statistics.median(out)
+
+
+@njit
+def _loop(n, md, u, pk, icfg, fcfg, ref, jac, out_u, out_J, out_x, info):
+    acc = 0.0
+    for _ in range(n):
+        rmap.rm_cycle_safe(md, u, pk, icfg, fcfg, ref, jac, out_u, out_J, out_x, info)
+        acc += out_u[0]
+    return acc
+
+
+def main() -> None:
+    global CLOCK
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--cpu", action="store_true", help="process CPU time instead of wall clock")
+    ap.add_argument("--model", default="hopper")
+    args = ap.parse_args()
+    if args.cpu:
+        CLOCK = time.process_time
+    P = hybavg.return_map(args.model)
+    u = P.default_guess() * 1.1
+    c = P._compiled
+    nc = P.dimension
+    out_u, out_J, out_x, info = np.empty(nc), np.empty((nc, nc)), np.empty(len(P.reference)), np.zeros(3)
+    rows = {}
+    for jac in (False, True):
+        n = 2000
+        _loop(1, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, jac, out_u, out_J, out_x, info)
+        t_loop = median_time(lambda j=jac: _loop(n, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, j, out_u, out_J,
+                                                 out_x, info), 11, 1) / n
+        t_raw = median_time(lambda j=jac: rmap.rm_cycle_safe(c.md, u, P._pk, P._icfg, P._fcfg, P.reference, j,
+                                                             out_u, out_J, out_x, info), 11, 500)
+        t_py = median_time((lambda: P.jacobian(u)) if jac else (lambda: P(u)), 11, 500)
+        rows["P.jacobian(x)" if jac else "P(x)"] = (t_loop, t_raw, t_py)
+    print(f"{args.model}: per call, median (us)        compiled loop   kernel from Python   hybavg API   API/loop")
+    for k, (a, b, d) in rows.items():
+        print(f"  {k:<36} {a * 1e6:12.2f} {b * 1e6:18.2f} {d * 1e6:14.2f} {d / a:9.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+"""hybavg's on-disk compile cache: a private per-user directory, Numba's caches inside it, checked.
+
+Location: ``$HYBAVG_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/hybavg``, else ``~/.cache/hybavg``.
+The directory is used only when it is *safe*: a real directory (not a symbolic link) owned by the
+current user and writable by nobody else (as ssh and pip require of their private files); hybavg
+creates it with mode 0700. When no safe directory exists, compiled code is kept in a fresh private
+temporary directory for this process only (a warning says so once), so nothing is ever loaded from
+a place another user could have written.
+
+Inside it:
+
+- ``models/``: the generated source of each model's functions (``hybavg_model_<hash>.py``, the
+  file name is the SHA-256 of the text) and Numba's cache of their machine code;
+- ``engine-<hash>/``: Numba's cache of the engine (:mod:`hybavg._engine`), the hash covering the
+  text of every engine module, the Numba version and the Python version, so that any change of
+  the engine, in any of its files, compiles it anew.
+
+Numba's cache files there are written atomically (a unique temporary name, then a rename) and
+carry a SHA-256 of their content; an entry that is truncated, garbled or unreadable is discarded
+and rebuilt (with one warning line), never crashed on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import logging
+import os
+import stat
+import sys
+import tempfile
+import threading
+from importlib import resources
+from pathlib import Path
+
+logger = logging.getLogger("hybavg")
+
+_lock = threading.RLock()
+_root: Path | None = None
+_root_env: tuple[str | None, str | None, str | None] | None = None
+_warned: set[str] = set()
+
+ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py")
+_MAGIC = b"HYBAVG-NBC1\n"
+
+
+def warn_once(key: str, message: str) -> None:
+    """Log ``message`` as a warning the first time ``key`` is seen in this process."""
+    if key not in _warned:
+        _warned.add(key)
+        logger.warning(message)
+
+
+def _is_safe_dir(path: Path) -> str | None:
+    """None when ``path`` is a directory we may load code from, else the reason it is not."""
+    try:
+        st = os.lstat(path)
+    except OSError as exc:
+        return f"cannot stat it ({exc.strerror})"
+    if stat.S_ISLNK(st.st_mode):
+        return "it is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "it is not a directory"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"it is owned by uid {st.st_uid}, not by this user (uid {os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"it is writable by other users (mode {stat.S_IMODE(st.st_mode):o})"
+    if not os.access(path, os.W_OK | os.X_OK):
+        return "it is not writable"
+    return None
+
+
+def _make_private(path: Path) -> str | None:
+    """Create ``path`` (and missing parents) with mode 0700 when absent; None when it is then safe."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileExistsError):
+            os.mkdir(path, 0o700)
+    except OSError as exc:
+        return f"cannot create it ({exc.strerror})"
+    return _is_safe_dir(path)
+
+
+def _configured() -> Path | None:
+    env = os.environ.get("HYBAVG_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg:
+        return Path(xdg) / "hybavg"
+    try:
+        home = Path.home()
+    except (RuntimeError, KeyError):  # no HOME and no passwd entry
+        return None
+    return home / ".cache" / "hybavg"
+
+
+def cache_root() -> Path:
+    """The safe cache directory of this process (see the module docstring)."""
+    global _root, _root_env
+    env = (os.environ.get("HYBAVG_CACHE_DIR"), os.environ.get("XDG_CACHE_HOME"), os.environ.get("HOME"))
+    with _lock:
+        if _root is not None and _root_env == env:
+            return _root
+        wanted = _configured()
+        reason = "no cache directory is configured and there is no home directory"
+        if wanted is not None:
+            reason_or_none = _make_private(wanted)
+            if reason_or_none is None:
+                _root, _root_env = wanted.resolve(), env
+                return _root
+            reason = f"{wanted} is not a safe cache directory: {reason_or_none}"
+        tmp = Path(tempfile.mkdtemp(prefix="hybavg-cache-"))  # private (0700) and unique
+        warn_once("cache:" + str(wanted),
+                  f"hybavg: {reason}; compiled code is kept for this process only (in {tmp}). "
+                  "Set HYBAVG_CACHE_DIR to a directory of your own to keep it.")
+        _root, _root_env = tmp, env
+        return _root
+
+
+def models_dir() -> Path:
+    """Directory of the generated model modules and their Numba caches."""
+    d = cache_root() / "models"
+    reason = _make_private(d)
+    if reason is not None:
+        raise OSError(f"model cache directory {d}: {reason}")
+    return d
+
+
+@__import__("functools").lru_cache(maxsize=1)
+def engine_hash() -> str:
+    """Hash of the engine's source text, the Numba version and the Python version."""
+    import numba
+
+    h = hashlib.sha256()
+    pkg = resources.files("hybavg") / "_engine"
+    for name in ENGINE_MODULES:
+        h.update(name.encode())
+        h.update(pkg.joinpath(name).read_bytes())
+    h.update(numba.__version__.encode())
+    h.update(sys.version.encode())
+    return h.hexdigest()[:20]
+
+
+def engine_dir() -> Path:
+    """Directory of Numba's cache of the engine for this engine text."""
+    d = cache_root() / f"engine-{engine_hash()}"
+    reason = _make_private(d)
+    if reason is not None:
+        raise OSError(f"engine cache directory {d}: {reason}")
+    return d
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a unique temporary file in the same directory."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+# ------------------------------------------------------------------ Numba integration
+_ENGINE_DIR_NAME = str(Path(__file__).resolve().parent / "_engine")
+
+
+def install_numba_hooks() -> None:
+    """Point Numba's cache of hybavg's own functions into the safe directory and make its cache
+    files self-checking. Other users of Numba in the process are not affected."""
+    from numba.core import caching
+
+    if getattr(caching, "_hybavg_hooks", False):
+        return
+
+    class _HybavgLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
+        """Engine modules: cached in engine-<hash>/, stamped with the engine hash. Generated model
+        modules (in models/): cached beside them, stamped with their content hash."""
+
+        def __init__(self, py_func, py_file, engine: bool):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._engine = engine
+            self._path = str(engine_dir() if engine else models_dir())
+
+        def get_cache_path(self):
+            return self._path
+
+        def get_source_stamp(self):
+            if self._engine:
+                return engine_hash()
+            return super().get_source_stamp()
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            f = str(Path(py_file).resolve())
+            if os.path.dirname(f) == _ENGINE_DIR_NAME:
+                engine = True
+            elif os.path.basename(f).startswith("hybavg_model_") and os.path.dirname(f) == str(models_dir()):
+                engine = False
+            else:
+                return None
+            self = cls(py_func, py_file, engine)
+            self.ensure_cache_path()
+            return self
+
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # noqa: B009 (renamed in 0.61)
+    impl._locator_classes.insert(0, _HybavgLocator)
+
+    def _ours(obj) -> bool:
+        try:
+            return str(obj._cache_path).startswith(str(cache_root()))
+        except Exception:  # noqa: BLE001
+            return False
+
+    orig_load_index = caching.IndexDataCacheFile._load_index
+    orig_load_data = caching.IndexDataCacheFile._load_data
+    orig_save_data = caching.IndexDataCacheFile._save_data
+
+    def _load_index(self):
+        if not _ours(self):
+            return orig_load_index(self)
+        try:
+            return orig_load_index(self)
+        except Exception as exc:  # noqa: BLE001 - garbled index: start afresh
+            warn_once("index:" + self._index_path,
+                      f"hybavg: discarding a damaged compile-cache index {self._index_path} "
+                      f"({type(exc).__name__}); it is rebuilt")
+            return {}
+
+    def _load_data(self, name):
+        if not _ours(self):
+            return orig_load_data(self, name)
+        path = self._data_path(name)
+        with open(path, "rb") as f:
+            blob = f.read()
+        n = len(_MAGIC)
+        ok = (blob.startswith(_MAGIC) and len(blob) >= n + 32
+              and hashlib.sha256(blob[n + 32:]).digest() == blob[n:n + 32])
+        if ok:
+            try:
+                return caching.pickle.loads(blob[n + 32:])
+            except Exception:  # noqa: BLE001
+                ok = False
+        warn_once("data:" + path, f"hybavg: discarding a damaged compile-cache entry {path}; it is rebuilt")
+        raise OSError(f"damaged cache entry {path}")  # IndexDataCacheFile.load: a miss
+
+    def _save_data(self, name, data):
+        if not _ours(self):
+            return orig_save_data(self, name, data)
+        payload = self._dump(data)
+        blob = _MAGIC + hashlib.sha256(payload).digest() + payload
+        path = Path(self._data_path(name))
+        atomic_write(path, blob)
+
+    cls = caching.IndexDataCacheFile
+    setattr(cls, "_load_index", _load_index)  # noqa: B010
+    setattr(cls, "_load_data", _load_data)  # noqa: B010
+    setattr(cls, "_save_data", _save_data)  # noqa: B010
+    setattr(caching, "_hybavg_hooks", True)  # noqa: B010
+

@@ -1,0 +1,126 @@
+"""Compile every engine entry point once, ahead of its first real use, and say so.
+
+The engine is compiled by Numba on the first call of each entry point with a cache miss and then
+loaded from hybavg's cache (:mod:`hybavg._cache`). :func:`ensure_engine` runs once per process
+before the first kernel call: when the engine's cache directory has no completion marker, it
+announces the one-time compile on the ``hybavg`` logger (INFO), calls every entry point with the
+argument types the library uses (on a small built-in model), writes the marker and reports the
+elapsed time. With a progress bar (tqdm) when ``progress`` is true and stderr is a terminal.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+
+import numpy as np
+
+logger = logging.getLogger("hybavg")
+
+_lock = threading.Lock()
+_done = False
+
+_MARKER = "engine.compiled"
+
+# A two-state averageable model with one guard and a region: every kernel path a model can take
+# (variational columns, regions, phase-rate checks) is compiled by running it.
+_WARMUP_MODEL = {
+    "name": "hybavg-warmup",
+    "states": ["psi", "a"],
+    "params": {"eps": 0.1},
+    "flow": {"psi": "1 + eps*a*sin(psi)", "a": "eps*(1 - a)*cos(psi)**2"},
+    "guards": [{"name": "turn", "expr": "psi - 2*pi", "direction": "rising", "where": ["a > 0"],
+                "reset": {"psi": "0", "a": "a"}}],
+    "averaging": {"phase": "psi", "slow": ["a"], "eps": "eps", "fixed_point": {"psi": "2*pi", "a": "1"}},
+}
+
+
+def _stages():
+    """(label, function) for each group of entry points, in the order they are compiled."""
+    from ..model import hybrid_system
+    from ..return_map import return_map
+    from ..simulate import simulate
+
+    system = hybrid_system(**_WARMUP_MODEL)  # type: ignore[arg-type]
+
+    def simulation() -> None:
+        simulate(system, {"psi": 0.0, "a": 0.5}, t_max=7.0)
+        simulate(system, {"psi": 0.0, "a": 0.5}, t_max=1.0, method="RK45")
+
+    def model_functions() -> None:
+        c = system.compile()
+        f = c.functions
+        x = np.array([1.0, 0.5])
+        out = np.empty(2)
+        J = np.empty((2, 2))
+        p = c.params_array()
+        f.flow(0, x, p, out)
+        f.flow_jac(0, x, p, J)
+        f.flow_var(0, np.zeros(4), p, np.empty(4), 1)
+        f.guard(0, x, p)
+        f.guard_grad(0, x, p, out)
+        f.guard_active(0, x, p)
+        f.reset(0, x, p, out)
+        f.reset_jac(0, x, p, J)
+        from . import kernels
+
+        kernels.saltation_jacobian(c.md, 0, 0, x, np.eye(2), c.kernel_params(p), J)
+
+    def cycle() -> None:
+        P = return_map(system)
+        P(np.array([0.9]))
+        P.jacobian(np.array([0.9]))
+
+    def newton() -> None:
+        return_map(system).fixed_point()
+
+    def batch() -> None:
+        P = return_map(system)
+        P.batch(np.array([[0.9], [1.1]]), jacobian=True)
+        P.fixed_point_batch(np.array([[0.9], [1.1]]))
+
+    return [("model calls", model_functions), ("flow and events", simulation), ("return-map cycle", cycle),
+            ("Newton", newton), ("parallel batch", batch)]
+
+
+def ensure_engine(progress: bool = True) -> None:
+    """Compile the engine now if this installation has not (see the module docstring)."""
+    global _done
+    if _done:
+        return
+    with _lock:
+        if _done:
+            return
+        from .. import _cache
+
+        d = _cache.engine_dir()
+        marker = d / _MARKER
+        if marker.is_file():
+            _done = True
+            return
+        _done = True  # the warm-up calls below go through the library, which calls us again
+        try:
+            t0 = time.perf_counter()
+            logger.info("compiling the hybavg engine (once per installation; cached in %s)", d)
+            stages = _stages()
+            bar = None
+            if progress and sys.stderr.isatty() and logger.isEnabledFor(logging.INFO):
+                from tqdm import tqdm
+
+                bar = tqdm(total=len(stages), desc="hybavg engine", unit="stage", file=sys.stderr, leave=False)
+            for label, fn in stages:
+                if bar is not None:
+                    bar.set_postfix_str(label)
+                fn()
+                if bar is not None:
+                    bar.update(1)
+            if bar is not None:
+                bar.close()
+            _cache.atomic_write(marker, b"ok\n")
+            logger.info("compiled the hybavg engine in %.1f s", time.perf_counter() - t0)
+        except BaseException:
+            _done = False
+            raise
+
