@@ -58,8 +58,8 @@ def main() -> None:
     nc = P.dimension
     out_u, out_J, out_x, info = np.empty(nc), np.empty((nc, nc)), np.empty(len(P.reference)), np.zeros(3)
     rows = {}
+    n = 2000
     for jac in (False, True):
-        n = 2000
         _loop(1, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, jac, out_u, out_J, out_x, info)
         t_loop = median_time(lambda j=jac: _loop(n, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, j, out_u, out_J,
                                                  out_x, info), 11, 1) / n
