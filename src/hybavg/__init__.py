@@ -5,12 +5,17 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
+- The averaged system (flow in phase time, P_bar = R_bar o Q_bar): :func:`averaged_system` ->
+  :class:`AveragedSystem`.
 """
 
 from __future__ import annotations
 
 from . import errors as errors
 from . import plotting as plotting
+from .averaged import AveragedSystem as AveragedSystem
+from .averaged import AveragedTrajectory as AveragedTrajectory
+from .averaged import averaged_system as averaged_system
 from .averaging import AveragingReport as AveragingReport
 from .averaging import Comparison as Comparison
 from .averaging import analyze as analyze
@@ -45,6 +50,8 @@ from .simulate import simulate as simulate
 __version__ = "0.1.0"
 
 __all__ = [
+    "AveragedSystem",
+    "AveragedTrajectory",
     "Averaging",
     "AveragingReport",
     "BatchResult",
@@ -65,6 +72,7 @@ __all__ = [
     "Status",
     "__version__",
     "analyze",
+    "averaged_system",
     "builtin_models",
     "compare",
     "errors",
