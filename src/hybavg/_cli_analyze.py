@@ -11,11 +11,11 @@ import argparse
 from typing import Any
 
 import numpy as np
-import sympy as sp
 
 from ._cli_common import load_from_args, print_json
-from .averaging import AveragingReport, Comparison, analyze, compare
+from .averaging import analyze, compare
 from .errors import ParameterError
+from .formatting import format_comparison, format_report
 
 __all__ = ["add_parsers", "format_comparison", "format_report", "run_analyze", "run_compare"]
 
@@ -46,110 +46,6 @@ def add_parsers(subparsers: Any) -> None:
                    help="comma-separated eps values (default: 0.01,0.02,0.05,0.1)")
     p.add_argument("--plot", metavar="FILE.png", help="save the log-log error plot (with a slope-2 guide)")
     p.set_defaults(func=run_compare)
-
-
-def _expr_text(m: Any) -> str:
-    if m is None:
-        return "(no closed form)"
-    if isinstance(m, sp.MatrixBase):
-        if m.shape == (1, 1):
-            return sp.sstr(m[0, 0])
-        return "[" + "; ".join(", ".join(sp.sstr(e) for e in m.row(i)) for i in range(m.rows)) + "]"
-    if isinstance(m, tuple):
-        return ", ".join(sp.sstr(e) for e in m)
-    return sp.sstr(m)
-
-
-def _num_text(m: np.ndarray | None) -> str:
-    if m is None:
-        return "-"
-    m = np.atleast_2d(m)
-    if m.size == 1:
-        return f"{float(m[0, 0]):.8g}"
-    return "[" + "; ".join(" ".join(f"{float(v):.8g}" for v in row) for row in m) + "]"
-
-
-def _eig_text(v: Any) -> str:
-    if v is None:
-        return "-"
-    parts = []
-    for z in v:
-        z = complex(z)
-        parts.append(f"{z.real:.8g}" if abs(z.imag) < 1e-14 else f"{z.real:.8g}{z.imag:+.8g}j")
-    return ", ".join(parts)
-
-
-def _closed_and_value(m: Any, value: np.ndarray | None) -> str:
-    """'closed form = value', or just one of them when the closed form is a plain number."""
-    if m is None:
-        return _num_text(value)
-    elems = list(m) if isinstance(m, tuple | sp.MatrixBase) else [m]
-    if value is not None and all(sp.sympify(e).is_Number for e in elems):
-        return _num_text(value)
-    return f"{_expr_text(m)} = {_num_text(value)}"
-
-
-def format_report(rep: AveragingReport) -> str:
-    """The readable form of a report: a table of Def. 1's conditions and a verdict paragraph."""
-    lines = [f"model: {rep.model}   eps = {rep.eps:g}   guard: {rep.guard}"]
-    lines.append("Def. 1 conditions:")
-    for c in rep.conditions:
-        lines.append(f"  {c.id:<5} {c.status:<8} {c.detail}")
-    lines.append(f"averageable: {'yes' if rep.averageable else 'no'}")
-    af = rep.averaged_field
-    lines.append("")
-    for m in af.modes:
-        lines.append(f"mode {m['mode']} (guard {m['guard']}): x* = {m['fixed_point']}, phase rate {m['phase_rate']}, "
-                     f"period {m['phase_period']:.8g}; f_bar = {', '.join(m['expr'] or ['(numeric)'])} "
-                     f"[{m['method']}]; DR_bar = {m['DRbar']}")
-    if af.phase_rate is not None and af.phase_rate != 1:
-        rate = sp.sympify(af.phase_rate)
-        value = rate.subs({sp.Symbol(k, real=True): v for k, v in rep.params.items()})
-        value = value.subs({sp.Symbol(k): v for k, v in rep.params.items()})
-        shown = f"{sp.sstr(rate)} = {float(value):.8g}" if value.is_number and rate.free_symbols else sp.sstr(rate)
-        lines.append(f"phase time: F divided by its constant nominal phase rate {shown} (Def. 1(ii))")
-    lines.append(f"f_bar(x2) = {_expr_text(af.expr)}   [{af.method}]")
-    lines.append(f"Df_bar(x2*) = {_closed_and_value(af.jacobian_expr, af.jacobian_at_fixed_point)}")
-    lines.append(f"x1* = {af.phase_period:.8g}" + (f" (after a phase shift by {af.phase_shift:g})"
-                                                    if af.phase_shift else ""))
-    lines.append(f"DR_bar(x2*) = {_closed_and_value(rep.DRbar_expr, rep.DRbar)}   (eq. npDRgeneral)")
-    lines.append(f"S0 = {_closed_and_value(rep.S0_expr, rep.S0)}")
-    lines.append(f"S1 = {_closed_and_value(rep.S1_expr, rep.S1)}   [{rep.taylor_method}]")
-    multi = bool(af.modes)
-    dp = "prod_i DR_bar_i (I + eps L_i Df_bar_i)" if multi else "DR_bar (I + eps x1* Df_bar)"
-    lines.append(f"DP_bar = {dp} = {_num_text(rep.DPbar)} at eps = {rep.eps:g}; "
-                 f"eigenvalues {_eig_text(rep.predicted_eigenvalues)}")
-    o = rep.orthogonal_reset
-    lines.append(f"S0 orthogonal: {'yes' if o.applies else 'no'}")
-    wdef = "S0^T A1 (A1: first-order term of DP_bar)" if multi else "S0^T S1 + x1* Df_bar"
-    lines.append(f"W = {wdef} = {_closed_and_value(o.W_expr, o.W)}")
-    if o.W is not None and o.W_printed is not None and not np.allclose(o.W, o.W_printed):
-        lines.append(f"  (the paper's printed W = S0 S1 + x1* Df_bar would give {_num_text(o.W_printed)}; "
-                     "the proof of Cor. 1 needs S0^T)")
-    if o.negative_definite is not None:
-        lines.append(f"W + W^T negative definite (Cor. 1): {'yes' if o.negative_definite else 'no'}")
-    if rep.true_eigenvalues is not None:
-        lines.append(f"true return map at eps = {rep.eps:g}: eigenvalues {_eig_text(rep.true_eigenvalues)}; "
-                     f"gap to the prediction {rep.gap:.3g}")
-    for note in rep.notes:
-        lines.append(f"note: {note}")
-    lines.append("")
-    lines.append(f"verdict: {rep.verdict.upper()} (for eps small enough). {rep.reason}.")
-    return "\n".join(lines)
-
-
-def format_comparison(cmp: Comparison) -> str:
-    """The readable form of a comparison: one row per eps and the fitted slope."""
-    lines = [f"model: {cmp.model}   true map: {cmp.method}",
-             f"{'eps':>10}  {'true eigenvalues':<28}  {'predicted (Thm. 1)':<28}  {'error':>10}"]
-    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
-        lines.append(f"{e:>10.4g}  {_eig_text(t):<28}  {_eig_text(p):<28}  {err:>10.3e}")
-    slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
-    lines.append(f"fitted log-log slope of the error: {slope} (Thm. 1: 2, i.e. O(eps^2))")
-    if not cmp.averageable:
-        lines.append("note: Def. 1 fails for this model (see `hybavg analyze`), so Thm. 1 does not apply: "
-                     "the prediction carries no guarantee and does not decide stability")
-    return "\n".join(lines)
 
 
 def run_analyze(args: argparse.Namespace) -> int:

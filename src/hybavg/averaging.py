@@ -249,6 +249,12 @@ class AveragingReport:
             out["gap"] = _jsonable(self.gap)
         return _jsonable(out)
 
+    def __str__(self) -> str:
+        """The text ``hybavg analyze`` prints."""
+        from .formatting import format_report
+
+        return format_report(self)
+
 
 # ====================================================================== symbolic core
 @dataclass
@@ -1302,6 +1308,12 @@ class Comparison:
     def plot(self, ax: Axes | None = None, **line_kw: Any) -> Axes:
         """Log-log error against eps with a slope-2 guide; see :func:`plot_comparison`."""
         return plot_comparison(self, ax=ax, **line_kw)
+
+    def __str__(self) -> str:
+        """The table ``hybavg compare`` prints."""
+        from .formatting import format_comparison
+
+        return format_comparison(self)
 
 
 def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
