@@ -126,7 +126,7 @@ class AveragedTrajectory:
         out = np.empty((ss.size, len(self.slow)))
         k = np.clip(np.floor(ss / L + 1e-12).astype(int), 0, self.cycles - 1)
         if np.any(ss < -1e-12 * L) or np.any(ss > self.cycles * L * (1 + 1e-12)):
-            raise ParameterError(f"phase times must lie in [0, {self.cycles * L:.6g}]")
+            raise ParameterError(f"phase times must lie in [0, {self.cycles * L:.6g}] (the simulated cycles)")
         for j in np.unique(k):
             m = k == j
             out[m] = np.asarray(self._pieces[j](ss[m]), dtype=float).T
