@@ -4,19 +4,48 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from typing import Any
 
-from .errors import ParameterError
+from .errors import ModelError, ParameterError
 from .model import HybridSystem
 from .modelfile import load_model
 
 
-def parse_assignments(items: Sequence[str] | None, what: str = "--param") -> dict[str, float]:
-    """Parse ``NAME=VALUE`` strings into floats; raises ParameterError with the offending item."""
+def _value(text: str) -> float:
+    """A number, or a constant expression in the model-file syntax (``pi/2``, ``2*E``, ``sqrt(2)``)."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    from ._expr import parse_expression
+
+    expr = parse_expression(text, {})      # the model files' whitelist parser: data, never eval
+    value = complex(expr.evalf(17))
+    if value.imag != 0 or not math.isfinite(value.real):
+        raise ValueError(f"{text!r} is not a finite real number")
+    return value.real
+
+
+def parse_assignments(items: Sequence[Any] | None, what: str = "--param") -> dict[str, float]:
+    """Parse ``NAME=VALUE`` strings into floats; raises ParameterError with the offending item.
+
+    VALUE is a number or a constant expression as in model files (``pi/2``); items may be nested
+    lists (``--x0 h=1 v=0`` after :func:`join_assignment_lists`) and comma-separated.
+    """
     out: dict[str, float] = {}
-    for item in items or ():
+    flat: list[str] = []
+
+    def walk(x: Any) -> None:
+        if isinstance(x, list | tuple):
+            for y in x:
+                walk(y)
+        else:
+            flat.append(str(x))
+    walk(list(items or ()))
+    for item in flat:
         for part in item.split(","):
             if not part.strip():
                 continue
@@ -25,9 +54,40 @@ def parse_assignments(items: Sequence[str] | None, what: str = "--param") -> dic
             if not sep or not name:
                 raise ParameterError(f"{what} {part!r}: expected NAME=VALUE")
             try:
-                out[name] = float(value)
-            except ValueError:
-                raise ParameterError(f"{what} {part!r}: {value.strip()!r} is not a number") from None
+                out[name] = _value(value.strip())
+            except (ValueError, TypeError, ModelError):
+                raise ParameterError(f"{what} {part!r}: {value.strip()!r} is not a number or a constant "
+                                     "expression (such as pi/2)") from None
+    return out
+
+
+#: Options whose values are NAME=VALUE assignments.
+ASSIGNMENT_OPTIONS = ("--param", "-p", "--x0", "--guess", "-g")
+
+
+def join_assignment_lists(argv: Sequence[str]) -> list[str]:
+    """``--x0 h=1 v=0`` -> ``--x0 h=1,v=0`` (the form of the usage line), for every assignment option.
+
+    A token after such an option is taken as one more assignment while it contains ``=`` and does
+    not start with ``-``; the repeated (``--x0 h=1 --x0 v=0``) and comma forms are unchanged.
+    """
+    out: list[str] = []
+    i = 0
+    argv = list(argv)
+    while i < len(argv):
+        tok = argv[i]
+        out.append(tok)
+        i += 1
+        flag, eq, _ = tok.partition("=")
+        if tok in ASSIGNMENT_OPTIONS or (eq and flag in ASSIGNMENT_OPTIONS and flag.startswith("--")):
+            if tok in ASSIGNMENT_OPTIONS:
+                if i >= len(argv):
+                    break
+                out.append(argv[i])
+                i += 1
+            while i < len(argv) and "=" in argv[i] and not argv[i].startswith("-"):
+                out[-1] = out[-1] + "," + argv[i]
+                i += 1
     return out
 
 

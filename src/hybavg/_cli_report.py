@@ -21,7 +21,7 @@ __all__ = ["add_parsers", "run_hopper", "run_report"]
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--out", "-o", metavar="DIR", default=None, help=f"output directory (default: {default_out})")
-    p.add_argument("--param", "-p", action="append", nargs="+", metavar="NAME=VALUE",
+    p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",
                    help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE or several after one flag)")
     p.add_argument("--eps", default="0.01,0.02,0.05,0.1", metavar="E1,E2,...",
                    help="eps values of the prediction-against-truth study (default: 0.01,0.02,0.05,0.1)")

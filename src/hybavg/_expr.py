@@ -185,6 +185,14 @@ def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: 
                                        source=source, field=field, position=(1, i + 1))
         elif ch in ")]}":
             depth -= 1
+    if "^" in text:
+        # '^' would parse as bitwise xor with its own precedence ("1 + r^2" is "(1 + r) ^ 2"), so
+        # the error would point at the start of the expression: point at the caret instead.
+        i = text.index("^")
+        line = text.count("\n", 0, i) + 1
+        col = i - (text.rfind("\n", 0, i) + 1) + 1
+        raise ModelSyntaxError("'^' is not a power operator here: write ** (e.g. r**2 for r squared)",
+                               source=source, field=field, position=(line, col))
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except (RecursionError, MemoryError):

@@ -300,7 +300,7 @@ class AveragedSystem:
         from .averaging import reduced_reset
 
         x = _as_vector(x2, len(self.slow), self.slow)
-        return np.asarray(reduced_reset(self.system, x, guard=self.report.guard), dtype=float)
+        return np.asarray(reduced_reset(self.system, x.tolist(), guard=self.report.guard), dtype=float)
 
     def DR(self, x2: Any) -> np.ndarray:
         """DR_bar(x2): eq. (npDRgeneral) (exact) at x2*, central differences of R_bar elsewhere."""
@@ -433,6 +433,8 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
     omega = float(sp.N(sp.sympify(af.phase_rate).xreplace(psub), 17))
     slow = tuple(avgd.slow)
     slow_syms = [system.symbol(q) for q in slow]
+    fbar: Callable[[np.ndarray], np.ndarray]
+    Dfbar: Callable[[np.ndarray], np.ndarray]
     if af.expr is not None:
         # f_bar in closed form (analyze's symbolic average, cross-checked there against quadrature)
         fx = sp.Matrix([sp.sympify(e).xreplace(psub) for e in af.expr])
@@ -440,17 +442,18 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
         D_l = sp.lambdify([slow_syms], fx.jacobian(sp.Matrix(slow_syms)), modules="numpy", cse=True)
         n = len(slow)
 
-        def fbar(x2: np.ndarray) -> np.ndarray:
+        def fbar_closed(x2: np.ndarray) -> np.ndarray:
             return np.asarray(f_l(list(x2)), dtype=float).reshape(n) + np.zeros(n)
 
-        def Dfbar(x2: np.ndarray) -> np.ndarray:
+        def Dfbar_closed(x2: np.ndarray) -> np.ndarray:
             return np.asarray(D_l(list(x2)), dtype=float).reshape(n, n) + np.zeros((n, n))
+        fbar, Dfbar = fbar_closed, Dfbar_closed
         method = af.method
     else:
         fbar = _quadrature_fbar(system, avgd.phase, slow, avgd.eps, omega, af.phase_shift,
                                 af.phase_shift + af.phase_period)
 
-        def Dfbar(x2: np.ndarray) -> np.ndarray:
+        def Dfbar_numeric(x2: np.ndarray) -> np.ndarray:
             n = len(x2)
             J = np.empty((n, n))
             for j in range(n):
@@ -459,6 +462,7 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
                 e[j] = h
                 J[:, j] = (fbar(x2 + e) - fbar(x2 - e)) / (2 * h)
             return J
+        Dfbar = Dfbar_numeric
         method = "quadrature (central differences for Df_bar)"
     from .averaging import _x2_star
 

@@ -398,6 +398,15 @@ def _guard_sym(core: _Core, g: _GuardSym) -> dict[str, Any]:
     c["D1gamma0"] = D1g0
     # Def. 1(v)(a): pi_1 R; a constant is a phase shift
     r1 = sym.simplify(g.reset[ip])
+    c["R1_given"] = r1
+    c["R1_on_guard"] = False
+    if r1.free_symbols & set(X):
+        # Def. 1(v)(a) is a statement on the guard G: pi_1 R need only be constant there (e.g.
+        # psi - 2 pi on the guard psi = 2 pi). Restrict it to G by solving gamma = 0 for the phase.
+        on_g = _restrict_to_guard(core, g, r1)
+        if on_g is not None:
+            r1 = on_g
+            c["R1_on_guard"] = True
     c["R1"] = r1
     c["R1_state_dependent"] = bool(r1.free_symbols & set(X))
     shift = sp.Integer(0) if c["R1_state_dependent"] else r1
@@ -410,6 +419,26 @@ def _guard_sym(core: _Core, g: _GuardSym) -> dict[str, Any]:
     # eq. (AveragedSystem), in phase time (PAPER_NOTES 2)
     c.update(_averaged_field_sym(core, shift))
     return c
+
+
+def _restrict_to_guard(core: _Core, g: _GuardSym, expr: sp.Expr) -> sp.Expr | None:
+    """``expr`` on the guard: gamma = 0 solved for the phase x1 (the branch through x*), substituted.
+
+    None when SymPy finds no such branch within its time budget or the result still depends on
+    the state. Only a branch with x1 = x1* at x2 = x2* is used (checked symbolically).
+    """
+    x1 = core.X[core.ip]
+    ok, sols = sym.run_with_budget(lambda: sp.solve(g.expr, x1, dict=False), sym.SIMPLIFY_BUDGET)
+    if not ok or not sols:
+        return None
+    slow_at = {core.X[j]: v for j, v in zip(core.islow, core.x2s, strict=True)}
+    for sol in sols:
+        if sym.is_zero(sp.sympify(sol).xreplace(slow_at) - core.x1s) is not True:
+            continue
+        val = sym.simplify(expr.xreplace({x1: sol}))
+        if not (val.free_symbols & set(core.X)):
+            return val
+    return None
 
 
 def _normal_form_sym(core: _Core) -> dict[str, Any]:
@@ -793,6 +822,8 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
         The model has no averaging data.
     UnsupportedModelError
         The model has several modes.
+    ParameterError
+        eps is negative (Def. 1 needs eps >= 0) or not finite.
 
     Notes
     -----
@@ -808,6 +839,12 @@ def analyze(model: HybridSystem | str, eps: float | None = None, *, guard: str |
     >>> rep.verdict
     'stable'
     """
+    prepared = _prepare(model, eps)
+    eps_name = prepared.averaging.eps  # type: ignore[union-attr]
+    eps_value = float(prepared.params[eps_name])
+    if not (math.isfinite(eps_value) and eps_value >= 0):
+        raise ParameterError(f"eps = {eps_value:g} (parameter {eps_name!r}): Def. 1 is stated for eps >= 0, so "
+                             "the averaging theorem does not apply; give a non-negative eps")
     # Non-finite values are detected and reported explicitly; NumPy's warnings about them are noise.
     with np.errstate(all="ignore"):
         if len(_prepare(model, None).modes) > 1:
@@ -885,7 +922,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
         in_reg = num.in_region(xs)
         problems = []
         if not L > 0:
-            problems.append(f"phase period x1* - c = {_fmt(L)} is not positive")
+            problems.append(f"phase period x1* - pi_1 R = {_fmt(L)} is not positive")
         if not finite:
             problems.append("the flow is not finite somewhere on the nominal orbit")
         if not mn > 0:
@@ -933,7 +970,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
                 zero_sym = all(sym.is_zero(e.xreplace(dict(zip(core.slow_syms, core.x2s, strict=True))))
                                for e in fbar_expr)
             ok = bool(np.all(np.abs(fbar_at) <= fbar_tol))
-            how = " (exactly, symbolically)" if zero_sym else ""
+            how = " (0 symbolically)" if zero_sym else ""
             conds["iii"] = Condition("iii", "pass" if ok else "fail",
                                      f"f_bar(x2*) = {_fmt_mat(fbar_at)}{how}; Df_bar(x2*) = {_fmt_mat(Df)}; "
                                      f"method: {method}", {"f_bar_at_fixed_point": fbar_at.tolist(),
@@ -967,7 +1004,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
                 "symbolic_gamma_at_x_star": sp.sstr(gs["gamma_at_xs"])}
         conds["iv"] = Condition("iv", "fail" if probs else "pass",
                                 "; ".join(probs) if probs else
-                                (f"gamma(x*) = 0 exactly (numerically {_fmt(gx)})" if gs["gamma_at_xs"] == 0
+                                (f"gamma(x*) = 0 symbolically (numerical residual {_fmt(gx)})" if gs["gamma_at_xs"] == 0
                                  else f"gamma(x*) = {_fmt(gx)}") + ", "
                                 f"D1 gamma(x*) = {_fmt(d1)} != 0, D gamma . F = {_fmt(DgF)} (guard {g.name!r})",
                                 vals, gtol)
@@ -979,19 +1016,23 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
         conds["v_a"] = Condition("v_a", "fail", f"pi_1 R = {sp.sstr(gs['R1'])} depends on the state; the "
                                  "footnote's remedy (augment R with a flow-to-event map) is not automated",
                                  {"pi1_R": sp.sstr(gs["R1"])})
+    elif gs["R1"] == 0 and gs["R1_on_guard"]:
+        conds["v_a"] = Condition("v_a", "pass", f"pi_1 R = {sp.sstr(gs['R1_given'])} is 0 on the guard "
+                                 f"(gamma = 0 solved for {core.system.states[core.ip]}; Def. 1(v)(a) is decided "
+                                 "on G)", {"pi1_R": sp.sstr(gs["R1_given"]), "on_guard": "0"})
     elif gs["R1"] == 0:
         conds["v_a"] = Condition("v_a", "pass", "pi_1 R = 0 identically", {"pi1_R": "0"})
     else:
         conds["v_a"] = Condition("v_a", "pass", f"pi_1 R = {sp.sstr(gs['R1'])} = {_fmt(shift)} is a non-zero "
                                  "constant: the phase is shifted by it (footnote to Def. 1(v)(a)); the period is "
-                                 f"x1* - c = {_fmt(L)}", {"pi1_R": sp.sstr(gs["R1"]), "shift": shift})
+                                 f"x1* - pi_1 R = {_fmt(L)}", {"pi1_R": sp.sstr(gs["R1"]), "shift": shift})
     try:
         Rx = num.R(xs)[list(core.islow)]
         rtol_v = RTOL * max(1.0, float(np.linalg.norm(x2s)))
         diff = float(np.max(np.abs(Rx - x2s))) if n else 0.0
         exact = all(d == 0 for d in gs["R2_at_xs_minus_x2s"])
         conds["v_b"] = Condition("v_b", "pass" if diff <= rtol_v else "fail",
-                                 f"pi_2 R(x*) - x2* = {_fmt_mat(Rx - x2s)}{' (exactly)' if exact else ''}",
+                                 f"pi_2 R(x*) - x2* = {_fmt_mat(Rx - x2s)}{' (0 symbolically)' if exact else ''}",
                                  {"pi2_R_at_x_star": Rx.tolist(), "x2_star": x2s.tolist()}, rtol_v)
     except (ArithmeticError, ValueError, TypeError) as exc:
         conds["v_b"] = Condition("v_b", "unknown", f"could not evaluate the reset at x*: {exc}")
@@ -1407,6 +1448,8 @@ def plot_comparison(result: Comparison, *, ax: Axes | None = None, **line_kw: An
         guide = r0 * (eps[ok] / e0) ** 2
         ax.loglog(eps[ok], guide, ls="--", color="gray", label=r"slope 2 ($O(\varepsilon^2)$)")
     title = result.model if result.slope is None else f"{result.model}: fitted slope {result.slope:.3f}"
+    if not result.averageable:
+        title += "\nDef. 1 fails: Thm. 1 does not apply (no guarantee)"
     ax.set(xlabel=r"$\varepsilon$", ylabel="eigenvalue error", title=title)
     ax.legend()
     return ax

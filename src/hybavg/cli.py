@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ._cli_common import add_model_arguments, load_from_args, print_json
+from ._cli_common import add_model_arguments, join_assignment_lists, load_from_args, print_json
 from ._expr import to_text
 from .errors import HybavgError
 from .model import HybridSystem
@@ -142,7 +142,7 @@ def _version() -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hybavg`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_assignment_lists(sys.argv[1:] if argv is None else argv))
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2

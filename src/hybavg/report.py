@@ -323,13 +323,13 @@ def hopper_claims(system: HybridSystem, rep: AveragingReport, exp: HopperExperim
     a_s = system.symbol("a")
     want_f = (system.symbol("k") - a_s * system.symbol("beta")) / (2 * system.symbol("omega"))
     same_f = fb is not None and sp.simplify(sp.sympify(fb[0]) - want_f) == 0
-    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (33) (vertHopAvgVF)",
+    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (vertHopAvgVF)",
                      f"f_bar = {sp.sstr(fb[0]) if fb else 'n/a'} ({rep.averaged_field.method})", _agree(same_f),
                      "with the corrected a-equation; with the printed one (no 1/omega) the average would be "
                      "omega times larger"))
     dr_want = 1 - eps * g * beta**2 / (k * omega**3)
     dr = float(np.atleast_2d(rep.DRbar)[0, 0])
-    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (36) (vhResetFFT)",
+    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (vhResetFFT)",
                      f"DR_bar(x2*) = {sp.sstr(rep.DRbar_expr[0, 0]) if rep.DRbar_expr is not None else ''} = "
                      f"{dr:.10g} (formula: {dr_want:.10g})", _agree(abs(dr - dr_want) <= 1e-9),
                      "eq. (npDRgeneral) with the variable flow time; exact in eps at x*"))
