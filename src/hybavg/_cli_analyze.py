@@ -45,6 +45,8 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--eps", default="0.01,0.02,0.05,0.1", metavar="E1,E2,...",
                    help="comma-separated eps values (default: 0.01,0.02,0.05,0.1)")
     p.add_argument("--plot", metavar="FILE.png", help="save the log-log error plot (with a slope-2 guide)")
+    p.add_argument("--fit-max-eps", type=float, default=None, metavar="E",
+                   help="fit the slope only over the eps values <= E (default: all)")
     p.set_defaults(func=run_compare)
 
 
@@ -78,7 +80,10 @@ def _eps_list(text: str) -> list[float]:
 def run_compare(args: argparse.Namespace) -> int:
     """Run ``hybavg compare``."""
     eps = _eps_list(args.eps)
-    cmp = compare(load_from_args(args), eps)
+    fit_max = getattr(args, "fit_max_eps", None)
+    if fit_max is not None and not (np.isfinite(fit_max) and fit_max > 0):
+        raise ParameterError(f"--fit-max-eps {fit_max}: must be positive and finite")
+    cmp = compare(load_from_args(args), eps, fit_max_eps=fit_max)
     if getattr(args, "plot", None):
         import matplotlib
 

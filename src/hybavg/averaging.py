@@ -255,6 +255,17 @@ class AveragingReport:
 
         return format_report(self)
 
+    def _repr_markdown_(self) -> str:
+        from .formatting import report_markdown
+
+        return report_markdown(self)
+
+    def to_latex(self) -> str:
+        """The closed forms f_bar, Df_bar, DR_bar, S0, S1, W (and their values) as a LaTeX align* block."""
+        from .formatting import report_latex
+
+        return report_latex(self)
+
 
 # ====================================================================== symbolic core
 @dataclass
@@ -1355,6 +1366,17 @@ class Comparison:
         from .formatting import format_comparison
 
         return format_comparison(self)
+
+    def _repr_markdown_(self) -> str:
+        from .formatting import comparison_markdown
+
+        return comparison_markdown(self)
+
+    def to_latex(self) -> str:
+        """The comparison as a LaTeX tabular (eps, true and predicted eigenvalues, error)."""
+        from .formatting import comparison_latex
+
+        return comparison_latex(self)
 
 
 def compare(model: HybridSystem | str, eps_values: Sequence[float], *,

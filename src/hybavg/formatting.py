@@ -12,7 +12,8 @@ import sympy as sp
 if TYPE_CHECKING:  # pragma: no cover
     from .averaging import AveragingReport, Comparison
 
-__all__ = ["eig_text", "format_comparison", "format_report"]
+__all__ = ["comparison_latex", "comparison_markdown", "eig_text", "fixed_point_markdown", "format_comparison",
+           "format_report", "report_latex", "report_markdown"]
 
 
 def _expr_text(m: Any) -> str:
@@ -125,3 +126,102 @@ def format_comparison(cmp: Comparison) -> str:
         lines.append("note: Def. 1 fails for this model (see `hybavg analyze`), so Thm. 1 does not apply: "
                      "the prediction carries no guarantee and does not decide stability")
     return "\n".join(lines)
+
+
+# ====================================================================== notebooks and papers
+def _latex_of(m: Any) -> str | None:
+    if m is None:
+        return None
+    if isinstance(m, tuple):
+        m = sp.Matrix(list(m)) if len(m) > 1 else m[0]
+    if isinstance(m, sp.MatrixBase) and m.shape == (1, 1):
+        m = m[0, 0]
+    names = {x: r"\varepsilon" for x in getattr(m, "free_symbols", ()) if getattr(x, "name", "") == "eps"}
+    return sp.latex(m, symbol_names=names)
+
+
+def _latex_num(v: np.ndarray | None) -> str:
+    if v is None:
+        return "-"
+    m = np.atleast_2d(np.asarray(v, dtype=float))
+    if m.size == 1:
+        return f"{float(m[0, 0]):.8g}"
+    rows = r" \\ ".join(" & ".join(f"{float(x):.8g}" for x in row) for row in m)
+    return r"\begin{pmatrix} " + rows + r" \end{pmatrix}"
+
+
+def _closed_form_rows(rep: AveragingReport) -> list[tuple[str, str | None, str]]:
+    af = rep.averaged_field
+    o = rep.orthogonal_reset
+    fbar_num = "-"
+    return [
+        (r"\bar f(x_2)", _latex_of(af.expr), fbar_num),
+        (r"D\bar f(x_2^*)", _latex_of(af.jacobian_expr), _latex_num(af.jacobian_at_fixed_point)),
+        (r"D\bar R(x_2^*)", _latex_of(rep.DRbar_expr), _latex_num(rep.DRbar)),
+        (r"S_0", _latex_of(rep.S0_expr), _latex_num(rep.S0)),
+        (r"S_1", _latex_of(rep.S1_expr), _latex_num(rep.S1)),
+        (r"W = S_0^{\mathsf T} S_1 + x_1^* D\bar f", _latex_of(o.W_expr), _latex_num(o.W)),
+    ]
+
+
+def report_latex(rep: AveragingReport) -> str:
+    r"""The closed forms of a report (f_bar, Df_bar, DR_bar, S0, S1, W) as a LaTeX ``align*`` block,
+    each with its value at the model's parameters (``\text{(no closed form)}`` where SymPy gave none)."""
+    lines = [r"\begin{align*}"]
+    for name, closed, num in _closed_form_rows(rep):
+        rhs = (closed if closed is not None else r"\text{(no closed form)}")
+        if num != "-" and closed is not None and closed != num:
+            rhs += " &&= " + num
+        elif num != "-" and closed is None:
+            rhs = num
+        lines.append(f"  {name} &= {rhs} \\\\")
+    lines[-1] = lines[-1].rstrip(" \\")
+    lines.append(r"\end{align*}")
+    return "\n".join(lines)
+
+
+def report_markdown(rep: AveragingReport) -> str:
+    """A report as Markdown for notebooks: the Def. 1 table, the closed forms (LaTeX) and the verdict."""
+    md = [f"**{rep.model}** (eps = {rep.eps:g}, guard {rep.guard}): verdict **{rep.verdict.upper()}**", "",
+          "| Def. 1 | status | detail |", "|---|---|---|"]
+    for c in rep.conditions:
+        md.append(f"| ({c.id.replace('_', ')(')}) | {c.status} | {c.detail.replace('|', '/')} |")
+    md += ["", "| quantity | closed form | value |", "|---|---|---|"]
+    for name, closed, num in _closed_form_rows(rep):
+        md.append(f"| ${name}$ | {'$' + closed + '$' if closed else '(none)'} | "
+                  f"{'$' + num + '$' if num != '-' else '-'} |")
+    md += ["", f"Thm. 1: eigenvalues of DP_bar at eps = {rep.eps:g}: {eig_text(rep.predicted_eigenvalues)}", "",
+           f"{rep.reason}."]
+    return "\n".join(md)
+
+
+def comparison_markdown(cmp: Comparison) -> str:
+    """A comparison as a Markdown table with its fitted slope."""
+    md = [f"**{cmp.model}**: true against predicted (Thm. 1) eigenvalues", "",
+          "| eps | true | predicted | error |", "|---|---|---|---|"]
+    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
+        md.append(f"| {e:g} | {eig_text(t)} | {eig_text(p)} | {err:.3e} |")
+    slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
+    md += ["", f"fitted log-log slope: {slope} (Thm. 1: 2)"]
+    if not cmp.averageable:
+        md.append("\n**Def. 1 fails: Thm. 1 does not apply.**")
+    return "\n".join(md)
+
+
+def comparison_latex(cmp: Comparison) -> str:
+    """A comparison as a LaTeX ``tabular``."""
+    rows = [r"\begin{tabular}{rllr}", r"$\varepsilon$ & true & predicted (Thm.~1) & error \\ \hline"]
+    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
+        rows.append(f"{e:g} & {eig_text(t)} & {eig_text(p)} & {err:.3e} \\\\")
+    rows.append(r"\end{tabular}")
+    return "\n".join(rows)
+
+
+def fixed_point_markdown(fp: Any) -> str:
+    """A fixed point of a return map (:class:`hybavg.FixedPoint`) as Markdown."""
+    md = [f"**{fp.model}**: fixed point on section {fp.section} ({fp.on})", "", "| coordinate | value |",
+          "|---|---|"]
+    md += [f"| {c} | {v:.12g} |" for c, v in fp.as_dict().items()]
+    md += ["", f"multipliers: {eig_text(fp.eigenvalues)} (spectral radius {fp.spectral_radius:.6g}: "
+           f"{'stable' if fp.stable else 'not stable'}); period {fp.flow_time:.10g}"]
+    return "\n".join(md)

@@ -310,6 +310,11 @@ class FixedPoint:
             "residual": float(self.residual),
         }
 
+    def _repr_markdown_(self) -> str:
+        from .formatting import fixed_point_markdown
+
+        return fixed_point_markdown(self)
+
     def __repr__(self) -> str:
         return (f"FixedPoint({self.as_dict()!r}, eigenvalues={_fmt(self.eigenvalues)}, "
                 f"flow_time={self.flow_time!r}, residual={self.residual:.3g}, iterations={self.iterations})")
