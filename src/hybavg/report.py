@@ -136,7 +136,13 @@ class ModelReport:
         return _eig_distance(self.multiplier_true, self.multiplier_predicted)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe form (no NaN or infinity: those become null)."""
+        """JSON-safe form (no NaN or infinity: those become null).
+
+        Multipliers are lists of numbers, or of ``[re, im]`` pairs when complex. For the hopper,
+        ``fixed_point_offset_mm`` is the offset between the section fixed points of the true map and
+        of P_bar (every reading is in ``fixed_point_offsets_mm``), and ``max_residual_mm`` the largest
+        |a - a_bar| on the wall clock over both Fig. 3 runs (every time axis in ``residuals_mm``).
+        """
         a = self.analysis
         hop = self.hopper
         offsets = dict(hop.offsets_mm) if hop else {}
