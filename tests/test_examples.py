@@ -34,6 +34,14 @@ def test_python_model(monkeypatch, tmp_path, capsys) -> None:
 def test_model_file(monkeypatch, tmp_path, capsys) -> None:
     out = run("model_file.py", monkeypatch, tmp_path, capsys)
     assert "verdict: STABLE" in out
+    # the lines docs/tutorial.md quotes: f_bar = u - x (the pulse averages to 1), DR_bar = 1 - eps k,
+    # S1 = -k, W = S1 + x1* Df_bar = -k - 2 pi
+    for line in ("f_bar(x2) = u - x   [symbolic", "Df_bar(x2*) = -1", "x1* = 6.2831853",
+                 "DR_bar(x2*) = -eps*k + 1 = 0.95   (eq. npDRgeneral)", "S1 = -k = -0.5   [symbolic",
+                 "DP_bar = DR_bar (I + eps x1* Df_bar) = 0.3530974 at eps = 0.1",
+                 "W = S0^T S1 + x1* Df_bar = -k - 2*pi = -6.7831853",
+                 "W + W^T negative definite (Cor. 1): yes"):
+        assert line in out, line
     line = [ln for ln in out.splitlines() if ln.startswith("predicted multiplier:")][0]
     got, closed = float(line.split()[2]), float(line.split()[-1])
     assert got == pytest.approx((1 - 0.1 * 0.5) * (1 - 2 * math.pi * 0.1), rel=1e-12)

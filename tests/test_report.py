@@ -213,8 +213,11 @@ def test_convergence_and_multiplier_figures(built) -> None:
     err = [ln for ln in ax.get_lines() if "lambda" in ln.get_label()][0]
     np.testing.assert_allclose(err.get_ydata(), rep.comparison.error)
     assert not fig.texts                          # the hopper satisfies Def. 1: no warning stamp
-    fig = figure_multipliers(rep.comparison, rep.analysis)
+    fig = figure_multipliers(rep.comparison, rep.analysis, rep.multiplier_true)
     ax1, ax2 = fig.axes
+    assert {"true at the model's eps = 2", "predicted at the model's eps = 2"} <= set(_labels(ax2))
+    at_model = [ln for ln in ax2.get_lines() if ln.get_label() == "true at the model's eps = 2"][0]
+    assert at_model.get_xdata()[0] == pytest.approx(TRUE_MULT, rel=1e-9)
     assert {"true multiplier", "predicted (Thm. 1)"} <= set(_labels(ax1))
     assert {"unit circle", "true multipliers", "predicted (Thm. 1)"} <= set(_labels(ax2))
     circle = [ln for ln in ax2.get_lines() if ln.get_label() == "unit circle"][0]

@@ -506,8 +506,9 @@ def figure_convergence(cmp: Comparison, rep: AveragingReport) -> Figure:
     return fig
 
 
-def figure_multipliers(cmp: Comparison, rep: AveragingReport) -> Figure:
-    """True and predicted multipliers against eps (moduli), and in the complex plane with the unit circle."""
+def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.ndarray | None = None) -> Figure:
+    """True and predicted multipliers against eps (moduli), and in the complex plane with the unit circle;
+    ``true_at_model`` adds the true and predicted multipliers at the model's own eps (``rep.eps``)."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10.0, 4.2))
@@ -530,6 +531,13 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport) -> Figure:
     pv = np.concatenate(cmp.predicted_eigenvalues)
     ax2.plot(tv.real, tv.imag, "o", color="C0", ls="none", label="true multipliers")
     ax2.plot(pv.real, pv.imag, "x", color="C1", ls="none", label="predicted (Thm. 1)")
+    if true_at_model is not None and rep.predicted_eigenvalues is not None:
+        tm = np.asarray(true_at_model, dtype=complex)
+        pm = np.asarray(rep.predicted_eigenvalues, dtype=complex)
+        ax2.plot(tm.real, tm.imag, "s", color="C2", ls="none", fillstyle="none",
+                 label=f"true at the model's eps = {rep.eps:g}")
+        ax2.plot(pm.real, pm.imag, "+", color="C3", ls="none", markersize=9,
+                 label=f"predicted at the model's eps = {rep.eps:g}")
     ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)",
             title="complex plane, eps = " + ", ".join(f"{e:g}" for e in eps))
     ax2.set_aspect("equal", adjustable="datalim")
@@ -731,7 +739,7 @@ def write_report(rep: ModelReport, out_dir: str | os.PathLike[str],
         figs["fig3"] = figure_fig3(rep.hopper, rep.analysis)
     if rep.comparison is not None:
         figs["convergence"] = figure_convergence(rep.comparison, rep.analysis)
-        figs["multipliers"] = figure_multipliers(rep.comparison, rep.analysis)
+        figs["multipliers"] = figure_multipliers(rep.comparison, rep.analysis, rep.multiplier_true)
     written: dict[str, str] = {}
     images: dict[str, bytes] = {}
     for name, fig in figs.items():
