@@ -654,6 +654,9 @@ def _choose_guard(core: _Core, num_for: Callable[[_GuardSym], _Num], xs: np.ndar
                         f"{', '.join(g.name for g in guards)})")
 
 
+_NUM_CACHE: dict[tuple[Any, ...], tuple[_Core, _Num]] = {}
+
+
 def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = None
            ) -> tuple[HybridSystem, _Core, _GuardSym, _Num, str]:
     system = _prepare(model, eps)
@@ -663,7 +666,16 @@ def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = Non
 
     def num_for(g: _GuardSym) -> _Num:
         if g.name not in nums:
-            nums[g.name] = _Num(core, params, g)
+            # the numeric form (lambdified F, gamma, R and their Jacobians) depends only on the core,
+            # the guard and the parameter values: reuse it across calls (reduced_reset per point)
+            key = (id(core), g.name, tuple(sorted(params.items())))
+            hit = _NUM_CACHE.get(key)
+            if hit is None or hit[0] is not core:
+                if len(_NUM_CACHE) >= 64:
+                    _NUM_CACHE.pop(next(iter(_NUM_CACHE)))
+                hit = (core, _Num(core, params, g))
+                _NUM_CACHE[key] = hit
+            nums[g.name] = hit[1]
         return nums[g.name]
 
     if guard is not None:

@@ -194,8 +194,8 @@ def _physical_a(z: np.ndarray, zdot: np.ndarray, flight: np.ndarray, z0: float, 
     return np.where(flight, flight_a, stance_a)
 
 
-def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Sequence[float] | None = None
-                      ) -> HopperExperiment:
+def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Sequence[float] | None = None,
+                      report: AveragingReport | None = None) -> HopperExperiment:
     """Fig. 3 of the paper: the hopper from two initial energies, hybrid against averaged; and the
     readings of the fixed-point offset claim of Sec. IV-C.
 
@@ -207,6 +207,8 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
         Number of hops per run.
     a0s : sequence of float, optional
         Initial energies (default: 0.75 a* and 1.25 a*).
+    report : AveragingReport, optional
+        :func:`hybavg.analyze`'s result for ``system``, if already computed.
     """
     from .averaged import averaged_system
     from .modelfile import load_model
@@ -218,7 +220,7 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
     a_star = k / beta
     z0 = 1.0
     phys = load_model("hopper-physical").with_params(**{n: p[n] for n in HOPPER_PARAMS})
-    avg = averaged_system(system)
+    avg = averaged_system(system, report=report)
     L = avg.phase_period
     runs = []
     for a0 in (a0s if a0s is not None else (A_BELOW * a_star, A_ABOVE * a_star)):
@@ -460,7 +462,7 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
     hop = None
     if is_paper_hopper(system) and fp_true is not None and mult is not None:
         t0 = stage(f"Fig. 3: hopper-physical and the averaged ODE over {FIG3_HOPS} hops from two energies")
-        hop = hopper_experiment(system)
+        hop = hopper_experiment(system, report=rep)
         timings["hopper experiment"] = time.perf_counter() - t0
         t0 = stage("claims of Sec. IV-C")
         claims = hopper_claims(system, rep, hop, fp_true["a"], complex(mult[0]))
@@ -502,7 +504,7 @@ def figure_convergence(cmp: Comparison, rep: AveragingReport) -> Figure:
     ax.set_xlabel(r"$\varepsilon$ (dimensionless)")
     ax.set_ylabel(r"eigenvalue error (dimensionless)")
     _stamp(fig, rep)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.subplots_adjust(left=0.16, right=0.97, bottom=0.13, top=0.86)
     return fig
 
 
@@ -543,7 +545,7 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.legend(fontsize="small", loc="lower left")
     _stamp(fig, rep)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.13, top=0.86, wspace=0.28)
     return fig
 
 
@@ -579,7 +581,7 @@ def figure_fig3(exp: HopperExperiment, rep: AveragingReport) -> Figure:
     for ax in (ax1, ax2, ax3):
         ax.legend(fontsize="x-small", loc="upper right", ncol=2)
     _stamp(fig, rep)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.07, top=0.93, hspace=0.1)
     return fig
 
 
