@@ -169,3 +169,18 @@ def test_compare_plot_says_when_def1_fails() -> None:
     plot_comparison(ok, ax=ax2)
     assert "Def. 1" not in ax2.get_title()
     assert np.all(np.isfinite(ok.error))
+
+
+def test_report_figures_say_when_def1_fails() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from hybavg.averaging import _scipy_true_fixed_point, compare
+    from hybavg.report import figure_convergence, figure_multipliers
+
+    rep = analyze("counterexample")
+    assert rep.condition("vi_c").status == "fail"
+    cmp = compare("counterexample", [0.01, 0.02], true_map=_scipy_true_fixed_point)
+    for fig in (figure_convergence(cmp, rep), figure_multipliers(cmp, rep)):
+        texts = [t.get_text() for t in fig.texts]
+        assert any("Def. 1 fails: (vi)(c)" in t and "Thm. 1 does not apply" in t for t in texts), texts
