@@ -210,6 +210,8 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
     report : AveragingReport, optional
         :func:`hybavg.analyze`'s result for ``system``, if already computed.
     """
+    from scipy.integrate import trapezoid
+
     from .averaged import averaged_system
     from .modelfile import load_model
     from .return_map import return_map
@@ -285,8 +287,8 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
                    samples_per_step=32)
     seg = one.segments[0]
     psi, a = seg.x[:, 0], seg.x[:, 1]
-    offsets["orbit average in phase time"] = 1e3 * abs(float(np.trapezoid(a, psi) / (psi[-1] - psi[0])) - a_star)
-    offsets["orbit average in stance time"] = 1e3 * abs(float(np.trapezoid(a, seg.t) / (seg.t[-1] - seg.t[0]))
+    offsets["orbit average in phase time"] = 1e3 * abs(float(trapezoid(a, psi) / (psi[-1] - psi[0])) - a_star)
+    offsets["orbit average in stance time"] = 1e3 * abs(float(trapezoid(a, seg.t) / (seg.t[-1] - seg.t[0]))
                                                         - a_star)
     po = simulate(phys, {"z": z0, "zdot": -a_true * omega}, mode="stance", t_max=1e3, max_events=2, rtol=1e-12,
                   atol=1e-14, samples_per_step=32)
@@ -298,9 +300,9 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
     a_formula = np.sqrt((z0 - zz) ** 2 + (zd / omega) ** 2)
     span = tt[-1] - tt[0]
     offsets["wall-clock orbit average, flight a = touchdown value"] = 1e3 * abs(
-        float(np.trapezoid(a_energy, tt) / span) - a_star)
+        float(trapezoid(a_energy, tt) / span) - a_star)
     offsets["wall-clock orbit average, flight a = sqrt((z0-z)^2+(zdot/omega)^2)"] = 1e3 * abs(
-        float(np.trapezoid(a_formula, tt) / span) - a_star)
+        float(trapezoid(a_formula, tt) / span) - a_star)
     offsets["end of the Fig. 3 runs, |a - a*| at the last touchdown"] = 1e3 * max(
         abs(float(r.a_touchdown[-1]) - a_star) for r in runs)
     return HopperExperiment(eps=eps, a_star=a_star, runs=tuple(runs), offsets_mm=offsets, hops=hops)
