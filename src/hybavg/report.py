@@ -536,11 +536,11 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
     ax2.plot(tv.real, tv.imag, "o", color="C0", ls="none", label="true multipliers")
     ax2.plot(pv.real, pv.imag, "x", color="C1", ls="none", label="predicted (Thm. 1)")
     if true_at_model is not None and rep.predicted_eigenvalues is not None:
-        tm = np.asarray(true_at_model, dtype=complex)
-        pm = np.asarray(rep.predicted_eigenvalues, dtype=complex)
-        ax2.plot(tm.real, tm.imag, "s", color="C2", ls="none", fillstyle="none",
+        tz = np.asarray(true_at_model, dtype=complex)
+        pz = np.asarray(rep.predicted_eigenvalues, dtype=complex)
+        ax2.plot(tz.real, tz.imag, "s", color="C2", ls="none", fillstyle="none",
                  label=f"true at the model's eps = {rep.eps:g}")
-        ax2.plot(pm.real, pm.imag, "+", color="C3", ls="none", markersize=9,
+        ax2.plot(pz.real, pz.imag, "+", color="C3", ls="none", markersize=9,
                  label=f"predicted at the model's eps = {rep.eps:g}")
     ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)",
             title="complex plane, eps = " + ", ".join(f"{e:g}" for e in eps))
