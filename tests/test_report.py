@@ -248,3 +248,19 @@ def test_cli_report_bad_input(tmp_path: Path) -> None:
         assert cli.main(["report", "no-such-model", "--out", str(tmp_path)]) == 2
     lines = err.getvalue().strip().splitlines()
     assert len(lines) == 2 and "eps must be positive" in lines[0]
+
+
+def test_report_md_sections(built) -> None:
+    _, out, _ = built
+    md = (out / "report.md").read_text()
+    for piece in ("## Model", "da/dt = -eps*(a*beta - k)*cos(psi)**2", "1/omega",          # equations, correction
+                  "## Def. 1", "| (vi)(c) | pass |",                                    # the Def. 1 table
+                  "f_bar(x2) = (-a*beta + k)/(2*omega)",                                 # closed forms and numbers
+                  "DR_bar(x2*) = -beta**2*eps*g/(k*omega**3) + 1 = 0.96076",
+                  "S1 = -beta**2*g/(k*omega**3) = -0.01962",
+                  "W = S0^T S1 + x1* Df_bar = -beta**2*g/(k*omega**3) - pi*beta/(2*omega) = -0.33377927",
+                  "| true fixed point | a = 0.04 |", "| true multipliers | 0.51255402 |",
+                  "| predicted (Thm. 1: DR_bar (I + eps x1* Df_bar)) | 0.35709669 |",
+                  "fitted log-log slope of the error: 1.99",
+                  "Verdict: **STABLE**", "every rate is negative"):
+        assert piece in md, piece
