@@ -22,7 +22,8 @@ __all__ = ["add_parsers", "run_hopper", "run_report"]
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--out", "-o", metavar="DIR", default=None, help=f"output directory (default: {default_out})")
     p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",
-                   help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE or several after one flag)")
+                   help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE or several after one flag; "
+                        "VALUE may be a constant expression such as pi/2)")
     p.add_argument("--eps", default="0.01,0.02,0.05,0.1", metavar="E1,E2,...",
                    help="eps values of the prediction-against-truth study (default: 0.01,0.02,0.05,0.1)")
     p.add_argument("--json", action="store_true", help="print report.json's content on stdout (files are still "
@@ -47,16 +48,6 @@ def add_parsers(subparsers: Any) -> None:
     p.set_defaults(func=run_hopper, model="hopper")
 
 
-def _flatten(items: Any) -> list[str]:
-    out: list[str] = []
-    for it in items or ():
-        if isinstance(it, list | tuple):
-            out.extend(_flatten(it))
-        else:
-            out.append(str(it))
-    return out
-
-
 def run_report(args: argparse.Namespace) -> int:
     """Run ``hybavg report``."""
     import os
@@ -73,7 +64,7 @@ def run_report(args: argparse.Namespace) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     eps = _eps_list(args.eps)
-    system = load_model(args.model, **parse_assignments(_flatten(args.param)))
+    system = load_model(args.model, **parse_assignments(args.param))
     name = os.path.splitext(os.path.basename(str(args.model)))[0]
     out = args.out or f"report-{name}"
     rep = build_report(system, eps_values=eps, progress=say)
