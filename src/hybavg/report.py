@@ -625,8 +625,8 @@ def to_markdown(rep: ModelReport, figures: Sequence[str] = ()) -> str:
                "eq. (vertHopVF) carries the factor 1/omega the print lacks (item 1); the flow is divided by "
                "omega to reach phase time (item 2); the guard has poles and a false root branch, so liftoff is "
                "its rising root with psi in (pi/2, 3pi/2) (item 5).", ""]
-    md += ["## Def. 1", "", _md_table(["condition", "status", "detail"],
-                                       [(c.id.replace("_", ")("), c.status, c.detail) for c in a.conditions]), ""]
+    def1 = [("(" + c.id.replace("_", ")(") + ")", c.status, c.detail) for c in a.conditions]
+    md += ["## Def. 1", "", _md_table(["condition", "status", "detail"], def1), ""]
     md += ["## Closed forms and numbers", "", "```", format_report(a), "```", ""]
     md += ["## True return map at the model's eps", ""]
     if rep.fixed_point_true is not None:
