@@ -5,6 +5,8 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
+- The averaged system (flow in phase time, P_bar = R_bar o Q_bar): :func:`averaged_system` ->
+  :class:`AveragedSystem`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ import logging as _logging
 
 from . import errors as errors
 from . import plotting as plotting
+from .averaged import AveragedSystem as AveragedSystem
+from .averaged import AveragedTrajectory as AveragedTrajectory
+from .averaged import averaged_system as averaged_system
 from .averaging import AveragingReport as AveragingReport
 from .averaging import Comparison as Comparison
 from .averaging import analyze as analyze
@@ -51,6 +56,8 @@ __version__ = "0.1.0"
 _logging.getLogger("hybavg").addHandler(_logging.NullHandler())
 
 __all__ = [
+    "AveragedSystem",
+    "AveragedTrajectory",
     "Averaging",
     "AveragingReport",
     "BatchResult",
@@ -71,6 +78,7 @@ __all__ = [
     "Status",
     "__version__",
     "analyze",
+    "averaged_system",
     "builtin_models",
     "compare",
     "errors",
