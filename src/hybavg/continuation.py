@@ -1,0 +1,1118 @@
+r"""Pseudo-arclength continuation of fixed points of the true return map, with Thm. 1's prediction.
+
+:func:`continuation` follows a fixed point x(p) of the true return map P(x; p) (:mod:`hybavg.return_map`)
+in one parameter p (the model's eps by default), the way Lemma 2 of De, Burden & Koditschek follows the
+fixed point rho(eps) from eps = 0, but without the eps-small assumption: it goes on until the parameter
+interval ends, the map stops existing, or ``max_points``. Along the branch it records the multipliers
+(eigenvalues of DP), the cycle's flow time and, for a model with averaging data, Thm. 1's prediction
+DP_bar = DR_bar (I + eps x1* Df_bar) at the same parameters, so that :class:`Branch` says where the
+prediction stops holding.
+
+Method (Keller's pseudo-arclength continuation; e.g. Kuznetsov, "Elements of Applied Bifurcation
+Theory", 3rd ed., Sec. 10.2; Allgower & Georg, "Introduction to Numerical Continuation Methods", Ch. 2)
+-------------------------------------------------------------------------------------------------
+The unknown is y = (x, p) in R^(n+1) and the branch is the zero set of G(x, p) = P(x; p) - x, whose
+derivative is DG = [DP - I, dP/dp]. With the unit tangent t_i at the accepted point y_i (the null vector
+of DG(y_i), oriented like t_(i-1)), one step of arclength ds predicts y_i + ds t_i and corrects by Newton's
+method on the n+1 equations G(y) = 0, t_i . (y - y_i) = ds. Its Jacobian [[DP - I, dP/dp], [t_i^T]] stays
+regular at a fold (where DP - I is singular but dP/dp is not in its range), so folds are passed, not
+stopped at. The step adapts: it grows after a corrector that converged in at most 2 iterations, shrinks
+after one that needed 5 or more, and is halved and retried when the corrector fails, the map fails, or
+the tangent turns by more than ``MAX_TURN`` radians in one step (which keeps a fold resolved).
+
+Derivatives
+-----------
+DP is exact (the variational equations with the saltation correction, :meth:`ReturnMap.jacobian`).
+dP/dp is not provided by the engine; it is the central difference (P(x; p + h) - P(x; p - h)) / (2h) with
+h = ``FD_REL_STEP`` max(1, |p|) = 1e-4 max(1, |p|). Its error is h^2/6 |d^3P/dp^3| (truncation) plus
+about delta/h from the integration error delta ~ rtol max(1, |x|) ~ 1e-12 of each evaluation (which is
+not smooth in p: the adaptive steps change with p); the sum is smallest near h = (3 delta/M3)^(1/3) ~
+1.4e-4 for M3 = |d^3P/dp^3| ~ 1, and with h = 1e-4 it is about 1e-8 (M3/6 + 1) in the units of x per unit
+p. This error enters only the corrector's Jacobian and the tangent, never the equations solved: a point
+is accepted when |G(x, p)|_inf <= ``tol`` max(1, |x|_inf), whatever dP/dp was, so the fixed points and
+their multipliers are as accurate as the map itself; the inexact column turns Newton's quadratic
+convergence into a linear one with rate about 1e-8, and tilts the tangent (and so the arclength values)
+by about 1e-8. The special points below are roots of functions of the exact DP at points with G = 0, so
+their location does not depend on h either. Where p - h or p + h is outside the map's domain, a one-sided
+difference (error O(h)) is used.
+
+Special points
+--------------
+Between two accepted points the test functions below are checked for a sign change; a change is
+located by Brent's method in the arclength sigma of the segment, each evaluation a corrector solve of
+G = 0, t_i . (y - y_i) = sigma, so the located point lies on the branch.
+
+* ``fold``: phi = det(DP - I) = prod(lambda - 1): a real multiplier through +1 (a turn of the branch in
+  p when dp/ds changes sign there; otherwise a branch point).
+* ``period_doubling``: phi = det(DP + I) = prod(lambda + 1): a real multiplier through -1.
+* ``neimark_sacker``: phi = prod_(i<j) (lambda_i lambda_j - 1) (the bialternate-product test function,
+  Kuznetsov Sec. 10.2.2), kept only when the located pair is complex (a real pair with lambda_i lambda_j
+  = 1 is a neutral saddle, not a bifurcation).
+* ``multiplier_zero``: phi = det(DP) = prod(lambda): a real multiplier through 0, where the approach to
+  the fixed point turns from monotone to oscillatory (alternating).
+* ``validity_limit`` (first only): phi = e(p) - (eig_atol + eig_rtol max|lambda_true|), e = max_i
+  |lambda_true,i - lambda_pred,pi(i)| over the best matching pi; before it the prediction is within the
+  tolerance.
+* ``verdict_mismatch`` (first only): phi = (rho_pred - 1)(rho_true - 1), rho the spectral radii: the
+  stability that Thm. 1's eigenvalues at this parameter imply first disagrees with the true map's.
+* ``phase_rate_zero`` (first only): phi = min of the phase rate F1 over the nominal orbit {(x1, x2(p)) :
+  x1 in [c, x1*]} through the branch's fixed point (Def. 1(i), docs/paper-notes.md item 6).
+* ``end``: the last point of the branch, with ``stop_reason``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import sympy as sp
+
+from . import stability
+from .errors import AnalysisError, HybavgError, ParameterError, ReturnMapError
+from .model import HybridSystem
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from .return_map import ReturnMap
+
+__all__ = ["Branch", "BranchPoint", "BranchPlot", "SpecialPoint", "ValidityRange", "continuation",
+           "plot_branch", "validity_range"]
+
+#: Default absolute tolerance on |lambda_true - lambda_pred| for the validity range.
+EIG_ATOL = 1e-2
+#: Default relative tolerance (times the true spectral radius) for the validity range.
+EIG_RTOL = 1e-2
+#: Relative step of the central difference dP/dp: h = FD_REL_STEP max(1, |p|) (see the module notes).
+FD_REL_STEP = 1e-4
+#: Largest turn of the tangent in one step (radians) before the step is halved.
+MAX_TURN = 0.25
+#: Corrector: Newton iterations allowed per step.
+MAX_CORRECTOR_ITER = 12
+
+KINDS = ("fold", "period_doubling", "neimark_sacker", "multiplier_zero", "validity_limit",
+         "verdict_mismatch", "phase_rate_zero", "end")
+
+
+class _MapFailure(Exception):
+    """The map could not be evaluated (status message in args[0])."""
+
+
+class _CorrectorFailure(Exception):
+    """The corrector did not converge."""
+
+
+# ====================================================================== results
+@dataclass(frozen=True)
+class BranchPoint:
+    """One point of a branch.
+
+    Attributes
+    ----------
+    value : float
+        The continuation parameter's value.
+    params : mapping
+        Every parameter value at this point.
+    fixed_point : ndarray (n,)
+        The fixed point in section coordinates.
+    eigenvalues : ndarray (n,) complex
+        Multipliers of the true return map (eigenvalues of the exact DP).
+    flow_time : float
+        Time of one cycle of the true orbit.
+    arclength : float
+        Pseudo-arclength from the start (in the Euclidean norm of (x, p)).
+    tangent : ndarray (n+1,)
+        Unit tangent (dx/ds, dp/ds).
+    predicted_eigenvalues : ndarray or None
+        Thm. 1's eigenvalues of DP_bar at these parameters (None without averaging data).
+    verdict : str or None
+        The leading-order verdict of the averaging analysis at these parameters.
+    min_phase_rate : float or None
+        Smallest phase rate F1 on the nominal orbit through the fixed point.
+    """
+
+    value: float
+    params: Mapping[str, float]
+    fixed_point: np.ndarray
+    eigenvalues: np.ndarray
+    flow_time: float
+    arclength: float
+    tangent: np.ndarray
+    predicted_eigenvalues: np.ndarray | None = None
+    verdict: str | None = None
+    min_phase_rate: float | None = None
+
+    @property
+    def spectral_radius(self) -> float:
+        """max |lambda| of the true multipliers."""
+        return float(np.max(np.abs(self.eigenvalues))) if self.eigenvalues.size else 0.0
+
+    @property
+    def predicted_spectral_radius(self) -> float | None:
+        """max |lambda| of the predicted multipliers."""
+        if self.predicted_eigenvalues is None:
+            return None
+        return float(np.max(np.abs(self.predicted_eigenvalues)))
+
+    @property
+    def eigenvalue_error(self) -> float | None:
+        """max |lambda_true - lambda_pred| over the best matching."""
+        if self.predicted_eigenvalues is None:
+            return None
+        return _eig_distance(self.eigenvalues, self.predicted_eigenvalues)
+
+    def to_dict(self, coords: Sequence[str]) -> dict[str, Any]:
+        """JSON-safe form (complex numbers as [re, im], non-finite numbers as None)."""
+        out: dict[str, Any] = {
+            "params": dict(self.params),
+            "fixed_point": {c: float(v) for c, v in zip(coords, self.fixed_point, strict=True)},
+            "eigenvalues": _cplx(self.eigenvalues),
+            "spectral_radius": self.spectral_radius,
+            "flow_time": self.flow_time,
+            "arclength": self.arclength,
+        }
+        if self.predicted_eigenvalues is not None:
+            out["predicted_eigenvalues"] = _cplx(self.predicted_eigenvalues)
+            out["predicted_spectral_radius"] = self.predicted_spectral_radius
+            out["eigenvalue_error"] = self.eigenvalue_error
+            out["verdict"] = self.verdict
+        if self.min_phase_rate is not None:
+            out["min_phase_rate"] = self.min_phase_rate
+        return _json(out)
+
+
+@dataclass(frozen=True)
+class SpecialPoint:
+    """A located special point (see the module notes for each ``kind``).
+
+    Attributes
+    ----------
+    kind : str
+        One of ``fold, period_doubling, neimark_sacker, multiplier_zero, validity_limit,
+        verdict_mismatch, phase_rate_zero, end``.
+    point : BranchPoint
+        The point on the branch.
+    message : str
+        What happens there, in words.
+    segment : int
+        Index i of the branch segment (points i and i+1) it lies in.
+    """
+
+    kind: str
+    point: BranchPoint
+    message: str
+    segment: int
+
+    @property
+    def value(self) -> float:
+        """The continuation parameter's value."""
+        return self.point.value
+
+    def to_dict(self, coords: Sequence[str]) -> dict[str, Any]:
+        """JSON-safe form with ``kind, params, fixed_point, eigenvalues, message``."""
+        d = self.point.to_dict(coords)
+        return _json({"kind": self.kind, "params": d["params"], "fixed_point": d["fixed_point"],
+                      "eigenvalues": d["eigenvalues"], "message": self.message,
+                      **({"predicted_eigenvalues": d["predicted_eigenvalues"]} if "predicted_eigenvalues" in d
+                         else {})})
+
+
+@dataclass(frozen=True)
+class ValidityRange:
+    """How far Thm. 1's prediction holds along a branch (None: not reached on the branch).
+
+    Attributes
+    ----------
+    parameter : str
+    start, reached : float
+        Where the branch started and the farthest parameter value it reached.
+    eig_atol, eig_rtol : float
+        The tolerance: |lambda_true - lambda_pred| <= eig_atol + eig_rtol max|lambda_true|.
+    validity_limit : float or None
+        First parameter value where the tolerance is exceeded.
+    verdict_mismatch : float or None
+        First parameter value where the predicted and the true stability disagree.
+    phase_rate_zero : float or None
+        First parameter value where the phase rate reaches zero on the nominal orbit.
+    """
+
+    parameter: str
+    start: float
+    reached: float
+    eig_atol: float
+    eig_rtol: float
+    validity_limit: float | None
+    verdict_mismatch: float | None
+    phase_rate_zero: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form."""
+        return _json(dataclasses.asdict(self))
+
+    def text(self) -> str:
+        """One line: the three limits."""
+        def one(v: float | None) -> str:
+            return f"{v:.10g}" if v is not None else f"not reached up to {self.parameter} = {self.reached:.6g}"
+
+        return (f"validity range in {self.parameter} from {self.start:.6g}: eigenvalues within "
+                f"{self.eig_atol:g} + {self.eig_rtol:g} max|lambda| up to {one(self.validity_limit)}; "
+                f"predicted and true stability first disagree at {one(self.verdict_mismatch)}; "
+                f"phase rate first zero at {one(self.phase_rate_zero)}")
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A continued branch of fixed points of the true return map (see :func:`continuation`).
+
+    Attributes
+    ----------
+    model : str
+    parameter : str
+        The continuation parameter.
+    coords : tuple of str
+        The section coordinates (names of ``fixed_point``'s entries).
+    start, stop : float
+        The requested parameter interval (the branch may turn and end at either end).
+    points : tuple of BranchPoint
+    special_points : tuple of SpecialPoint
+        Located special points in branch order, the ``end`` point last.
+    stop_reason : str
+    validity : ValidityRange or None
+        None for a model without averaging data.
+    notes : tuple of str
+    """
+
+    model: str
+    parameter: str
+    coords: tuple[str, ...]
+    start: float
+    stop: float
+    points: tuple[BranchPoint, ...]
+    special_points: tuple[SpecialPoint, ...]
+    stop_reason: str
+    validity: ValidityRange | None
+    eig_atol: float
+    eig_rtol: float
+    fd_step: float
+    notes: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def values(self) -> np.ndarray:
+        """The parameter along the branch."""
+        return np.array([q.value for q in self.points])
+
+    @property
+    def fixed_points(self) -> np.ndarray:
+        """(M, n) fixed points along the branch."""
+        return np.array([q.fixed_point for q in self.points])
+
+    @property
+    def spectral_radius(self) -> np.ndarray:
+        """True spectral radius along the branch."""
+        return np.array([q.spectral_radius for q in self.points])
+
+    @property
+    def predicted_spectral_radius(self) -> np.ndarray | None:
+        """Predicted spectral radius along the branch (None without averaging data)."""
+        if not self.points or self.points[0].predicted_eigenvalues is None:
+            return None
+        return np.array([q.predicted_spectral_radius for q in self.points], dtype=float)
+
+    def special(self, kind: str) -> tuple[SpecialPoint, ...]:
+        """The special points of one kind."""
+        if kind not in KINDS:
+            raise ValueError(f"unknown kind {kind!r} (kinds: {', '.join(KINDS)})")
+        return tuple(s for s in self.special_points if s.kind == kind)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dict: ``parameter, branch, special_points, stop_reason`` and more."""
+        return _json({
+            "model": self.model,
+            "parameter": self.parameter,
+            "coords": list(self.coords),
+            "start": self.start,
+            "stop": self.stop,
+            "branch": [q.to_dict(self.coords) for q in self.points],
+            "special_points": [s.to_dict(self.coords) for s in self.special_points],
+            "stop_reason": self.stop_reason,
+            "validity": None if self.validity is None else self.validity.to_dict(),
+            "eig_atol": self.eig_atol,
+            "eig_rtol": self.eig_rtol,
+            "fd_step": self.fd_step,
+            "notes": list(self.notes),
+        })
+
+    def plot(self, fig: Figure | None = None) -> BranchPlot:
+        """:func:`plot_branch` of this branch."""
+        return plot_branch(self, fig=fig)
+
+
+# ====================================================================== small helpers
+def _cplx(v: np.ndarray) -> list[list[float]]:
+    return [[float(np.real(z)), float(np.imag(z))] for z in np.asarray(v)]
+
+
+def _json(v: Any) -> Any:
+    from .averaging import _jsonable
+
+    return _jsonable(v)
+
+
+def _eig_distance(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.optimize import linear_sum_assignment
+
+    a = np.asarray(a, dtype=complex)
+    b = np.asarray(b, dtype=complex)
+    cost = np.abs(a[:, None] - b[None, :])
+    r, c = linear_sum_assignment(cost)
+    return float(np.max(cost[r, c])) if cost.size else 0.0
+
+
+def _eigvals(J: np.ndarray) -> np.ndarray:
+    return np.linalg.eigvals(np.atleast_2d(J)).astype(complex)
+
+
+# ====================================================================== the map at other parameters
+class _Family:
+    """P(x; p) for one map and one parameter, at any p, without regenerating code.
+
+    :meth:`ReturnMap.with_params` rebuilds the map through :func:`hybavg.return_map`, which regenerates
+    the model's source (a fraction of a second); a parameter is only an entry of the compiled
+    parameter array, so the map at another value is the same map with that entry replaced. The test
+    suite checks that the result agrees with ``with_params`` bit for bit.
+    """
+
+    def __init__(self, rm: ReturnMap, pname: str) -> None:
+        self.rm = rm
+        self.pname = pname
+        self.index = rm.param_names.index(pname)
+        self._cache: dict[float, ReturnMap] = {}
+
+    def at(self, p: float) -> ReturnMap:
+        m = self._cache.get(p)
+        if m is None:
+            if len(self._cache) > 64:
+                self._cache.clear()
+            pv = np.array(self.rm._p, dtype=np.float64)
+            pv[self.index] = p
+            m = dataclasses.replace(self.rm, params={**dict(self.rm.params), self.pname: float(p)}, _p=pv)
+            self._cache[p] = m
+        return m
+
+    def evaluate(self, x: np.ndarray, p: float, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None, float]:
+        if not (math.isfinite(p) and np.all(np.isfinite(x))):
+            raise _MapFailure(f"non-finite point {self.pname} = {p}, x = {x}")
+        res = self.at(float(p)).evaluate(np.ascontiguousarray(x, dtype=np.float64), jacobian=jacobian)
+        if not res.success:
+            raise _MapFailure(f"at {self.pname} = {p:.12g}, x = {list(map(float, x))}: {res.message}")
+        return res.x2_next, res.jacobian, float(res.flow_time)
+
+    def dP_dp(self, x: np.ndarray, p: float) -> np.ndarray:
+        """Central difference in p (one-sided where one side leaves the map's domain)."""
+        h = FD_REL_STEP * max(1.0, abs(p))
+        try:
+            up = self.evaluate(x, p + h, False)[0]
+        except _MapFailure:
+            up = None
+        try:
+            dn = self.evaluate(x, p - h, False)[0]
+        except _MapFailure:
+            dn = None
+        if up is not None and dn is not None:
+            return (up - dn) / (2 * h)
+        mid = self.evaluate(x, p, False)[0]
+        if up is not None:
+            return (up - mid) / h
+        if dn is not None:
+            return (mid - dn) / h
+        raise _MapFailure(f"P cannot be evaluated at {self.pname} = {p:.12g} +- {h:.3g}")
+
+
+# ====================================================================== the averaged prediction
+class _Prediction:
+    """Thm. 1's prediction at any parameter values of one model.
+
+    Fast path: the closed forms of the analysis at the start (DR_bar(x2*), Df_bar(x2*), S0, S1, in the
+    parameters only) and x1* - c from the averaging data and the guard's phase reset, lambdified once;
+    DP_bar = DR_bar (I + eps (x1* - c) Df_bar) (Thm. 1) and the verdict by
+    :func:`hybavg.stability.leading_order_verdict`. Checked against :func:`hybavg.analyze` at the start;
+    without closed forms (or when the check fails) :func:`hybavg.analyze` runs at every point.
+    """
+
+    def __init__(self, system: HybridSystem) -> None:
+        from .averaging import analyze
+
+        self.system = system
+        self.report = analyze(system)
+        self.available = self.report.predicted_eigenvalues is not None
+        self.averageable = self.report.averageable
+        self.method = "analyze at every point"
+        self._fast: Callable[[Mapping[str, float]], tuple[np.ndarray, str]] | None = None
+        if self.available:
+            try:
+                self._fast = self._build_fast()
+            except (HybavgError, TypeError, ValueError, KeyError, ArithmeticError):
+                self._fast = None
+            if self._fast is not None:
+                got = self._fast(system.params)[0]
+                want = np.asarray(self.report.predicted_eigenvalues)
+                scale = max(1.0, float(np.max(np.abs(want))))
+                if not (got.shape == want.shape and _eig_distance(got, want) <= 1e-10 * scale):
+                    self._fast = None
+                else:
+                    self.method = "closed forms of the analysis (DR_bar, Df_bar, S0, S1 in the parameters)"
+        self._cache: dict[tuple[float, ...], tuple[np.ndarray | None, str | None]] = {}
+
+    def _build_fast(self) -> Callable[[Mapping[str, float]], tuple[np.ndarray, str]] | None:
+        rep, system = self.report, self.system
+        avg = system.averaging
+        if avg is None or len(system.modes) > 1:
+            return None
+        mats = [rep.DRbar_expr, rep.averaged_field.jacobian_expr, rep.S0_expr, rep.S1_expr]
+        if any(m is None for m in mats):
+            return None
+        names = list(system.params)
+        syms = [system.symbol(k) for k in names]
+        allowed = set(syms)
+        guard = next((g for g in system.guards if g.name == rep.guard), None)
+        if guard is None:
+            return None
+        ip = system.states.index(avg.phase)
+        L_expr = system.expand(avg.fixed_point[avg.phase]) - system.expand(guard.reset[ip])
+        exprs = [sp.Matrix(m) for m in mats] + [sp.Matrix([[L_expr]])]
+        for m in exprs:
+            # model symbols may be created with assumptions: compare by name
+            free = {s.name for s in m.free_symbols}
+            if not free <= {s.name for s in allowed}:
+                return None
+        byname = {s.name: s for s in syms}
+        exprs = [m.xreplace({s: byname[s.name] for s in m.free_symbols}) for m in exprs]
+        fns = [sp.lambdify(syms, m, modules="numpy") for m in exprs]
+        eps_name = avg.eps
+
+        def fast(params: Mapping[str, float]) -> tuple[np.ndarray, str]:
+            args = [float(params[k]) for k in names]
+            DR, Df, S0, S1, L = (np.atleast_2d(np.asarray(f(*args), dtype=float)) for f in fns)
+            n = DR.shape[0]
+            Lv = float(L[0, 0])
+            DP = DR @ (np.eye(n) + float(params[eps_name]) * Lv * Df)   # Thm. 1
+            if not self.averageable:
+                verdict = "inconclusive"
+            else:
+                verdict = stability.leading_order_verdict(S0, S1, Df, Lv).verdict
+            return np.linalg.eigvals(DP).astype(complex), verdict
+
+        return fast
+
+    def at(self, params: Mapping[str, float]) -> tuple[np.ndarray | None, str | None]:
+        if not self.available:
+            return None, None
+        key = tuple(float(params[k]) for k in self.system.params)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        if self._fast is not None:
+            with np.errstate(all="ignore"):
+                eig, verdict = self._fast(params)
+            out: tuple[np.ndarray | None, str | None] = (eig, verdict)
+        else:
+            from .averaging import analyze
+
+            try:
+                rep = analyze(self.system.with_params(**dict(params)))
+                out = (None if rep.predicted_eigenvalues is None else
+                       np.asarray(rep.predicted_eigenvalues, dtype=complex), rep.verdict)
+            except HybavgError:
+                out = (None, None)
+        if len(self._cache) > 4096:
+            self._cache.clear()
+        self._cache[key] = out
+        return out
+
+
+class _PhaseRate:
+    """min over x1 in [c, x1*] of the phase rate F1(x1, x2; p) (Def. 1(i) on the nominal orbit)."""
+
+    def __init__(self, system: HybridSystem, guard_name: str) -> None:
+        avg = system.averaging
+        assert avg is not None
+        self.system = system
+        ip = system.states.index(avg.phase)
+        self.islow = [system.states.index(s) for s in avg.slow]
+        self.ip = ip
+        guard = system.guard(guard_name)
+        names = list(system.params)
+        syms = [system.symbol(k) for k in names]
+        X = list(system.state_symbols)
+        self.names = names
+        self.rate = sp.lambdify([X, syms], system.flow_matrix(system.guard_mode(guard_name).name)[ip],
+                                modules="numpy")
+        self.x1s = sp.lambdify([syms], system.expand(avg.fixed_point[avg.phase]), modules="numpy")
+        self.c = sp.lambdify([syms], system.expand(guard.reset[ip]), modules="numpy")
+        if set(system.expand(guard.reset[ip]).free_symbols) & set(X):
+            raise AnalysisError("the phase reset depends on the state")
+
+    def __call__(self, x2: np.ndarray, params: Mapping[str, float]) -> float:
+        from scipy.optimize import minimize_scalar
+
+        pv = [float(params[k]) for k in self.names]
+        a, b = float(self.c(pv)), float(self.x1s(pv))
+        n = len(self.system.states)
+        grid = np.linspace(a, b, 257)
+        X = np.zeros((n, grid.size))
+        X[self.ip] = grid
+        for j, v in zip(self.islow, x2, strict=True):
+            X[j] = v
+        with np.errstate(all="ignore"):
+            vals = np.broadcast_to(np.asarray(self.rate(X, pv), dtype=float), grid.shape)
+        if not np.all(np.isfinite(vals)):
+            return math.nan
+        k = int(np.argmin(vals))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+        best = float(vals[k])
+        if hi > lo:
+            def f(s: float) -> float:
+                x = np.zeros(n)
+                x[self.ip] = s
+                x[self.islow] = x2
+                return float(self.rate(x, pv))
+
+            r = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12 * max(1, abs(b))})
+            if r.success and math.isfinite(float(r.fun)):
+                best = min(best, float(r.fun))
+        return best
+
+
+# ====================================================================== the continuation engine
+@dataclass
+class _State:
+    y: np.ndarray            # (x, p)
+    P: np.ndarray            # P(x; p)
+    J: np.ndarray            # DP
+    Gp: np.ndarray           # dP/dp
+    flow_time: float
+
+
+class _Engine:
+    def __init__(self, family: _Family, tol: float) -> None:
+        self.f = family
+        self.n = family.rm.dimension
+        self.tol = tol
+
+    def state(self, y: np.ndarray) -> _State:
+        x, p = y[:-1], float(y[-1])
+        Pv, J, ft = self.f.evaluate(x, p, True)
+        assert J is not None
+        return _State(y=y.copy(), P=Pv, J=J, Gp=self.f.dP_dp(x, p), flow_time=ft)
+
+    def converged(self, st: _State) -> bool:
+        x = st.y[:-1]
+        return float(np.max(np.abs(st.P - x))) <= self.tol * max(1.0, float(np.max(np.abs(x))))
+
+    def tangent(self, st: _State, prev: np.ndarray) -> np.ndarray:
+        n = self.n
+        A = np.zeros((n + 1, n + 1))
+        A[:n, :n] = st.J - np.eye(n)
+        A[:n, n] = st.Gp
+        A[n] = prev
+        rhs = np.zeros(n + 1)
+        rhs[n] = 1.0
+        try:
+            z = np.linalg.solve(A, rhs)
+        except np.linalg.LinAlgError:
+            z = np.linalg.svd(A[:n])[2][-1]
+        z = z / np.linalg.norm(z)
+        return z if float(z @ prev) >= 0 else -z
+
+    def correct(self, y0: np.ndarray, anchor: np.ndarray | None, t: np.ndarray | None, sigma: float,
+                fixed_p: float | None = None) -> tuple[_State, int]:
+        """Newton on G = 0 and t . (y - anchor) = sigma (or p = fixed_p)."""
+        n = self.n
+        y = y0.copy()
+        if fixed_p is not None:
+            y[-1] = fixed_p
+        last = math.inf
+        for it in range(1, MAX_CORRECTOR_ITER + 1):
+            st = self.state(y)
+            G = st.P - y[:-1]
+            A = np.zeros((n + 1, n + 1))
+            A[:n, :n] = st.J - np.eye(n)
+            A[:n, n] = st.Gp
+            r = np.zeros(n + 1)
+            r[:n] = G
+            if fixed_p is not None:
+                A[n, n] = 1.0
+                r[n] = y[-1] - fixed_p
+            else:
+                assert t is not None and anchor is not None
+                A[n] = t
+                r[n] = float(t @ (y - anchor)) - sigma
+            try:
+                dy = np.linalg.solve(A, -r)
+            except np.linalg.LinAlgError:
+                raise _CorrectorFailure("singular corrector matrix") from None
+            if not np.all(np.isfinite(dy)):
+                raise _CorrectorFailure("non-finite Newton step")
+            sx = 10 * self.tol * max(1.0, float(np.max(np.abs(y[:-1]))))
+            sp_ = 10 * self.tol * max(1.0, abs(float(y[-1])))
+            if (self.converged(st) and abs(float(r[n])) <= sp_ and float(np.max(np.abs(dy[:-1]))) <= sx
+                    and abs(float(dy[-1])) <= sp_):
+                # residual at tolerance and Newton's estimate of the remaining error as small
+                return st, it
+            size = float(np.linalg.norm(dy))
+            if it > 3 and size > 2 * last:
+                raise _CorrectorFailure("Newton's corrections grow")
+            last = size
+            y = y + dy
+        raise _CorrectorFailure(f"no convergence in {MAX_CORRECTOR_ITER} Newton iterations")
+
+
+def _test_functions(eig: np.ndarray, pred: np.ndarray | None, rate: float | None, atol: float,
+                    rtol: float) -> dict[str, float]:
+    """The test functions of the module notes (real numbers; NaN where not defined)."""
+    lam = np.asarray(eig, dtype=complex)
+    out = {
+        "fold": float(np.real(np.prod(lam - 1.0))),
+        "period_doubling": float(np.real(np.prod(lam + 1.0))),
+        "multiplier_zero": float(np.real(np.prod(lam))),
+    }
+    if lam.size >= 2:
+        prods = [lam[i] * lam[j] - 1.0 for i in range(lam.size) for j in range(i + 1, lam.size)]
+        out["neimark_sacker"] = float(np.real(np.prod(prods)))
+    rho = float(np.max(np.abs(lam))) if lam.size else 0.0
+    if pred is not None:
+        err = _eig_distance(lam, pred)
+        out["validity_limit"] = err - (atol + rtol * rho)
+        out["verdict_mismatch"] = (float(np.max(np.abs(pred))) - 1.0) * (rho - 1.0)
+    if rate is not None:
+        out["phase_rate_zero"] = rate
+    return out
+
+
+_FIRST_ONLY = ("validity_limit", "verdict_mismatch", "phase_rate_zero")
+
+
+def _crossed(kind: str, a: float, b: float) -> bool:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return False
+    if kind == "validity_limit":
+        return a <= 0 < b
+    if kind == "verdict_mismatch":
+        return a >= 0 > b
+    if kind == "phase_rate_zero":
+        return a > 0 >= b
+    return (a < 0 < b) or (a > 0 > b) or (b == 0 and a != 0)
+
+
+def continuation(model: Any, param: str | None = None, start: float | None = None, stop: float | None = None, *,
+                 params: Mapping[str, float] | None = None, guess: Any = None, step: float | None = None,
+                 max_step: float | None = None, min_step: float | None = None, max_points: int = 400,
+                 tol: float = 1e-11, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
+                 section: str | None = None, coords: Sequence[str] | str | None = None, on: str | None = None,
+                 rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
+                 progress: bool = False) -> Branch:
+    r"""Pseudo-arclength continuation of a fixed point of the true return map in one parameter.
+
+    Parameters
+    ----------
+    model : HybridSystem or str
+        A system, a built-in model name or a model-file path.
+    param : str, optional
+        The continuation parameter; default the model's eps (averaging data needed).
+    start, stop : float, optional
+        The parameter interval. The branch starts at ``start``, heads towards ``stop`` and ends when the
+        parameter leaves the interval at either end (after a fold it may come back to ``start``).
+        Default: from 1e-3 times the model's value to the model's value. For eps, a start at 0 (where
+        the hopper-like maps are the identity and every point is fixed) is moved to 1e-3 |stop|.
+    params : mapping, optional
+        Other parameter values.
+    guess : array-like or mapping, optional
+        Start of the first Newton solve at ``start``; default the map's default guess (the averaging
+        fixed point x2* at ``start``).
+    step, max_step, min_step : float, optional
+        First, largest and smallest arclength step; defaults |stop - start|/100, /25 and 1e-9 times.
+    max_points : int
+        Most points on the branch.
+    tol : float
+        A point is on the branch when |P(x) - x|_inf <= tol max(1, |x|_inf).
+    eig_atol, eig_rtol : float
+        Tolerance of the validity range: |lambda_true - lambda_pred| <= eig_atol + eig_rtol max|lambda_true|
+        (defaults :data:`EIG_ATOL` = 1e-2, :data:`EIG_RTOL` = 1e-2).
+    section, coords, on, rtol, atol, max_time
+        Passed to :func:`hybavg.return_map`.
+    progress : bool
+        Show a tqdm progress bar over the points.
+
+    Returns
+    -------
+    Branch
+
+    Raises
+    ------
+    ParameterError
+        Unknown parameter, bad interval or tolerances.
+    ReturnMapError
+        The first fixed point cannot be found.
+    """
+    from .modelfile import load_model
+    from .return_map import return_map
+
+    system = model if isinstance(model, HybridSystem) else load_model(model)
+    if params:
+        system = system.with_params(**dict(params))
+    avg = system.averaging
+    notes: list[str] = []
+    if param is None:
+        if avg is None:
+            raise ParameterError(f"model {system.name!r} has no averaging data, so no eps: name the parameter")
+        param = avg.eps
+    if param not in system.params:
+        raise ParameterError(f"unknown parameter {param!r} (parameters: {', '.join(system.params)})")
+    own = float(system.params[param])
+    if stop is None:
+        stop = own
+    if start is None:
+        start = 1e-3 * stop if (avg is not None and param == avg.eps) else own
+    start, stop = float(start), float(stop)
+    if not (math.isfinite(start) and math.isfinite(stop)) or start == stop:
+        raise ParameterError(f"the interval {param} = {start}:{stop} must have two different finite ends")
+    if avg is not None and param == avg.eps and start == 0.0:
+        start = 1e-3 * abs(stop) * (1 if stop > 0 else -1)
+        notes.append(f"start moved from eps = 0 to {start:g} (at eps = 0 the averaging form's map has no "
+                     "isolated fixed point to start from)")
+    for name, v in (("tol", tol), ("eig_atol", eig_atol)):
+        if not (v > 0 and math.isfinite(v)):
+            raise ParameterError(f"{name} must be positive and finite, got {v!r}")
+    if not (eig_rtol >= 0 and math.isfinite(eig_rtol)):
+        raise ParameterError(f"eig_rtol must be >= 0 and finite, got {eig_rtol!r}")
+    if int(max_points) < 2:
+        raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
+    span = abs(stop - start)
+    ds = float(step) if step is not None else span / 100
+    ds_max = float(max_step) if max_step is not None else span / 25
+    ds_min = float(min_step) if min_step is not None else 1e-9 * span
+    if not (0 < ds_min <= ds <= ds_max) or not all(map(math.isfinite, (ds, ds_max, ds_min))):
+        raise ParameterError(f"steps must satisfy 0 < min_step <= step <= max_step, got {ds_min}, {ds}, {ds_max}")
+    lo, hi = min(start, stop), max(start, stop)
+
+    system = system.with_params(**{param: start})
+    rm = return_map(system, section, coords, on=on, rtol=rtol, atol=atol, max_time=max_time)
+    fam = _Family(rm, param)
+    eng = _Engine(fam, tol)
+    pred: _Prediction | None = None
+    rate: _PhaseRate | None = None
+    if avg is not None and rm.on == "reset":
+        try:
+            pred = _Prediction(system)
+        except HybavgError as exc:
+            notes.append(f"no averaged prediction: {exc}")
+        if pred is not None:
+            if not pred.available:
+                notes.append(f"no averaged prediction: {pred.report.reason}")
+                pred = None
+            else:
+                notes.append(f"prediction: {pred.method}")
+                if not pred.averageable:
+                    notes.append("Def. 1 fails at the start (see hybavg analyze): Thm. 1's prediction is "
+                                 "shown but carries no guarantee")
+        if len(system.modes) == 1:
+            try:
+                rate = _PhaseRate(system, rm.section)
+            except (HybavgError, TypeError, ValueError, KeyError):
+                rate = None
+
+    def make_point(st: _State, s: float, t: np.ndarray) -> BranchPoint:
+        p = float(st.y[-1])
+        values = {**dict(system.params), param: p}
+        eig = _eigvals(st.J)
+        pe, verdict = pred.at(values) if pred is not None else (None, None)
+        mr = None
+        if rate is not None:
+            v = rate(st.y[:-1], values)
+            mr = v if math.isfinite(v) else None
+        return BranchPoint(value=p, params=MappingProxyType(values), fixed_point=st.y[:-1].copy(), eigenvalues=eig,
+                           flow_time=st.flow_time, arclength=s, tangent=t.copy(), predicted_eigenvalues=pe,
+                           verdict=verdict, min_phase_rate=mr)
+
+    def tests(q: BranchPoint) -> dict[str, float]:
+        return _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
+
+    # ---- first point: Newton at p = start
+    x0 = rm.default_guess() if guess is None else rm._point(guess, "guess")
+    y0 = np.append(np.asarray(x0, dtype=float), start)
+    try:
+        st0, _ = eng.correct(y0, None, None, 0.0, fixed_p=start)
+    except (_MapFailure, _CorrectorFailure) as exc:
+        raise ReturnMapError(f"no fixed point of the return map of {system.name!r} at {param} = {start:g} from "
+                             f"{rm._named(np.asarray(x0, dtype=float))}: {exc}") from None
+    direction = np.zeros(len(y0))
+    direction[-1] = 1.0 if stop > start else -1.0
+    t0 = eng.tangent(st0, direction)
+    if abs(t0[-1]) < 1e-12:
+        notes.append("the start point is at a fold (dp/ds = 0)")
+    points: list[BranchPoint] = [make_point(st0, 0.0, t0)]
+    states: list[_State] = [st0]
+    tangents = [t0]
+    specials: list[SpecialPoint] = []
+    first_done: set[str] = set()
+    stop_reason = f"max_points = {max_points} reached"
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(max_points), desc=f"continuation in {param}", unit="pt")
+        bar.update(1)
+
+    def on_segment(i: int, sigma: float) -> tuple[_State, BranchPoint]:
+        y_i, t_i = states[i].y, tangents[i]
+        st, _ = eng.correct(y_i + sigma * t_i, y_i, t_i, sigma)
+        return st, make_point(st, points[i].arclength + sigma, eng.tangent(st, t_i))
+
+    def locate(i: int) -> None:
+        """Special points between points i and i+1."""
+        from scipy.optimize import brentq
+
+        a, b = tests(points[i]), tests(points[i + 1])
+        sig1 = float(tangents[i] @ (states[i + 1].y - states[i].y))
+        for kind in KINDS[:-1]:
+            if kind not in a or kind not in b or (kind in _FIRST_ONLY and kind in first_done):
+                continue
+            if not _crossed(kind, a[kind], b[kind]):
+                continue
+            cache: dict[float, BranchPoint] = {}
+
+            def phi(sig: float, kind: str = kind, cache: dict[float, BranchPoint] = cache) -> float:
+                if sig <= 0:
+                    return a[kind]
+                if sig >= sig1:
+                    return b[kind]
+                q = on_segment(i, sig)[1]
+                cache[sig] = q
+                return tests(q)[kind]
+
+            try:
+                if b[kind] == 0:
+                    root = sig1
+                    q = points[i + 1]
+                else:
+                    root = brentq(phi, 0.0, sig1, xtol=1e-15 * max(1.0, abs(sig1)), rtol=4 * np.finfo(float).eps,
+                                  maxiter=200)
+                    q = cache.get(root) or on_segment(i, root)[1]
+            except (_MapFailure, _CorrectorFailure, ValueError, RuntimeError) as exc:
+                notes.append(f"{kind} between {param} = {points[i].value:.8g} and {points[i + 1].value:.8g} "
+                             f"not located: {exc}")
+                continue
+            msg = _message(kind, q, points[i], points[i + 1], param)
+            if msg is None:
+                continue
+            if kind in _FIRST_ONLY:
+                first_done.add(kind)
+            specials.append(SpecialPoint(kind=kind, point=q, message=msg, segment=i))
+
+    try:
+        while len(points) < max_points:
+            i = len(points) - 1
+            y_i, t_i = states[i].y, tangents[i]
+            while True:
+                try:
+                    st, iters = eng.correct(y_i + ds * t_i, y_i, t_i, ds)
+                    t_new = eng.tangent(st, t_i)
+                    if float(t_new @ t_i) < math.cos(MAX_TURN):
+                        raise _CorrectorFailure("the tangent turned too far")
+                    break
+                except (_MapFailure, _CorrectorFailure) as exc:
+                    ds *= 0.5
+                    if ds < ds_min:
+                        raise _Stop(f"step below min_step = {ds_min:.3g}: {exc}") from None
+            p_new = float(st.y[-1])
+            if not (lo <= p_new <= hi):
+                # the interval ends inside this step: the last point exactly at the end
+                end = hi if p_new > hi else lo
+                frac = (end - y_i[-1]) / (p_new - y_i[-1])
+                guess_y = y_i + frac * (st.y - y_i)
+                st, _ = eng.correct(guess_y, None, None, 0.0, fixed_p=end)
+                t_new = eng.tangent(st, t_i)
+                s = points[i].arclength + float(np.linalg.norm(st.y - y_i))
+                points.append(make_point(st, s, t_new))
+                states.append(st)
+                tangents.append(t_new)
+                locate(i)
+                which = "stop" if end == stop else "start"
+                stop_reason = f"reached {which} = {end:g} ({param} = {end:g})"
+                break
+            points.append(make_point(st, points[i].arclength + ds, t_new))
+            states.append(st)
+            tangents.append(t_new)
+            if bar is not None:
+                bar.update(1)
+            locate(i)
+            if iters <= 2:
+                ds = min(ds * 1.6, ds_max)
+            elif iters >= 5:
+                ds = max(ds * 0.6, ds_min)
+    except _Stop as exc:
+        stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
+    except (_MapFailure, _CorrectorFailure) as exc:
+        stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
+    finally:
+        if bar is not None:
+            bar.close()
+    specials.sort(key=lambda s: (s.segment, s.point.arclength))
+    specials.append(SpecialPoint(kind="end", point=points[-1], message=stop_reason, segment=len(points) - 2))
+    validity = None
+    if pred is not None:
+        def first(kind: str) -> float | None:
+            got = [s.value for s in specials if s.kind == kind]
+            return got[0] if got else None
+
+        far = max((q.value for q in points), key=lambda v: abs(v - start))
+        validity = ValidityRange(parameter=param, start=start, reached=far, eig_atol=float(eig_atol),
+                                 eig_rtol=float(eig_rtol), validity_limit=first("validity_limit"),
+                                 verdict_mismatch=first("verdict_mismatch"), phase_rate_zero=first("phase_rate_zero"))
+    return Branch(model=system.name, parameter=param, coords=tuple(rm.coords), start=start, stop=stop,
+                  points=tuple(points), special_points=tuple(specials), stop_reason=stop_reason, validity=validity,
+                  eig_atol=float(eig_atol), eig_rtol=float(eig_rtol), fd_step=FD_REL_STEP, notes=tuple(notes))
+
+
+class _Stop(Exception):
+    pass
+
+
+def _fmt_eig(v: np.ndarray) -> str:
+    parts = []
+    for z in np.asarray(v, dtype=complex):
+        parts.append(f"{z.real:.10g}" if abs(z.imag) <= 1e-12 * max(1.0, abs(z)) else f"{z.real:.8g}{z.imag:+.8g}j")
+    return ", ".join(parts)
+
+
+def _message(kind: str, q: BranchPoint, a: BranchPoint, b: BranchPoint, param: str) -> str | None:
+    """The message of a located special point (None: not a genuine one, e.g. a neutral saddle)."""
+    at = f"{param} = {q.value:.12g}"
+    lam = q.eigenvalues
+    if kind == "fold":
+        turns = (a.tangent[-1] > 0) != (b.tangent[-1] > 0)
+        return (f"fold at {at}: a multiplier through +1 ({_fmt_eig(lam)}); "
+                + ("the branch turns back in " + param if turns else
+                   "the branch does not turn in the parameter (a branch point?)"))
+    if kind == "period_doubling":
+        return f"period doubling at {at}: a multiplier through -1 ({_fmt_eig(lam)})"
+    if kind == "neimark_sacker":
+        k = int(np.argmin(np.abs(np.abs(lam) - 1.0)))
+        if abs(lam[k].imag) <= 1e-8 or abs(abs(lam[k]) - 1.0) > 1e-6:
+            return None
+        theta = math.atan2(abs(lam[k].imag), lam[k].real)
+        return (f"Neimark-Sacker at {at}: a complex pair on the unit circle (angle {theta:.10g} rad; "
+                f"multipliers {_fmt_eig(lam)})")
+    if kind == "multiplier_zero":
+        beyond = np.real(np.asarray(b.eigenvalues))
+        how = "oscillatory (alternating)" if np.any(beyond < 0) else "monotone"
+        return f"a real multiplier crosses zero at {at}: the approach to the fixed point turns {how} beyond it"
+    if kind == "validity_limit":
+        assert q.predicted_eigenvalues is not None
+        return (f"validity limit at {at}: beyond it the predicted eigenvalues ({_fmt_eig(q.predicted_eigenvalues)}) "
+                f"differ from the true ones ({_fmt_eig(lam)}) by more than the tolerance "
+                f"(error {q.eigenvalue_error:.6g})")
+    if kind == "verdict_mismatch":
+        rp, rt = q.predicted_spectral_radius, q.spectral_radius
+        bp, bt = b.predicted_spectral_radius or 0.0, b.spectral_radius
+        return (f"verdict mismatch from {at}: Thm. 1's eigenvalues say {'stable' if bp < 1 else 'unstable'} "
+                f"(spectral radius {bp:.6g} just beyond), the true map {'stable' if bt < 1 else 'unstable'} "
+                f"({bt:.6g}); at the point: predicted {rp:.10g}, true {rt:.10g}; leading-order verdict "
+                f"{q.verdict}")
+    if kind == "phase_rate_zero":
+        return f"the phase rate reaches zero on the nominal orbit at {at} (Def. 1(i) fails beyond)"
+    return None
+
+
+# ====================================================================== validity range on its own
+def validity_range(model: Any, stop: float | None = None, *, start: float | None = None,
+                   eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL, **kwargs: Any) -> ValidityRange:
+    """The validity range of Thm. 1's prediction in eps: :func:`continuation` in eps, its ``validity``.
+
+    Default interval: from 1e-3 times the model's eps to the model's eps.
+    """
+    system = model if isinstance(model, HybridSystem) else None
+    if system is None:
+        from .modelfile import load_model
+
+        system = load_model(model)
+    if system.averaging is None:
+        raise ParameterError(f"model {system.name!r} has no averaging data: no prediction to validate")
+    br = continuation(system, None, start, stop, eig_atol=eig_atol, eig_rtol=eig_rtol, **kwargs)
+    if br.validity is None:
+        raise AnalysisError(f"no averaged prediction for {system.name!r}: " + "; ".join(br.notes))
+    return br.validity
+
+
+# ====================================================================== plotting
+@dataclass(frozen=True)
+class BranchPlot:
+    """The figure of :func:`plot_branch`: ``figure``, ``axes`` (fixed point, spectral radius, multipliers)."""
+
+    figure: Figure
+    axes: tuple[Axes, ...]
+    lines: dict[str, Any] = field(default_factory=dict)
+
+
+def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
+    """Fixed point, spectral radius and real parts of the multipliers along the branch, true (solid) and
+    predicted by Thm. 1 (dashed), with the special points marked (vertical lines, labelled).
+
+    Returns a :class:`BranchPlot`; ``plt.show()`` is never called.
+    """
+    import matplotlib.pyplot as plt
+
+    if fig is None:
+        fig = plt.figure(figsize=(7, 8))
+    axes = fig.subplots(3, 1, sharex=True)
+    p = branch.values
+    lines: dict[str, Any] = {}
+    X = branch.fixed_points
+    for j, c in enumerate(branch.coords):
+        lines[f"fixed_point:{c}"] = axes[0].plot(p, X[:, j], "-", label=f"{c} (true)")[0]
+    axes[0].set_ylabel("fixed point")
+    lines["spectral_radius"] = axes[1].plot(p, branch.spectral_radius, "-", color="C0", label="true")[0]
+    prs = branch.predicted_spectral_radius
+    if prs is not None:
+        lines["predicted_spectral_radius"] = axes[1].plot(p, prs, "--", color="C1", label="predicted (Thm. 1)")[0]
+    axes[1].axhline(1.0, color="gray", lw=0.8, ls=":")
+    axes[1].set_ylabel("spectral radius")
+    eig = np.array([np.sort_complex(q.eigenvalues) for q in branch.points])
+    for j in range(eig.shape[1]):
+        lines[f"multiplier:{j}"] = axes[2].plot(p, eig[:, j].real, "-", color="C0",
+                                                 label="true (real part)" if j == 0 else None)[0]
+    if prs is not None:
+        pe = np.array([np.sort_complex(np.asarray(q.predicted_eigenvalues)) for q in branch.points])
+        for j in range(pe.shape[1]):
+            lines[f"predicted_multiplier:{j}"] = axes[2].plot(p, pe[:, j].real, "--", color="C1",
+                                                               label="predicted (real part)" if j == 0 else None)[0]
+    for yv in (0.0, 1.0, -1.0):
+        axes[2].axhline(yv, color="gray", lw=0.8, ls=":")
+    axes[2].set_ylabel("multipliers")
+    axes[2].set_xlabel(branch.parameter)
+    colors = {"fold": "C3", "period_doubling": "C4", "neimark_sacker": "C5", "multiplier_zero": "C2",
+              "validity_limit": "C1", "verdict_mismatch": "C6", "phase_rate_zero": "C7", "end": "k"}
+    for k, s in enumerate(branch.special_points):
+        if s.kind == "end":
+            continue
+        for ax in axes:
+            ax.axvline(s.value, color=colors[s.kind], lw=1.0, ls="-.")
+        lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [s.point.spectral_radius], "o",
+                                                      color=colors[s.kind], label=f"{s.kind} ({s.value:.6g})")[0]
+        for j in range(len(branch.coords)):
+            axes[0].plot([s.value], [s.point.fixed_point[j]], "o", color=colors[s.kind])
+    for ax in axes:
+        ax.legend(fontsize=7, loc="best")
+    axes[0].set_title(f"{branch.model}: fixed points of the true return map in {branch.parameter}")
+    fig.tight_layout()
+    return BranchPlot(figure=fig, axes=tuple(axes), lines=lines)
