@@ -16,8 +16,8 @@ derivative is DG = [DP - I, dP/dp]. With the unit tangent t_i at the accepted po
 of DG(y_i), oriented like t_(i-1)), one step of arclength ds predicts y_i + ds t_i and corrects by Newton's
 method on the n+1 equations G(y) = 0, t_i . (y - y_i) = ds. Its Jacobian [[DP - I, dP/dp], [t_i^T]] stays
 regular at a fold (where DP - I is singular but dP/dp is not in its range), so folds are passed, not
-stopped at. The step adapts: it grows after a corrector that converged in at most 2 iterations, shrinks
-after one that needed 5 or more, and is halved and retried when the corrector fails, the map fails, or
+stopped at. The step adapts: it grows after a corrector that converged in at most 3 evaluations, shrinks
+after one that needed 6 or more, and is halved and retried when the corrector fails, the map fails, or
 the tangent turns by more than ``MAX_TURN`` radians in one step (which keeps a fold resolved).
 
 Derivatives
@@ -716,7 +716,7 @@ def _crossed(kind: str, a: float, b: float) -> bool:
 def continuation(model: Any, param: str | None = None, start: float | None = None, stop: float | None = None, *,
                  params: Mapping[str, float] | None = None, guess: Any = None, step: float | None = None,
                  max_step: float | None = None, min_step: float | None = None, max_points: int = 400,
-                 tol: float = 1e-11, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
+                 tol: float = 1e-12, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
                  section: str | None = None, coords: Sequence[str] | str | None = None, on: str | None = None,
                  rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
                  progress: bool = False) -> Branch:
@@ -743,7 +743,9 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     max_points : int
         Most points on the branch.
     tol : float
-        A point is on the branch when |P(x) - x|_inf <= tol max(1, |x|_inf).
+        A point is on the branch when |P(x) - x|_inf <= tol max(1, |x|_inf) and Newton's next correction
+        (the estimated distance to the branch) is at most 10 tol max(1, |x|_inf) in x and 10 tol
+        max(1, |p|) in p.
     eig_atol, eig_rtol : float
         Tolerance of the validity range: |lambda_true - lambda_pred| <= eig_atol + eig_rtol max|lambda_true|
         (defaults :data:`EIG_ATOL` = 1e-2, :data:`EIG_RTOL` = 1e-2).
@@ -956,9 +958,9 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
             if bar is not None:
                 bar.update(1)
             locate(i)
-            if iters <= 2:
+            if iters <= 3:
                 ds = min(ds * 1.6, ds_max)
-            elif iters >= 5:
+            elif iters >= 6:
                 ds = max(ds * 0.6, ds_min)
     except _Stop as exc:
         stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"

@@ -1,0 +1,208 @@
+"""Continuation of the true return map's fixed points (hybavg.continuation): closed forms along the branch.
+
+Closed forms used here:
+
+* Hopper (Sec. IV, corrected stance equations, PAPER_NOTES 1), derived in tests/test_return_map.py's
+  ``hopper_multiplier``: a* = k/beta is a fixed point for every eps (on it a beta - k = 0, so a' = 0 and
+  the reset gives back a*), with the multiplier m(eps) = (1 - eps c) exp(-eps d), c = g beta^2/(k omega^3),
+  d = pi beta/(2 omega). It vanishes at eps0 = 1/c = k omega^3/(g beta^2) = 50000/981 and is negative
+  beyond (the approach to a* alternates). Thm. 1 predicts DP_bar = DR_bar (I + eps x1* Df_bar) =
+  (1 - eps c)(1 - eps d) (DR_bar = 1 - eps c exactly, Df_bar = -beta/(2 omega), x1* = pi). On the orbit
+  psi' = omega + eps (beta - k/a) sin(2 psi)/2 = omega: the phase rate never reaches zero.
+* Sec. V counterexample (x1* = 1): the true multiplier is (1 + eps) exp(-eps), the prediction
+  (1 + eps)(1 - eps) = 1 - eps^2; the phase rate is 1.
+
+The validity limits below are the roots of these closed forms (scipy's brentq to 1e-15), compared with
+the ones the continuation locates on the true branch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import hybavg
+from hybavg.continuation import EIG_ATOL, EIG_RTOL, Branch, _Family, continuation, validity_range
+from hybavg.errors import ParameterError
+
+OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
+C = G * BETA**2 / (K * OMEGA**3)
+D = math.pi * BETA / (2 * OMEGA)
+
+
+def hopper_true(eps: float) -> float:
+    return (1 - eps * C) * math.exp(-eps * D)
+
+
+def hopper_pred(eps: float) -> float:
+    return (1 - eps * C) * (1 - eps * D)
+
+
+@pytest.fixture(scope="module")
+def hopper_branch() -> Branch:
+    return continuation("hopper", "eps", 0.01, 60)
+
+
+def test_hopper_branch_stays_at_a_star_with_the_closed_form_multiplier(hopper_branch: Branch) -> None:
+    br = hopper_branch
+    assert br.parameter == "eps" and br.coords == ("a",)
+    assert br.stop_reason == "reached stop = 60 (eps = 60)"
+    v = br.values
+    assert v[0] == 0.01 and v[-1] == 60.0 and np.all(np.diff(v) > 0) and len(br) >= 20
+    pts = list(br.points) + [s.point for s in br.special_points]
+    for q in pts:
+        assert abs(q.fixed_point[0] - K / BETA) <= 1e-12
+        assert q.eigenvalues.shape == (1,) and q.eigenvalues[0].imag == 0
+        assert abs(q.eigenvalues[0].real - hopper_true(q.value)) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0] - hopper_pred(q.value)) <= 1e-12
+        assert q.verdict == "stable"
+        assert q.min_phase_rate == pytest.approx(OMEGA, rel=1e-12)
+        assert q.flow_time == pytest.approx(math.pi / OMEGA, rel=1e-9)
+
+
+def test_hopper_multiplier_sign_change_located(hopper_branch: Branch) -> None:
+    br = hopper_branch
+    zero = br.special("multiplier_zero")
+    assert len(zero) == 1
+    eps0 = K * OMEGA**3 / (G * BETA**2)        # 50.968...
+    assert abs(zero[0].value - eps0) <= 1e-8
+    assert abs(zero[0].point.eigenvalues[0]) <= 1e-9
+    assert "oscillatory" in zero[0].message
+    # the branch's multiplier is positive before and negative after
+    lam = np.array([q.eigenvalues[0].real for q in br.points])
+    assert np.all(lam[br.values < eps0] > 0) and np.all(lam[br.values > eps0] < 0)
+    # nothing else: no multiplier reaches +1 or -1, and the branch has only these special points
+    assert [s.kind for s in br.special_points] == ["validity_limit", "verdict_mismatch", "multiplier_zero", "end"]
+    assert br.special_points[-1].value == 60.0
+
+
+def test_hopper_validity_range_against_closed_forms(hopper_branch: Branch) -> None:
+    val = hopper_branch.validity
+    assert val is not None and (val.eig_atol, val.eig_rtol) == (EIG_ATOL, EIG_RTOL) == (1e-2, 1e-2)
+
+    def excess(e: float) -> float:
+        return abs(hopper_true(e) - hopper_pred(e)) - (EIG_ATOL + EIG_RTOL * abs(hopper_true(e)))
+
+    limit = brentq(excess, 0.01, 5.0, xtol=1e-15)
+    # the prediction's |DP_bar| reaches 1 where (1 - eps c)(1 - eps d) = -1 (smaller root), while the
+    # true multiplier stays inside the unit circle: c d e^2 - (c + d) e + 2 = 0
+    mismatch = ((C + D) - math.sqrt((C + D) ** 2 - 8 * C * D)) / (2 * C * D)
+    assert abs(val.validity_limit - limit) <= 1e-8
+    assert abs(val.verdict_mismatch - mismatch) <= 1e-8
+    assert val.phase_rate_zero is None
+    assert val.reached == 60.0
+    vm = hopper_branch.special("verdict_mismatch")[0]
+    assert abs(vm.point.predicted_spectral_radius - 1.0) <= 1e-9 and vm.point.spectral_radius < 1
+    # before the limit the error is within the tolerance, after it (up to the mismatch) not
+    for q in hopper_branch.points:
+        err = q.eigenvalue_error
+        tol = EIG_ATOL + EIG_RTOL * q.spectral_radius
+        assert (err <= tol) == (q.value <= limit) or q.value > mismatch
+    assert "not reached up to eps = 60" in val.text()
+
+
+def test_hopper_to_dict_is_json_with_the_documented_keys(hopper_branch: Branch) -> None:
+    d = hopper_branch.to_dict()
+    text = json.dumps(d, allow_nan=False)
+    assert "NaN" not in text and "Infinity" not in text
+    assert d["parameter"] == "eps" and d["stop_reason"] == hopper_branch.stop_reason
+    p = d["branch"][5]
+    assert set(p) >= {"params", "fixed_point", "eigenvalues", "spectral_radius", "predicted_eigenvalues",
+                      "predicted_spectral_radius", "verdict"}
+    assert set(p["params"]) == {"omega", "k", "beta", "g", "eps"} and list(p["fixed_point"]) == ["a"]
+    assert p["eigenvalues"][0][1] == 0.0
+    kinds = [s["kind"] for s in d["special_points"]]
+    assert kinds[-1] == "end"
+    for s in d["special_points"]:
+        assert set(s) >= {"kind", "params", "fixed_point", "eigenvalues", "message"}
+    assert d["validity"]["phase_rate_zero"] is None
+
+
+def test_counterexample_validity_range_against_closed_forms() -> None:
+    br = continuation("counterexample", "eps", 0.01, 3.0)
+    assert br.stop_reason == "reached stop = 3 (eps = 3)"
+    for q in br.points:
+        assert abs(q.fixed_point[0]) <= 1e-12
+        assert abs(q.eigenvalues[0].real - (1 + q.value) * math.exp(-q.value)) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0].real - (1 - q.value**2)) <= 1e-12
+        assert q.verdict == "inconclusive"          # Def. 1(vi)(c) fails (Sec. V)
+    assert any("Def. 1 fails" in n for n in br.notes)
+
+    def excess(e: float) -> float:
+        t = (1 + e) * math.exp(-e)
+        return abs(t - (1 - e * e)) - (EIG_ATOL + EIG_RTOL * t)
+
+    val = br.validity
+    assert val is not None
+    assert abs(val.validity_limit - brentq(excess, 0.01, 1.0, xtol=1e-15)) <= 1e-8
+    # 1 - eps^2 = -1 at eps = sqrt(2); the true multiplier (1 + eps) e^-eps < 1 for every eps > 0
+    assert abs(val.verdict_mismatch - math.sqrt(2)) <= 1e-8
+    assert val.phase_rate_zero is None
+    assert [s.kind for s in br.special_points] == ["validity_limit", "verdict_mismatch", "end"]
+
+
+def test_validity_range_function_uses_the_model_eps_by_default() -> None:
+    # counterexample's own eps is 0.1: the range 1e-4 .. 0.1 stays inside the validity limit (0.188...)
+    val = validity_range("counterexample")
+    assert val.start == pytest.approx(1e-4) and val.reached == pytest.approx(0.1)
+    assert val.validity_limit is None and val.verdict_mismatch is None
+
+
+def test_other_parameter_k_for_the_hopper() -> None:
+    # in k the fixed point a* = k/beta moves; the multiplier keeps its closed form with c = g beta^2/(k omega^3)
+    br = continuation("hopper", "k", 0.4, 0.8, params={"eps": 2.0})
+    assert br.stop_reason == "reached stop = 0.8 (k = 0.8)"
+    for q in br.points:
+        k = q.value
+        # a point is accepted when Newton's remaining correction is <= 10 tol (tol = 1e-12); here the
+        # predictor is off the branch (a* moves with k), unlike for eps where it stays on it exactly
+        assert abs(q.fixed_point[0] - k / BETA) <= 1e-11
+        want = (1 - 2.0 * G * BETA**2 / (k * OMEGA**3)) * math.exp(-2.0 * D)
+        assert abs(q.eigenvalues[0].real - want) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0].real - (1 - 2.0 * G * BETA**2 / (k * OMEGA**3)) * (1 - 2.0 * D)) <= 1e-12
+
+
+def test_map_at_other_parameters_equals_with_params_bit_for_bit() -> None:
+    P = hybavg.return_map("hopper", params={"eps": 0.5})
+    fam = _Family(P, "eps")
+    x = np.array([0.043])
+    for e in (0.3, 2.0, 17.0):
+        a = fam.at(e).evaluate(x, jacobian=True)
+        b = P.with_params(eps=e).evaluate(x, jacobian=True)
+        assert np.array_equal(a.x2_next, b.x2_next) and np.array_equal(a.jacobian, b.jacobian)
+        assert a.flow_time == b.flow_time
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"param": "nope"}, "unknown parameter 'nope'"),
+    ({"param": "eps", "start": 1.0, "stop": 1.0}, "two different finite ends"),
+    ({"param": "eps", "start": 0.1, "stop": 1.0, "tol": 0.0}, "tol must be positive"),
+    ({"param": "eps", "start": 0.1, "stop": 1.0, "max_points": 1}, "max_points must be at least 2"),
+    ({"param": "eps", "start": 0.1, "stop": 1.0, "step": 5.0}, "steps must satisfy"),
+])
+def test_bad_arguments_raise_parameter_errors(kw: dict, match: str) -> None:
+    with pytest.raises(ParameterError, match=match):
+        continuation("counterexample", **kw)
+
+
+def test_start_at_eps_zero_is_moved_and_said() -> None:
+    br = continuation("counterexample", "eps", 0.0, 0.5)
+    assert br.start == pytest.approx(5e-4) and any("start moved from eps = 0" in n for n in br.notes)
+
+
+def test_plot_marks_the_special_points(hopper_branch: Branch) -> None:
+    import matplotlib.pyplot as plt
+
+    out = hopper_branch.plot()
+    try:
+        assert len(out.axes) == 3
+        marked = [k for k in out.lines if k.startswith("special:")]
+        assert [k.split(":")[2] for k in marked] == ["validity_limit", "verdict_mismatch", "multiplier_zero"]
+        x, y = out.lines["predicted_spectral_radius"].get_data()
+        assert np.allclose(y, np.abs([hopper_pred(e) for e in x]), rtol=1e-12)
+    finally:
+        plt.close(out.figure)
