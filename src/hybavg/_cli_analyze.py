@@ -36,6 +36,9 @@ def add_parsers(subparsers: Any) -> None:
     _model_args(p)
     p.add_argument("--true-map", action="store_true",
                    help="also compute the true return map at the model's eps and report the gap")
+    p.add_argument("--validity", action="store_true",
+                   help="also continue the true fixed point in eps up to the model's value and report the validity "
+                        "range of the prediction (see `hybavg continue`)")
     p.set_defaults(func=run_analyze)
     p = subparsers.add_parser(
         "compare", help="Thm. 1's predicted eigenvalues against the true return map's, over eps",
@@ -154,11 +157,19 @@ def format_comparison(cmp: Comparison) -> str:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Run ``hybavg analyze``."""
-    rep = analyze(load_from_args(args), true_map=bool(getattr(args, "true_map", False)))
+    system = load_from_args(args)
+    rep = analyze(system, true_map=bool(getattr(args, "true_map", False)))
+    validity = None
+    if getattr(args, "validity", False):
+        from .continuation import validity_range
+
+        validity = validity_range(system)
     if args.json:
-        print_json(rep.to_dict())
+        print_json(rep.to_dict() if validity is None else {**rep.to_dict(), "validity": validity.to_dict()})
     else:
         print(format_report(rep))
+        if validity is not None:
+            print(validity.text())
     return 0
 
 

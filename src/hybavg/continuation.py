@@ -132,7 +132,10 @@ class BranchPoint:
     predicted_eigenvalues : ndarray or None
         Thm. 1's eigenvalues of DP_bar at these parameters (None without averaging data).
     verdict : str or None
-        The leading-order verdict of the averaging analysis at these parameters.
+        The leading-order verdict of the averaging analysis at these parameters (Thm. 1 for eps small
+        enough: it does not change with eps; 'inconclusive' where Def. 1 fails at the start).
+    predicted_fixed_point : ndarray or None
+        The averaging fixed point x2* at these parameters (section coordinates).
     min_phase_rate : float or None
         Smallest phase rate F1 on the nominal orbit through the fixed point.
     """
@@ -147,6 +150,7 @@ class BranchPoint:
     predicted_eigenvalues: np.ndarray | None = None
     verdict: str | None = None
     min_phase_rate: float | None = None
+    predicted_fixed_point: np.ndarray | None = None
 
     @property
     def spectral_radius(self) -> float:
@@ -182,6 +186,9 @@ class BranchPoint:
             out["predicted_spectral_radius"] = self.predicted_spectral_radius
             out["eigenvalue_error"] = self.eigenvalue_error
             out["verdict"] = self.verdict
+        if self.predicted_fixed_point is not None:
+            out["predicted_fixed_point"] = {c: float(v) for c, v in
+                                            zip(coords, self.predicted_fixed_point, strict=True)}
         if self.min_phase_rate is not None:
             out["min_phase_rate"] = self.min_phase_rate
         return _json(out)
@@ -471,6 +478,21 @@ class _Prediction:
                 else:
                     self.method = "closed forms of the analysis (DR_bar, Df_bar, S0, S1 in the parameters)"
         self._cache: dict[tuple[float, ...], tuple[np.ndarray | None, str | None]] = {}
+        avg = system.averaging
+        assert avg is not None
+        names = list(system.params)
+        self._x2 = {q: sp.lambdify([[system.symbol(k) for k in names]], system.expand(avg.fixed_point[q]),
+                                   modules="numpy") for q in avg.slow}
+
+    def fixed_point(self, params: Mapping[str, float], coords: Sequence[str]) -> np.ndarray | None:
+        """x2* of the averaging data at these parameters, in the order of ``coords``."""
+        pv = [float(params[k]) for k in self.system.params]
+        try:
+            with np.errstate(all="ignore"):
+                out = np.array([float(self._x2[c](pv)) for c in coords])
+        except (KeyError, TypeError, ValueError):
+            return None
+        return out if np.all(np.isfinite(out)) else None
 
     def _build_fast(self) -> Callable[[Mapping[str, float]], tuple[np.ndarray, str]] | None:
         rep, system = self.report, self.system
@@ -739,7 +761,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         Start of the first Newton solve at ``start``; default the map's default guess (the averaging
         fixed point x2* at ``start``).
     step, max_step, min_step : float, optional
-        First, largest and smallest arclength step; defaults |stop - start|/100, /25 and 1e-9 times.
+        First, largest and smallest arclength step; defaults |stop - start|/100, /50 and 1e-9 times.
     max_points : int
         Most points on the branch.
     tol : float
@@ -800,7 +822,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
     span = abs(stop - start)
     ds = float(step) if step is not None else span / 100
-    ds_max = float(max_step) if max_step is not None else span / 25
+    ds_max = float(max_step) if max_step is not None else span / 50
     ds_min = float(min_step) if min_step is not None else 1e-9 * span
     if not (0 < ds_min <= ds <= ds_max) or not all(map(math.isfinite, (ds, ds_max, ds_min))):
         raise ParameterError(f"steps must satisfy 0 < min_step <= step <= max_step, got {ds_min}, {ds}, {ds_max}")
@@ -837,13 +859,14 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         values = {**dict(system.params), param: p}
         eig = _eigvals(st.J)
         pe, verdict = pred.at(values) if pred is not None else (None, None)
+        pfp = pred.fixed_point(values, rm.coords) if pred is not None else None
         mr = None
         if rate is not None:
             v = rate(st.y[:-1], values)
             mr = v if math.isfinite(v) else None
         return BranchPoint(value=p, params=MappingProxyType(values), fixed_point=st.y[:-1].copy(), eigenvalues=eig,
                            flow_time=st.flow_time, arclength=s, tangent=t.copy(), predicted_eigenvalues=pe,
-                           verdict=verdict, min_phase_rate=mr)
+                           verdict=verdict, min_phase_rate=mr, predicted_fixed_point=pfp)
 
     def tests(q: BranchPoint) -> dict[str, float]:
         return _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
@@ -1067,8 +1090,9 @@ class BranchPlot:
 
 
 def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
-    """Fixed point, spectral radius and real parts of the multipliers along the branch, true (solid) and
-    predicted by Thm. 1 (dashed), with the special points marked (vertical lines, labelled).
+    """Fixed point, spectral radius and real parts of the multipliers along the branch: true (solid) and
+    averaged (dashed: x2* of the averaging data, Thm. 1's DP_bar), special points marked (vertical lines,
+    labelled dots). The spectral radius axis is logarithmic when every value is positive.
 
     Returns a :class:`BranchPlot`; ``plt.show()`` is never called.
     """
@@ -1081,7 +1105,13 @@ def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
     lines: dict[str, Any] = {}
     X = branch.fixed_points
     for j, c in enumerate(branch.coords):
-        lines[f"fixed_point:{c}"] = axes[0].plot(p, X[:, j], "-", label=f"{c} (true)")[0]
+        lines[f"fixed_point:{c}"] = axes[0].plot(p, X[:, j], "-", color=f"C{j}", label=f"{c} (true)")[0]
+    if branch.points and branch.points[0].predicted_fixed_point is not None:
+        Xp = np.array([np.full(len(branch.coords), np.nan) if q.predicted_fixed_point is None
+                       else q.predicted_fixed_point for q in branch.points])
+        for j, c in enumerate(branch.coords):
+            lines[f"predicted_fixed_point:{c}"] = axes[0].plot(p, Xp[:, j], "--", color=f"C{j}",
+                                                               label=f"{c}* (averaged)")[0]
     axes[0].set_ylabel("fixed point")
     lines["spectral_radius"] = axes[1].plot(p, branch.spectral_radius, "-", color="C0", label="true")[0]
     prs = branch.predicted_spectral_radius
@@ -1089,6 +1119,12 @@ def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
         lines["predicted_spectral_radius"] = axes[1].plot(p, prs, "--", color="C1", label="predicted (Thm. 1)")[0]
     axes[1].axhline(1.0, color="gray", lw=0.8, ls=":")
     axes[1].set_ylabel("spectral radius")
+    rho_all = np.concatenate([branch.spectral_radius, prs if prs is not None else []])
+    rho_all = rho_all[np.isfinite(rho_all)]
+    floor = 0.0
+    if rho_all.size and np.all(rho_all > 0):
+        axes[1].set_yscale("log")
+        floor = 0.5 * float(np.min(rho_all))   # a special point with rho = 0 is drawn at the bottom
     eig = np.array([np.sort_complex(q.eigenvalues) for q in branch.points])
     for j in range(eig.shape[1]):
         lines[f"multiplier:{j}"] = axes[2].plot(p, eig[:, j].real, "-", color="C0",
@@ -1109,7 +1145,7 @@ def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
             continue
         for ax in axes:
             ax.axvline(s.value, color=colors[s.kind], lw=1.0, ls="-.")
-        lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [s.point.spectral_radius], "o",
+        lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [max(s.point.spectral_radius, floor)], "o",
                                                       color=colors[s.kind], label=f"{s.kind} ({s.value:.6g})")[0]
         for j in range(len(branch.coords)):
             axes[0].plot([s.value], [s.point.fixed_point[j]], "o", color=colors[s.kind])
