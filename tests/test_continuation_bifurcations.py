@@ -122,3 +122,20 @@ def test_branch_towards_the_fold_comes_back_to_the_start_value() -> None:
     assert abs(br.special_points[1].value - 0.3) <= 1e-8
     assert br.stop_reason == "reached start = 1 (mu = 1)"
     assert br.points[-1].fixed_point[0] == pytest.approx(-math.sqrt(0.7 / 0.5), abs=1e-10)
+
+
+def test_neimark_sacker_located_with_its_angle() -> None:
+    theta, b = 0.7, 0.2
+    br = continuation(loads(ROTOR, source="<rotor test model>"), "r", 0.5, 1.5, guess=[0.1, 0.1], section="tick")
+    assert br.coords == ("u", "v") and br.stop_reason == "reached stop = 1.5 (r = 1.5)"
+    rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    for q in br.points:
+        want = np.linalg.solve(np.eye(2) - q.value * rot, [b, 0.0])
+        assert np.max(np.abs(q.fixed_point - want)) <= 1e-10
+        lam = np.sort_complex(q.eigenvalues)
+        assert np.max(np.abs(lam - q.value * np.exp(np.array([-1j, 1j]) * theta))) <= 1e-9
+    assert [s.kind for s in br.special_points] == ["neimark_sacker", "end"]
+    ns = br.special_points[0]
+    assert abs(ns.value - 1.0) <= 1e-8
+    assert np.max(np.abs(np.abs(ns.point.eigenvalues) - 1.0)) <= 1e-9
+    assert "angle 0.7 rad" in ns.message
