@@ -5,6 +5,8 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
+- Continuation of the true fixed point in any parameter, with bifurcations and the validity range of
+  Thm. 1's prediction: :func:`continuation` -> :class:`Branch`.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from .averaging import compare as compare
 from .averaging import plot_comparison as plot_comparison
 from .averaging import reduced_reset as reduced_reset
 from .averaging import time_to_event as time_to_event
+from .continuation import Branch as Branch
+from .continuation import continuation as continuation
+from .continuation import validity_range as validity_range
 from .errors import HybavgError as HybavgError
 from .errors import ModelError as ModelError
 from .errors import ModelSyntaxError as ModelSyntaxError
@@ -48,6 +53,7 @@ __all__ = [
     "Averaging",
     "AveragingReport",
     "BatchResult",
+    "Branch",
     "Comparison",
     "Event",
     "FixedPoint",
@@ -67,6 +73,7 @@ __all__ = [
     "analyze",
     "builtin_models",
     "compare",
+    "continuation",
     "errors",
     "hybrid_system",
     "load_model",
@@ -78,4 +85,5 @@ __all__ = [
     "return_map",
     "simulate",
     "time_to_event",
+    "validity_range",
 ]

@@ -985,10 +985,17 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                 ds = min(ds * 1.6, ds_max)
             elif iters >= 6:
                 ds = max(ds * 0.6, ds_min)
-    except _Stop as exc:
+    except (_Stop, _MapFailure, _CorrectorFailure) as exc:
         stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
-    except (_MapFailure, _CorrectorFailure) as exc:
-        stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
+        if rate is not None and "phase_rate_zero" not in first_done:
+            sp_end = _phase_rate_at_end(points[-1], rate, param, span, lo, hi)
+            if sp_end is not None:
+                first_done.add("phase_rate_zero")
+                specials.append(SpecialPoint(kind="phase_rate_zero", point=sp_end, segment=len(points) - 1,
+                                             message=f"the phase rate reaches zero on the nominal orbit at "
+                                                     f"{param} = {sp_end.value:.12g}, where the branch ends (the "
+                                                     f"cycle time grows without bound; Def. 1(i) fails beyond; "
+                                                     f"fixed point frozen at the last point of the branch)"))
     finally:
         if bar is not None:
             bar.close()
@@ -1011,6 +1018,43 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
 
 class _Stop(Exception):
     pass
+
+
+def _phase_rate_at_end(q: BranchPoint, rate: _PhaseRate, param: str, span: float, lo: float,
+                       hi: float) -> BranchPoint | None:
+    """Where a branch that ended by failure meets a zero of the phase rate just beyond its last point.
+
+    The nominal-orbit phase rate needs no cycle, so it can be evaluated past the end of the branch, with
+    the fixed point frozen at the last point: the first zero of p -> rate(x2_last, p) in the direction
+    the branch was heading, within 1e-3 |stop - start| of the last point (a farther zero did not end the
+    branch). None when there is none.
+    """
+    from scipy.optimize import brentq
+
+    if q.min_phase_rate is None or not q.min_phase_rate > 0:
+        return None
+    sgn = 1.0 if q.tangent[-1] >= 0 else -1.0
+    x2 = q.fixed_point
+
+    def f(p: float) -> float:
+        return rate(x2, {**dict(q.params), param: p})
+
+    a = q.value
+    d = 1e-9 * span
+    while d <= 1e-3 * span:
+        b = a + sgn * d
+        if not (lo <= b <= hi):
+            b = hi if sgn > 0 else lo
+        fb = f(b)
+        if math.isfinite(fb) and fb <= 0:
+            root = brentq(f, min(a, b), max(a, b), xtol=1e-15 * max(1.0, abs(a)), rtol=4 * np.finfo(float).eps)
+            return dataclasses.replace(q, value=float(root), params=MappingProxyType({**dict(q.params),
+                                                                                      param: float(root)}),
+                                       min_phase_rate=f(root), predicted_eigenvalues=q.predicted_eigenvalues)
+        if b in (lo, hi):
+            return None
+        d *= 4
+    return None
 
 
 def _fmt_eig(v: np.ndarray) -> str:
