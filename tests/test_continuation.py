@@ -152,18 +152,21 @@ def test_validity_range_function_uses_the_model_eps_by_default() -> None:
     assert val.validity_limit is None and val.verdict_mismatch is None
 
 
-def test_other_parameter_k_for_the_hopper() -> None:
-    # in k the fixed point a* = k/beta moves; the multiplier keeps its closed form with c = g beta^2/(k omega^3)
-    br = continuation("hopper", "k", 0.4, 0.8, params={"eps": 2.0})
-    assert br.stop_reason == "reached stop = 0.8 (k = 0.8)"
+@pytest.mark.parametrize(("name", "start", "stop"), [("k", 0.4, 0.8), ("omega", 50.0, 20.0), ("beta", 10.0, 5.0)])
+def test_other_parameters_of_the_hopper(name: str, start: float, stop: float) -> None:
+    # the same closed forms with the parameter varied: a* = k/beta moves with k and beta; at eps = 2
+    br = continuation("hopper", name, start, stop, params={"eps": 2.0})
+    assert br.parameter == name and br.stop_reason == f"reached stop = {stop:g} ({name} = {stop:g})"
+    assert [s.kind for s in br.special_points] == ["end"]
     for q in br.points:
-        k = q.value
-        # a point is accepted when Newton's remaining correction is <= 10 tol (tol = 1e-12); here the
-        # predictor is off the branch (a* moves with k), unlike for eps where it stays on it exactly
-        assert abs(q.fixed_point[0] - k / BETA) <= 1e-11
-        want = (1 - 2.0 * G * BETA**2 / (k * OMEGA**3)) * math.exp(-2.0 * D)
-        assert abs(q.eigenvalues[0].real - want) <= 1e-9
-        assert abs(q.predicted_eigenvalues[0].real - (1 - 2.0 * G * BETA**2 / (k * OMEGA**3)) * (1 - 2.0 * D)) <= 1e-12
+        k, om, beta = (q.params[v] for v in ("k", "omega", "beta"))
+        # a point is accepted when Newton's remaining correction is <= 10 tol (tol = 1e-12); off the eps
+        # direction the predictor leaves the branch, so the fixed point is not reproduced to the last bit
+        assert abs(q.fixed_point[0] - k / beta) <= 1e-11
+        c, d = G * beta**2 / (k * om**3), math.pi * beta / (2 * om)
+        assert abs(q.eigenvalues[0].real - (1 - 2.0 * c) * math.exp(-2.0 * d)) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0].real - (1 - 2.0 * c) * (1 - 2.0 * d)) <= 1e-12
+        assert q.predicted_fixed_point[0] == pytest.approx(k / beta, rel=1e-15)
 
 
 def test_map_at_other_parameters_equals_with_params_bit_for_bit() -> None:
