@@ -12,6 +12,15 @@ Closed forms used here:
 * Sec. V counterexample (x1* = 1): the true multiplier is (1 + eps) exp(-eps), the prediction
   (1 + eps)(1 - eps) = 1 - eps^2; the phase rate is 1.
 
+* ``stall`` (below): x1' = 1 - eps x1, x2' = -eps x2 (1 - x1), guard x1 = 1, reset (0, x2). From x1 = 0,
+  x1(t) = (1 - e^(-eps t))/eps reaches 1 at T = -ln(1 - eps)/eps for eps < 1; never for eps >= 1, where
+  the phase rate 1 - eps x1 vanishes on the orbit (at x1 = 1/eps <= 1): the branch ends at eps = 1, the
+  zero of the nominal-orbit phase rate min_(x1 in [0, 1]) (1 - eps x1) = 1 - eps. The multiplier is
+  exp(-eps int_0^T (1 - x1) dt) with int_0^T (1 - x1) dt = T (1 - 1/eps) + (1 - e^(-eps T))/eps^2
+  = T (1 - 1/eps) + 1/eps, i.e. m = e^-1 (1 - eps)^(-(1 - eps)/eps) (-> 1 as eps -> 0, -> 1/e as eps -> 1).
+  Averaging: f_bar = -x2 int_0^1 (1 - s) ds = -x2/2, R_bar = id (the guard does not involve x2), so
+  DP_bar = 1 - eps/2.
+
 The validity limits below are the roots of these closed forms (scipy's brentq to 1e-15), compared with
 the ones the continuation locates on the true branch.
 """
@@ -28,6 +37,7 @@ from scipy.optimize import brentq
 import hybavg
 from hybavg.continuation import EIG_ATOL, EIG_RTOL, Branch, _Family, continuation, validity_range
 from hybavg.errors import ParameterError
+from hybavg.modelfile import loads
 
 OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 C = G * BETA**2 / (K * OMEGA**3)
@@ -143,6 +153,54 @@ def test_counterexample_validity_range_against_closed_forms() -> None:
     assert abs(val.verdict_mismatch - math.sqrt(2)) <= 1e-8
     assert val.phase_rate_zero is None
     assert [s.kind for s in br.special_points] == ["validity_limit", "verdict_mismatch", "end"]
+
+
+STALL = """
+name = "stall"
+description = "Phase rate 1 - eps x1 reaches zero on the orbit at eps = 1/x1* = 1 (the cycle time grows without bound)"
+[state]
+phase = "x1"
+slow = ["x2"]
+[parameters]
+eps = 0.5
+[averaging]
+eps = "eps"
+fixed_point = { x1 = "1", x2 = "0" }
+[flow]
+x1 = "1 - eps*x1"
+x2 = "-eps*x2*(1 - x1)"
+[[guards]]
+name = "section"
+expr = "x1 - 1"
+direction = "rising"
+[guards.reset]
+x1 = "0"
+x2 = "x2"
+"""
+
+
+def test_branch_ends_where_the_phase_rate_reaches_zero() -> None:
+    br = continuation(loads(STALL, source="<stall test model>"), "eps", 0.01, 2.0)
+    assert "the phase rate became <= 0" in br.stop_reason
+    for q in br.points:
+        e = q.value
+        assert abs(q.fixed_point[0]) <= 1e-12
+        assert abs(q.eigenvalues[0].real - math.exp(-1) * (1 - e) ** (-(1 - e) / e)) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0].real - (1 - e / 2)) <= 1e-12
+        assert abs(q.min_phase_rate - (1 - e)) <= 1e-12
+        # the event time's error is the position error (~1e-12) over the crossing speed x1' = 1 - eps
+        assert abs(q.flow_time + math.log1p(-e) / e) <= 1e-9 * q.flow_time + 1e-12 / (1 - e)
+    assert 1 - br.values[-1] <= 1e-6             # the branch gets to the end
+    assert [s.kind for s in br.special_points] == ["validity_limit", "phase_rate_zero", "end"]
+    val = br.validity
+    assert val is not None and abs(val.phase_rate_zero - 1.0) <= 1e-8
+
+    def excess(e: float) -> float:
+        t = math.exp(-1) * (1 - e) ** (-(1 - e) / e)
+        return abs(t - (1 - e / 2)) - (EIG_ATOL + EIG_RTOL * t)
+
+    assert abs(val.validity_limit - brentq(excess, 0.01, 0.99, xtol=1e-15)) <= 1e-8
+    assert val.verdict_mismatch is None          # both stay inside the unit circle
 
 
 def test_validity_range_function_uses_the_model_eps_by_default() -> None:
