@@ -203,6 +203,19 @@ def test_branch_ends_where_the_phase_rate_reaches_zero() -> None:
     assert val.verdict_mismatch is None          # both stay inside the unit circle
 
 
+def test_physical_hopper_two_modes_on_the_touchdown_guard() -> None:
+    # the same orbit in (z, zdot) with stance and flight modes; on the touchdown guard z = z0 the fixed
+    # point is zdot = -a* omega cos(0) = -k omega/beta = -2 and the multiplier is the hopper's. Near
+    # eps = 0 the multiplier is close to 1, so the integration noise is amplified by 1/|1 - lambda| in the
+    # fixed point: the corrector accepts after one more Newton step there (like ReturnMap.fixed_point)
+    br = continuation("hopper-physical", "eps", 0.05, 3.0, section="touchdown", guess=[-2.0])
+    assert br.coords == ("zdot",) and br.stop_reason == "reached stop = 3 (eps = 3)"
+    assert br.validity is None and [s.kind for s in br.special_points] == ["end"]
+    for q in br.points:
+        assert abs(q.fixed_point[0] + K * OMEGA / BETA) <= 1e-9
+        assert abs(q.eigenvalues[0].real - hopper_true(q.value)) <= 1e-9
+
+
 def test_validity_range_function_uses_the_model_eps_by_default() -> None:
     # counterexample's own eps is 0.1: the range 1e-4 .. 0.1 stays inside the validity limit (0.188...)
     val = validity_range("counterexample")

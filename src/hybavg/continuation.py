@@ -663,6 +663,7 @@ class _Engine:
         if fixed_p is not None:
             y[-1] = fixed_p
         last = math.inf
+        settled = False
         for it in range(1, MAX_CORRECTOR_ITER + 1):
             st = self.state(y)
             G = st.P - y[:-1]
@@ -686,10 +687,15 @@ class _Engine:
                 raise _CorrectorFailure("non-finite Newton step")
             sx = 10 * self.tol * max(1.0, float(np.max(np.abs(y[:-1]))))
             sp_ = 10 * self.tol * max(1.0, abs(float(y[-1])))
-            if (self.converged(st) and abs(float(r[n])) <= sp_ and float(np.max(np.abs(dy[:-1]))) <= sx
-                    and abs(float(dy[-1])) <= sp_):
-                # residual at tolerance and Newton's estimate of the remaining error as small
-                return st, it
+            if self.converged(st) and abs(float(r[n])) <= sp_:
+                # residual at tolerance: accept when Newton's estimate of the remaining error is as small,
+                # or after one more full Newton step (like ReturnMap.fixed_point): near a multiplier 1
+                # the estimate is the integration noise amplified by 1/|1 - lambda| and may stay above it
+                if (float(np.max(np.abs(dy[:-1]))) <= sx and abs(float(dy[-1])) <= sp_) or settled:
+                    return st, it
+                settled = True
+            else:
+                settled = False
             size = float(np.linalg.norm(dy))
             if it > 3 and size > 2 * last:
                 raise _CorrectorFailure("Newton's corrections grow")
@@ -767,7 +773,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     tol : float
         A point is on the branch when |P(x) - x|_inf <= tol max(1, |x|_inf) and Newton's next correction
         (the estimated distance to the branch) is at most 10 tol max(1, |x|_inf) in x and 10 tol
-        max(1, |p|) in p.
+        max(1, |p|) in p, or, when that estimate is above (integration noise over |1 - lambda| near a
+        multiplier 1), after one more full Newton step with the residual still within tol.
     eig_atol, eig_rtol : float
         Tolerance of the validity range: |lambda_true - lambda_pred| <= eig_atol + eig_rtol max|lambda_true|
         (defaults :data:`EIG_ATOL` = 1e-2, :data:`EIG_RTOL` = 1e-2).
