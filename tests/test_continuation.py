@@ -280,3 +280,18 @@ def test_plot_marks_the_special_points(hopper_branch: Branch) -> None:
         assert np.allclose(y, np.abs([hopper_pred(e) for e in x]), rtol=1e-12)
     finally:
         plt.close(out.figure)
+
+
+def test_prediction_without_closed_forms_runs_the_analysis_at_every_point(monkeypatch) -> None:
+    # the fallback (no closed forms): hybavg.analyze at each point gives the same prediction
+    from hybavg.continuation import _Prediction
+
+    fast = continuation("counterexample", "eps", 0.15, 0.25, step=0.05, max_step=0.05)
+    monkeypatch.setattr(_Prediction, "_build_fast", lambda self: None)
+    slow = continuation("counterexample", "eps", 0.15, 0.25, step=0.05, max_step=0.05)
+    assert "prediction: analyze at every point" in slow.notes
+    assert len(slow) == len(fast)
+    for a, b in zip(fast.points, slow.points, strict=True):
+        assert abs(a.predicted_eigenvalues[0] - b.predicted_eigenvalues[0]) <= 1e-12
+        assert a.verdict == b.verdict == "inconclusive"
+    assert abs(slow.validity.validity_limit - fast.validity.validity_limit) <= 1e-10

@@ -139,3 +139,18 @@ def test_neimark_sacker_located_with_its_angle() -> None:
     assert abs(ns.value - 1.0) <= 1e-8
     assert np.max(np.abs(np.abs(ns.point.eigenvalues) - 1.0)) <= 1e-9
     assert "angle 0.7 rad" in ns.message
+
+
+def test_parameter_derivative_has_the_stated_accuracy() -> None:
+    # dP/dp is a central difference with h = 1e-4 max(1, |p|): error ~ h^2/6 |P_ppp| + 1e-12/h ~ 1e-8.
+    # fold-flip: dP/dmu = 1; rotor: dP/dr = Rot(theta) z (both exact, P is linear in the parameter)
+    from hybavg.continuation import _Family
+
+    fam = _Family(hybavg.return_map(fold_flip_model(), section="tick"), "mu")
+    for y, mu in ((-1.0, 1.0), (0.5, 2.0), (2.0, 30.0)):
+        assert abs(fam.dP_dp(np.array([y]), mu)[0] - 1.0) <= 1e-8
+    theta = 0.7
+    fam = _Family(hybavg.return_map(loads(ROTOR), section="tick"), "r")
+    z = np.array([0.3, -0.1])
+    rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    assert np.max(np.abs(fam.dP_dp(z, 0.9) - rot @ z)) <= 1e-8

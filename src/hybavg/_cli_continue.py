@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -141,7 +142,8 @@ def run_continue(args: argparse.Namespace) -> int:
     if args.max_points < 2:
         raise ParameterError(f"--max-points must be at least 2, got {args.max_points}")
     br = continuation(system, name, start, stop, guess=guess, step=args.step, max_points=args.max_points,
-                      eig_atol=atol, eig_rtol=rtol, section=args.section, coords=args.coords)
+                      eig_atol=atol, eig_rtol=rtol, section=args.section, coords=args.coords,
+                      progress=bool(sys.stderr.isatty()) and not args.json)
     if args.plot:
         import matplotlib
 

@@ -841,6 +841,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     eng = _Engine(fam, tol)
     pred: _Prediction | None = None
     rate: _PhaseRate | None = None
+    if avg is not None and rm.on != "reset":
+        notes.append("no averaged prediction: Thm. 1 is about the reset-image section x1 = 0, not a guard section")
     if avg is not None and rm.on == "reset":
         try:
             pred = _Prediction(system)
