@@ -154,3 +154,18 @@ def test_parameter_derivative_has_the_stated_accuracy() -> None:
     z = np.array([0.3, -0.1])
     rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
     assert np.max(np.abs(fam.dP_dp(z, 0.9) - rot @ z)) <= 1e-8
+
+
+def test_plot_without_prediction_marks_the_bifurcations() -> None:
+    import matplotlib.pyplot as plt
+
+    br = continuation(fold_flip_model(), "mu", 3.0, 0.0, guess=[-math.sqrt(2.7 / 0.5)], section="tick")
+    out = br.plot()
+    try:
+        assert "predicted_spectral_radius" not in out.lines and "predicted_fixed_point:y" not in out.lines
+        marked = [k.split(":")[2] for k in out.lines if k.startswith("special:")]
+        assert marked == ["fold", "multiplier_zero", "period_doubling"]
+        x, y = out.lines["fixed_point:y"].get_data()
+        assert np.array_equal(x, br.values) and np.array_equal(y, br.fixed_points[:, 0])
+    finally:
+        plt.close(out.figure)
