@@ -136,6 +136,9 @@ class BranchPoint:
         enough: it does not change with eps; 'inconclusive' where Def. 1 fails at the start).
     predicted_fixed_point : ndarray or None
         The averaging fixed point x2* at these parameters (section coordinates).
+    def1_checks : mapping
+        Signed test functions of the Def. 1 conditions that held at the start: ``vi_a`` = det S0,
+        ``vi_c`` = det(S1 + x1* S0 Df_bar) (closed-form prediction only).
     min_phase_rate : float or None
         Smallest phase rate F1 on the nominal orbit through the fixed point.
     """
@@ -151,6 +154,7 @@ class BranchPoint:
     verdict: str | None = None
     min_phase_rate: float | None = None
     predicted_fixed_point: np.ndarray | None = None
+    def1_checks: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def spectral_radius(self) -> float:
@@ -463,7 +467,8 @@ class _Prediction:
         self.available = self.report.predicted_eigenvalues is not None
         self.averageable = self.report.averageable
         self.method = "analyze at every point"
-        self._fast: Callable[[Mapping[str, float]], tuple[np.ndarray, str]] | None = None
+        self.start_pass = {c.id for c in self.report.conditions if c.status == "pass"}
+        self._fast: Callable[[Mapping[str, float]], tuple[np.ndarray, str, dict[str, float]]] | None = None
         if self.available:
             try:
                 self._fast = self._build_fast()
@@ -477,7 +482,7 @@ class _Prediction:
                     self._fast = None
                 else:
                     self.method = "closed forms of the analysis (DR_bar, Df_bar, S0, S1 in the parameters)"
-        self._cache: dict[tuple[float, ...], tuple[np.ndarray | None, str | None]] = {}
+        self._cache: dict[tuple[float, ...], tuple[np.ndarray | None, str | None, dict[str, float]]] = {}
         avg = system.averaging
         assert avg is not None
         names = list(system.params)
@@ -494,7 +499,7 @@ class _Prediction:
             return None
         return out if np.all(np.isfinite(out)) else None
 
-    def _build_fast(self) -> Callable[[Mapping[str, float]], tuple[np.ndarray, str]] | None:
+    def _build_fast(self) -> Callable[[Mapping[str, float]], tuple[np.ndarray, str, dict[str, float]]] | None:
         rep, system = self.report, self.system
         avg = system.averaging
         if avg is None or len(system.modes) > 1:
@@ -521,7 +526,7 @@ class _Prediction:
         fns = [sp.lambdify(syms, m, modules="numpy") for m in exprs]
         eps_name = avg.eps
 
-        def fast(params: Mapping[str, float]) -> tuple[np.ndarray, str]:
+        def fast(params: Mapping[str, float]) -> tuple[np.ndarray, str, dict[str, float]]:
             args = [float(params[k]) for k in names]
             DR, Df, S0, S1, L = (np.atleast_2d(np.asarray(f(*args), dtype=float)) for f in fns)
             n = DR.shape[0]
@@ -531,30 +536,36 @@ class _Prediction:
                 verdict = "inconclusive"
             else:
                 verdict = stability.leading_order_verdict(S0, S1, Df, Lv).verdict
-            return np.linalg.eigvals(DP).astype(complex), verdict
+            # Def. 1(vi)(a) (S0 invertible) and (vi)(c) (A1 = S1 + x1* S0 Df_bar invertible) as signed test
+            # functions, for the conditions that hold at the start
+            A1 = S1 + Lv * S0 @ Df
+            checks = {k: v for k, v in (("vi_a", float(np.linalg.det(S0))), ("vi_c", float(np.linalg.det(A1))))
+                      if k in self.start_pass}
+            return np.linalg.eigvals(DP).astype(complex), verdict, checks
 
         return fast
 
-    def at(self, params: Mapping[str, float]) -> tuple[np.ndarray | None, str | None]:
+    def at(self, params: Mapping[str, float]) -> tuple[np.ndarray | None, str | None, dict[str, float]]:
+        """(predicted eigenvalues, leading-order verdict, Def. 1 test functions) at these parameters."""
         if not self.available:
-            return None, None
+            return None, None, {}
         key = tuple(float(params[k]) for k in self.system.params)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
+        out: tuple[np.ndarray | None, str | None, dict[str, float]]
         if self._fast is not None:
             with np.errstate(all="ignore"):
-                eig, verdict = self._fast(params)
-            out: tuple[np.ndarray | None, str | None] = (eig, verdict)
+                out = self._fast(params)
         else:
             from .averaging import analyze
 
             try:
                 rep = analyze(self.system.with_params(**dict(params)))
                 out = (None if rep.predicted_eigenvalues is None else
-                       np.asarray(rep.predicted_eigenvalues, dtype=complex), rep.verdict)
+                       np.asarray(rep.predicted_eigenvalues, dtype=complex), rep.verdict, {})
             except HybavgError:
-                out = (None, None)
+                out = (None, None, {})
         if len(self._cache) > 4096:
             self._cache.clear()
         self._cache[key] = out
@@ -727,6 +738,13 @@ def _test_functions(eig: np.ndarray, pred: np.ndarray | None, rate: float | None
 
 
 _FIRST_ONLY = ("validity_limit", "verdict_mismatch", "phase_rate_zero")
+#: Test functions of Def. 1 conditions (closed-form prediction only); a sign change ends the branch.
+_DEF1_KINDS = {
+    "def1_vi_a": "Def. 1(vi)(a) fails at {at}: S0 = DR_bar|eps=0 is singular; Thm. 1 does not apply beyond "
+                 "(the branch stops, stop_on_def1=True)",
+    "def1_vi_c": "Def. 1(vi)(c) fails at {at}: S1 + x1* S0 Df_bar is singular (the rank condition of Sec. V); "
+                 "Thm. 1 does not apply beyond (the branch stops, stop_on_def1=True)",
+}
 
 
 def _crossed(kind: str, a: float, b: float) -> bool:
@@ -747,7 +765,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                  tol: float = 1e-12, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
                  section: str | None = None, coords: Sequence[str] | str | None = None, on: str | None = None,
                  rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
-                 progress: bool = False) -> Branch:
+                 stop_on_def1: bool = True, progress: bool = False) -> Branch:
     r"""Pseudo-arclength continuation of a fixed point of the true return map in one parameter.
 
     Parameters
@@ -780,6 +798,11 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         (defaults :data:`EIG_ATOL` = 1e-2, :data:`EIG_RTOL` = 1e-2).
     section, coords, on, rtol, atol, max_time
         Passed to :func:`hybavg.return_map`.
+    stop_on_def1 : bool
+        End the branch where a Def. 1 condition that holds at the start fails: (vi)(a) det S0 = 0 or
+        (vi)(c) det(S1 + x1* S0 Df_bar) = 0, located like the special points (with the closed-form
+        prediction; with the analysis at every point this check is not made). The map failing (guard
+        not reached, phase rate not positive, grazing: Def. 1(i), (iv)) always ends the branch.
     progress : bool
         Show a tqdm progress bar over the points.
 
@@ -867,7 +890,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         p = float(st.y[-1])
         values = {**dict(system.params), param: p}
         eig = _eigvals(st.J)
-        pe, verdict = pred.at(values) if pred is not None else (None, None)
+        pe, verdict, checks = pred.at(values) if pred is not None else (None, None, {})
         pfp = pred.fixed_point(values, rm.coords) if pred is not None else None
         mr = None
         if rate is not None:
@@ -875,10 +898,14 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
             mr = v if math.isfinite(v) else None
         return BranchPoint(value=p, params=MappingProxyType(values), fixed_point=st.y[:-1].copy(), eigenvalues=eig,
                            flow_time=st.flow_time, arclength=s, tangent=t.copy(), predicted_eigenvalues=pe,
-                           verdict=verdict, min_phase_rate=mr, predicted_fixed_point=pfp)
+                           verdict=verdict, min_phase_rate=mr, predicted_fixed_point=pfp,
+                           def1_checks=MappingProxyType(dict(checks)))
 
     def tests(q: BranchPoint) -> dict[str, float]:
-        return _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
+        out = _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
+        if stop_on_def1:
+            out.update({f"def1_{k}": v for k, v in q.def1_checks.items()})
+        return out
 
     # ---- first point: Newton at p = start
     x0 = rm.default_guess() if guess is None else rm._point(guess, "guess")
@@ -907,6 +934,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         bar = tqdm(total=int(max_points), desc=f"continuation in {param}", unit="pt")
         bar.update(1)
 
+    def1_hit: list[Any] = []     # [point, message] where a Def. 1 condition that held at the start fails
+
     def on_segment(i: int, sigma: float) -> tuple[_State, BranchPoint]:
         y_i, t_i = states[i].y, tangents[i]
         st, _ = eng.correct(y_i + sigma * t_i, y_i, t_i, sigma)
@@ -918,7 +947,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
 
         a, b = tests(points[i]), tests(points[i + 1])
         sig1 = float(tangents[i] @ (states[i + 1].y - states[i].y))
-        for kind in KINDS[:-1]:
+        for kind in (*_DEF1_KINDS, *KINDS[:-1]):
             if kind not in a or kind not in b or (kind in _FIRST_ONLY and kind in first_done):
                 continue
             if not _crossed(kind, a[kind], b[kind]):
@@ -946,6 +975,12 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                 notes.append(f"{kind} between {param} = {points[i].value:.8g} and {points[i + 1].value:.8g} "
                              f"not located: {exc}")
                 continue
+            if kind in _DEF1_KINDS:
+                if not def1_hit or q.arclength < def1_hit[0].arclength:
+                    def1_hit[:] = [q, _DEF1_KINDS[kind].format(at=f"{param} = {q.value:.12g}")]
+                continue
+            if def1_hit and q.arclength > def1_hit[0].arclength:
+                continue            # beyond the point where the branch stops
             msg = _message(kind, q, points[i], points[i + 1], param)
             if msg is None:
                 continue
@@ -990,10 +1025,16 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
             if bar is not None:
                 bar.update(1)
             locate(i)
+            if def1_hit:
+                break
             if iters <= 3:
                 ds = min(ds * 1.6, ds_max)
             elif iters >= 6:
                 ds = max(ds * 0.6, ds_min)
+        if def1_hit:
+            # the branch ends where the condition fails: the located point replaces the last one
+            points[-1] = def1_hit[0]
+            stop_reason = def1_hit[1]
     except (_Stop, _MapFailure, _CorrectorFailure) as exc:
         stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
         if rate is not None and "phase_rate_zero" not in first_done:
