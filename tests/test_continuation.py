@@ -21,6 +21,12 @@ Closed forms used here:
   Averaging: f_bar = -x2 int_0^1 (1 - s) ds = -x2/2, R_bar = id (the guard does not involve x2), so
   DP_bar = 1 - eps/2.
 
+* ``rank-q`` (below): Sec. V's counterexample with a reset gain q, R = (0, (1 + eps q x1*) x2): the true
+  multiplier is (1 + eps q x1*) e^(-eps x1*), S0 = 1, S1 = q x1*, Df_bar = -1, so DP_bar =
+  (1 + eps q x1*)(1 - eps x1*) and A1 = S1 + x1* S0 Df_bar = x1* (q - 1): Def. 1(vi)(c) holds for q != 1
+  and fails at q = 1 (q = 1 is the paper's example). With x1* = 1, eps = 0.1: the predicted spectral
+  radius 0.9 (1 + q/10) is 1 at q = 10/9, the true one e^-0.1 (1 + q/10) at q = 10 (e^0.1 - 1).
+
 The validity limits below are the roots of these closed forms (scipy's brentq to 1e-15), compared with
 the ones the continuation locates on the true branch.
 """
@@ -214,6 +220,54 @@ def test_physical_hopper_two_modes_on_the_touchdown_guard() -> None:
     for q in br.points:
         assert abs(q.fixed_point[0] + K * OMEGA / BETA) <= 1e-9
         assert abs(q.eigenvalues[0].real - hopper_true(q.value)) <= 1e-9
+
+
+RANK_Q = """
+name = "rank-q"
+description = "Sec. V counterexample with a reset gain q: Def. 1(vi)(c) fails at q = 1"
+[state]
+phase = "x1"
+slow = ["x2"]
+[parameters]
+x1s = 1.0
+q = 2.0
+eps = 0.1
+[averaging]
+eps = "eps"
+fixed_point = { x1 = "x1s", x2 = "0" }
+[flow]
+x1 = "1"
+x2 = "-eps*x2"
+[[guards]]
+name = "section"
+expr = "x1 - x1s"
+direction = "rising"
+[guards.reset]
+x1 = "0"
+x2 = "x2 + eps*q*x1s*x2"
+"""
+
+
+def test_branch_stops_where_the_rank_condition_fails() -> None:
+    model = loads(RANK_Q, source="<rank-q test model>")
+    br = continuation(model, "q", 2.0, 0.0)
+    assert br.stop_reason.startswith("Def. 1(vi)(c) fails at q = 1:")
+    assert abs(br.points[-1].value - 1.0) <= 1e-8 and br.special_points[-1].kind == "end"
+    assert np.all(br.values[:-1] > 1.0)
+    for q in br.points:
+        e, g = 0.1, q.value
+        assert abs(q.eigenvalues[0].real - (1 + e * g) * math.exp(-e)) <= 1e-9
+        assert abs(q.predicted_eigenvalues[0].real - (1 + e * g) * (1 - e)) <= 1e-12
+        assert abs(q.def1_checks["vi_c"] - (g - 1)) <= 1e-12
+    assert all(q.verdict == "unstable" for q in br.points[:-1])   # W = q - 1 > 0 (Cor. 1, S0 = 1)
+    # on the way down the prediction turns stable first (q = 10/9), the truth only at 10 (e^0.1 - 1)
+    assert [s.kind for s in br.special_points] == ["verdict_mismatch", "end"]
+    assert abs(br.special_points[0].value - 10 / 9) <= 1e-8
+    # without the stop the branch goes on through q = 1 (the true map does not notice) to the end
+    full = continuation(model, "q", 2.0, 0.0, stop_on_def1=False)
+    assert full.stop_reason == "reached stop = 0 (q = 0)"
+    assert [s.kind for s in full.special_points] == ["verdict_mismatch", "end"]
+    assert all(q.verdict == "stable" for q in full.points if q.value < 1)
 
 
 def test_validity_range_function_uses_the_model_eps_by_default() -> None:
