@@ -58,6 +58,13 @@ G = 0, t_i . (y - y_i) = sigma, so the located point lies on the branch.
 * ``phase_rate_zero`` (first only): phi = min of the phase rate F1 over the nominal orbit {(x1, x2(p)) :
   x1 in [c, x1*]} through the branch's fixed point (Def. 1(i), docs/paper-notes.md item 6).
 * ``end``: the last point of the branch, with ``stop_reason``.
+
+Ends of a branch: the parameter leaves [start, stop] (the last point is solved at the end value), or
+``max_points``, or no step can be taken (the map fails: guard not reached, phase rate not positive,
+grazing, domain left; a phase rate that reaches zero just past the last point is then located with the
+fixed point frozen there), or (``stop_on_def1``) the sign change of det S0 (Def. 1(vi)(a)) or of
+det(S1 + x1* S0 Df_bar) (Def. 1(vi)(c)) where that condition held at the start, located like the special
+points.
 """
 
 from __future__ import annotations
