@@ -118,7 +118,8 @@ def test_hopper_validity_range_against_closed_forms(hopper_branch: Branch) -> No
         err = q.eigenvalue_error
         tol = EIG_ATOL + EIG_RTOL * q.spectral_radius
         assert (err <= tol) == (q.value <= limit) or q.value > mismatch
-    assert "not reached up to eps = 60" in val.text()
+    assert val.text().endswith("phase rate positive on the whole range eps = 0.01 .. 60")
+    assert "eigenvalues within 0.01 + 0.01 max|lambda| up to eps = 0.6295" in val.text()
 
 
 def test_hopper_to_dict_is_json_with_the_documented_keys(hopper_branch: Branch) -> None:

@@ -59,7 +59,8 @@ def test_analyze_validity_line_and_json(capsys: pytest.CaptureFixture[str]) -> N
     assert main(["analyze", "counterexample", "--param", "eps=1.5", "--validity"]) == 0
     out = capsys.readouterr().out
     last = out.strip().splitlines()[-1]
-    assert last.startswith("validity range in eps from 0.0015:") and "1.414213562" in last
+    assert last.startswith("validity range in eps: eigenvalues within 0.01 + 0.01 max|lambda| up to eps = 0.188")
+    assert "first disagree at eps = 1.414213562" in last and "range eps = 0.0015 .. 1.5" in last
     assert main(["analyze", "counterexample", "--param", "eps=1.5", "--validity", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["validity"]["verdict_mismatch"] == pytest.approx(math.sqrt(2), abs=1e-8)

@@ -275,13 +275,20 @@ class ValidityRange:
 
     def text(self) -> str:
         """One line: the three limits."""
-        def one(v: float | None) -> str:
-            return f"{v:.10g}" if v is not None else f"not reached up to {self.parameter} = {self.reached:.6g}"
+        par = self.parameter
 
-        return (f"validity range in {self.parameter} from {self.start:.6g}: eigenvalues within "
-                f"{self.eig_atol:g} + {self.eig_rtol:g} max|lambda| up to {one(self.validity_limit)}; "
-                f"predicted and true stability first disagree at {one(self.verdict_mismatch)}; "
-                f"phase rate first zero at {one(self.phase_rate_zero)}")
+        def at(v: float | None, yes: str, no: str) -> str:
+            return f"{yes} {par} = {v:.10g}" if v is not None else no
+
+        whole = f"on the whole range {par} = {self.start:.6g} .. {self.reached:.6g}"
+        tol = f"{self.eig_atol:g} + {self.eig_rtol:g} max|lambda|"
+        return "; ".join([
+            f"validity range in {par}: eigenvalues within {tol} "
+            + at(self.validity_limit, "up to", whole),
+            at(self.verdict_mismatch, "predicted and true stability first disagree at",
+               f"predicted and true stability agree {whole}"),
+            at(self.phase_rate_zero, "phase rate first zero at", f"phase rate positive {whole}"),
+        ])
 
 
 @dataclass(frozen=True)
