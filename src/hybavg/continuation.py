@@ -413,7 +413,10 @@ class _Family:
     :meth:`ReturnMap.with_params` rebuilds the map through :func:`hybavg.return_map`, which regenerates
     the model's source (a fraction of a second); a parameter is only an entry of the compiled
     parameter array, so the map at another value is the same map with that entry replaced. The test
-    suite checks that the result agrees with ``with_params`` bit for bit.
+    suite checks that the result agrees with ``with_params`` bit for bit. What the factory derives from
+    the parameters stays as at the start: ``max_time`` (100 nominal cycles there, unless given) and the
+    reference point (only the start of the solve for the eliminated state on a guard section; on the
+    reset image it is overwritten by the chart).
     """
 
     def __init__(self, rm: ReturnMap, pname: str) -> None:
@@ -945,7 +948,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=int(max_points), desc=f"continuation in {param}", unit="pt")
+        bar = tqdm(desc=f"continuation in {param}", unit="pt")   # a counter: the length of a branch is unknown
         bar.update(1)
 
     def1_hit: list[Any] = []     # [point, message] where a Def. 1 condition that held at the start fails
