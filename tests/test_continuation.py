@@ -311,7 +311,8 @@ def test_map_at_other_parameters_equals_with_params_bit_for_bit() -> None:
     ({"param": "eps", "start": 1.0, "stop": 1.0}, "two different finite ends"),
     ({"param": "eps", "start": 0.1, "stop": 1.0, "tol": 0.0}, "tol must be positive"),
     ({"param": "eps", "start": 0.1, "stop": 1.0, "max_points": 1}, "max_points must be at least 2"),
-    ({"param": "eps", "start": 0.1, "stop": 1.0, "step": 5.0}, "steps must satisfy"),
+    ({"param": "eps", "start": 0.1, "stop": 1.0, "step": 0.5, "max_step": 0.1}, "steps must satisfy"),
+    ({"param": "eps", "start": 0.1, "stop": 1.0, "step": -0.5}, "steps must satisfy"),
 ])
 def test_bad_arguments_raise_parameter_errors(kw: dict, match: str) -> None:
     with pytest.raises(ParameterError, match=match):

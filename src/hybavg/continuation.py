@@ -802,7 +802,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         Start of the first Newton solve at ``start``; default the map's default guess (the averaging
         fixed point x2* at ``start``).
     step, max_step, min_step : float, optional
-        First, largest and smallest arclength step; defaults |stop - start|/100, /50 and 1e-9 times.
+        First, largest and smallest arclength step; defaults |stop - start|/100, /50 (or ``step`` if
+        larger) and 1e-9 times.
     max_points : int
         Most points on the branch.
     tol : float
@@ -869,7 +870,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
     span = abs(stop - start)
     ds = float(step) if step is not None else span / 100
-    ds_max = float(max_step) if max_step is not None else span / 50
+    ds_max = float(max_step) if max_step is not None else max(span / 50, ds)
     ds_min = float(min_step) if min_step is not None else 1e-9 * span
     if not (0 < ds_min <= ds <= ds_max) or not all(map(math.isfinite, (ds, ds_max, ds_min))):
         raise ParameterError(f"steps must satisfy 0 < min_step <= step <= max_step, got {ds_min}, {ds}, {ds_max}")
