@@ -122,6 +122,15 @@ def test_hopper_validity_range_against_closed_forms(hopper_branch: Branch) -> No
     assert "eigenvalues within 0.01 + 0.01 max|lambda| up to eps = 0.6295" in val.text()
 
 
+def test_hopper_prediction_already_outside_the_tolerance_at_the_start() -> None:
+    # from eps = 1 (beyond the validity limit 0.63) the limit is the start itself, not "never"
+    br = continuation("hopper", "eps", 1.0, 10.0)
+    assert [s.kind for s in br.special_points] == ["validity_limit", "verdict_mismatch", "end"]
+    assert br.validity.validity_limit == 1.0 and "already at the start" in br.special_points[0].message
+    mismatch = ((C + D) - math.sqrt((C + D) ** 2 - 8 * C * D)) / (2 * C * D)
+    assert abs(br.validity.verdict_mismatch - mismatch) <= 1e-8
+
+
 def test_hopper_to_dict_is_json_with_the_documented_keys(hopper_branch: Branch) -> None:
     d = hopper_branch.to_dict()
     text = json.dumps(d, allow_nan=False)
@@ -283,7 +292,11 @@ def test_other_parameters_of_the_hopper(name: str, start: float, stop: float) ->
     # the same closed forms with the parameter varied: a* = k/beta moves with k and beta; at eps = 2
     br = continuation("hopper", name, start, stop, params={"eps": 2.0})
     assert br.parameter == name and br.stop_reason == f"reached stop = {stop:g} ({name} = {stop:g})"
-    assert [s.kind for s in br.special_points] == ["end"]
+    # at eps = 2 the prediction is beyond the default tolerance (the eps-limit is 0.63 at the paper's
+    # values) from the start of each of these branches on
+    assert [s.kind for s in br.special_points] == ["validity_limit", "end"]
+    assert br.validity.validity_limit == start
+    assert all(q.eigenvalue_error > EIG_ATOL + EIG_RTOL * q.spectral_radius for q in br.points)
     for q in br.points:
         k, om, beta = (q.params[v] for v in ("k", "omega", "beta"))
         # a point is accepted when Newton's remaining correction is <= 10 tol (tol = 1e-12); off the eps

@@ -944,6 +944,18 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     specials: list[SpecialPoint] = []
     first_done: set[str] = set()
     stop_reason = f"max_points = {max_points} reached"
+    # a prediction already outside the tolerance (or of the other stability) at the start: the limit is
+    # the start itself, not "never"
+    t_start = tests(points[0])
+    for kind, beyond, what in (
+            ("validity_limit", t_start.get("validity_limit", -1.0) > 0,
+             "the predicted eigenvalues differ from the true ones by more than the tolerance already at the start"),
+            ("verdict_mismatch", t_start.get("verdict_mismatch", 1.0) < 0,
+             "the predicted and the true stability disagree already at the start")):
+        if beyond:
+            first_done.add(kind)
+            specials.append(SpecialPoint(kind=kind, point=points[0], segment=0,
+                                         message=f"{what} ({param} = {start:.12g})"))
 
     bar = None
     if progress:
