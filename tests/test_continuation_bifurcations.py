@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import hybavg
 from hybavg.continuation import continuation
@@ -169,3 +171,15 @@ def test_plot_without_prediction_marks_the_bifurcations() -> None:
         assert np.array_equal(x, br.values) and np.array_equal(y, br.fixed_points[:, 0])
     finally:
         plt.close(out.figure)
+
+
+@settings(max_examples=6)
+@given(c=st.floats(0.2, 2.0), mu0=st.floats(-1.0, 1.0))
+def test_fold_located_for_any_curvature_and_offset(c: float, mu0: float) -> None:
+    # the fold of P(y) = y + mu - mu0 - c y^2 is at mu = mu0, y = 0 whatever c and mu0
+    br = continuation(fold_flip_model(), "mu", mu0 + 0.5, mu0 - 0.5, params={"c": c, "mu0": mu0},
+                      guess=[-math.sqrt(0.5 / c)], section="tick")
+    folds = br.special("fold")
+    assert len(folds) == 1 and abs(folds[0].value - mu0) <= 1e-8
+    assert abs(folds[0].point.fixed_point[0]) <= 1e-6 and "turns back" in folds[0].message
+    assert br.stop_reason == f"reached start = {mu0 + 0.5:g} (mu = {mu0 + 0.5:g})"
