@@ -7,6 +7,8 @@
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
 - The averaged system (flow in phase time, P_bar = R_bar o Q_bar): :func:`averaged_system` ->
   :class:`AveragedSystem`.
+- Continuation of the true fixed point in any parameter, with bifurcations and the validity range of
+  Thm. 1's prediction: :func:`continuation` -> :class:`Branch`.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ from .averaging import compare as compare
 from .averaging import plot_comparison as plot_comparison
 from .averaging import reduced_reset as reduced_reset
 from .averaging import time_to_event as time_to_event
+from .continuation import Branch as Branch
+from .continuation import continuation as continuation
+from .continuation import validity_range as validity_range
 from .errors import HybavgError as HybavgError
 from .errors import ModelError as ModelError
 from .errors import ModelSyntaxError as ModelSyntaxError
@@ -61,6 +66,7 @@ __all__ = [
     "Averaging",
     "AveragingReport",
     "BatchResult",
+    "Branch",
     "Comparison",
     "Event",
     "FixedPoint",
@@ -81,6 +87,7 @@ __all__ = [
     "averaged_system",
     "builtin_models",
     "compare",
+    "continuation",
     "errors",
     "hybrid_system",
     "load_model",
@@ -92,4 +99,5 @@ __all__ = [
     "return_map",
     "simulate",
     "time_to_event",
+    "validity_range",
 ]

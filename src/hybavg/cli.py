@@ -22,7 +22,7 @@ from .modelfile import builtin_models
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
 # A module listed here that cannot be imported is an error, not a missing command.
-_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_report")
+_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_report", "_cli_continue")
 
 
 # ---------------------------------------------------------------------------- models / show
