@@ -156,3 +156,11 @@ class SectionError(ReturnMapError):
 
 
 __all__ += ["DomainError", "SectionError", "SectionNotReachedError"]
+
+
+# --------------------------------------------------------------------------- derivation of the averageable form
+class DerivationError(ModelError):
+    """A model cannot be brought to phase-amplitude form, or its other modes cannot be folded."""
+
+
+__all__ += ["DerivationError"]

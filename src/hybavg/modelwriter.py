@@ -1,0 +1,137 @@
+"""Writing model files: TOML text from a :class:`~hybavg.model.HybridSystem`.
+
+The inverse of :func:`hybavg.modelfile.loads` for the layout of ``docs/model-files.md``: every
+expression is printed in the model-file syntax (:func:`hybavg._expr.to_text`, which the whitelist
+parser reads back), strings are TOML basic strings, parameter values are written with ``repr`` (the
+shortest text that reads back to the same float). :func:`same_system` compares two systems
+field by field (``HybridSystem`` itself compares by identity), so ``same_system(loads(dumps(s)), s)``
+is the round-trip property.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import sympy as sp
+
+from ._expr import to_text
+from .errors import ModelFileError
+from .model import DEFAULT_MODE, HybridSystem
+
+__all__ = ["dump", "dumps", "same_system"]
+
+
+def _s(text: str) -> str:
+    """A TOML basic string (JSON string escapes are valid TOML escapes)."""
+    return json.dumps(str(text), ensure_ascii=True)
+
+
+def _key(name: str) -> str:
+    # model names are identifiers (checked when the system was built), so bare keys are safe
+    return name
+
+
+def _num(v: float) -> str:
+    text = repr(float(v))
+    if text in ("inf", "-inf", "nan"):  # pragma: no cover - parameters are finite by construction
+        raise ModelFileError(f"parameter value {v} cannot be written")
+    return text
+
+
+def _expr_table(lines: list[str], states: Sequence[str], exprs: Sequence[sp.Basic]) -> None:
+    for s, e in zip(states, exprs, strict=True):
+        lines.append(f"{_key(s)} = {_s(to_text(e))}")
+
+
+def dumps(system: HybridSystem, *, comment: str = "") -> str:
+    """The model-file (TOML) text of ``system``.
+
+    Parameters
+    ----------
+    system : HybridSystem
+    comment : str
+        Written first, each line prefixed with ``# `` (say where the model comes from).
+
+    Returns
+    -------
+    str
+        Text that :func:`hybavg.modelfile.loads` reads back to an equal system (:func:`same_system`).
+    """
+    lines: list[str] = [f"# {c}".rstrip() for c in comment.splitlines()] if comment else []
+    lines.append(f"name = {_s(system.name)}")
+    if system.description:
+        lines.append(f"description = {_s(system.description)}")
+    avg = system.averaging
+    lines.append("[state]")
+    if avg is not None:
+        lines.append(f"phase = {_s(avg.phase)}")
+        lines.append("slow = [" + ", ".join(_s(s) for s in avg.slow) + "]")
+    else:
+        lines.append("names = [" + ", ".join(_s(s) for s in system.states) + "]")
+    if system.params:
+        lines.append("[parameters]")
+        lines += [f"{_key(k)} = {_num(v)}" for k, v in system.params.items()]
+    if avg is not None:
+        lines.append("[averaging]")
+        lines.append(f"eps = {_s(avg.eps)}")
+        fp = ", ".join(f"{_key(k)} = {_s(to_text(avg.fixed_point[k]))}" for k in (avg.phase, *avg.slow))
+        lines.append(f"fixed_point = {{ {fp} }}")
+    if system.definitions:
+        lines.append("[definitions]")
+        lines += [f"{_key(k)} = {_s(to_text(v))}" for k, v in system.definitions.items()]
+    single = len(system.modes) == 1 and system.modes[0].name == DEFAULT_MODE
+    for m in system.modes:
+        prefix = "" if single else "modes."
+        if not single:
+            lines += ["", "[[modes]]", f"name = {_s(m.name)}"]
+        lines.append(f"[{prefix}flow]")
+        _expr_table(lines, system.states, m.flow)
+        for g in m.guards:
+            lines.append(f"[[{prefix}guards]]")
+            lines.append(f"name = {_s(g.name)}")
+            lines.append(f"expr = {_s(to_text(g.expr))}")
+            lines.append(f"direction = {_s(g.direction)}")
+            if g.where:
+                lines.append("where = [" + ", ".join(_s(to_text(w)) for w in g.where) + "]")
+            if not single:
+                lines.append(f"to = {_s(g.target)}")
+            lines.append(f"[{prefix}guards.reset]")
+            _expr_table(lines, system.states, g.reset)
+    return "\n".join(lines) + "\n"
+
+
+def dump(system: HybridSystem, path: str | Path, *, comment: str = "") -> None:
+    """Write ``system`` as a model file (see :func:`dumps`)."""
+    try:
+        Path(path).write_text(dumps(system, comment=comment), encoding="utf-8")
+    except OSError as exc:
+        raise ModelFileError(f"cannot write model file {str(path)!r}: {exc.strerror or exc}") from None
+
+
+def same_system(a: HybridSystem, b: HybridSystem) -> bool:
+    """Field-by-field equality of two systems (expressions compared structurally); ``source`` is ignored."""
+    if (a.name, a.description, a.states, dict(a.params)) != (b.name, b.description, b.states, dict(b.params)):
+        return False
+    if list(a.definitions) != list(b.definitions) or any(a.definitions[k] != b.definitions[k] for k in a.definitions):
+        return False
+    if a.mode_names != b.mode_names:
+        return False
+    for ma, mb in zip(a.modes, b.modes, strict=True):
+        if tuple(ma.flow) != tuple(mb.flow) or len(ma.guards) != len(mb.guards):
+            return False
+        for ga, gb in zip(ma.guards, mb.guards, strict=True):
+            if (ga.name, ga.direction, ga.target) != (gb.name, gb.direction, gb.target):
+                return False
+            if ga.expr != gb.expr or tuple(ga.reset) != tuple(gb.reset) or tuple(ga.where) != tuple(gb.where):
+                return False
+    if (a.averaging is None) != (b.averaging is None):
+        return False
+    if a.averaging is not None and b.averaging is not None:
+        x, y = a.averaging, b.averaging
+        if (x.phase, tuple(x.slow), x.eps) != (y.phase, tuple(y.slow), y.eps):
+            return False
+        if x.fixed_point_exprs() != y.fixed_point_exprs():
+            return False
+    return True
