@@ -5,6 +5,8 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
+- From a physical model to the averageable form (phase-amplitude chart, mode folding):
+  :func:`oscillator_form`, :func:`fold_modes`, :func:`derive`.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from .averaging import compare as compare
 from .averaging import plot_comparison as plot_comparison
 from .averaging import reduced_reset as reduced_reset
 from .averaging import time_to_event as time_to_event
+from .derive import derive as derive
+from .derive import fold_modes as fold_modes
+from .derive import oscillator_form as oscillator_form
 from .errors import HybavgError as HybavgError
 from .errors import ModelError as ModelError
 from .errors import ModelSyntaxError as ModelSyntaxError
@@ -67,9 +72,12 @@ __all__ = [
     "analyze",
     "builtin_models",
     "compare",
+    "derive",
     "errors",
+    "fold_modes",
     "hybrid_system",
     "load_model",
+    "oscillator_form",
     "plot_comparison",
     "plot_states",
     "plot_trajectory",

@@ -36,6 +36,9 @@ def add_parsers(subparsers: Any) -> None:
     _model_args(p)
     p.add_argument("--true-map", action="store_true",
                    help="also compute the true return map at the model's eps and report the gap")
+    from ._cli_derive import add_oscillator_argument
+
+    add_oscillator_argument(p, required=False)
     p.set_defaults(func=run_analyze)
     p = subparsers.add_parser(
         "compare", help="Thm. 1's predicted eigenvalues against the true return map's, over eps",
@@ -154,7 +157,9 @@ def format_comparison(cmp: Comparison) -> str:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Run ``hybavg analyze``."""
-    rep = analyze(load_from_args(args), true_map=bool(getattr(args, "true_map", False)))
+    from ._cli_derive import derived_from_args
+
+    rep = analyze(derived_from_args(args), true_map=bool(getattr(args, "true_map", False)))
     if args.json:
         print_json(rep.to_dict())
     else:

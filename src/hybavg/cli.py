@@ -20,7 +20,8 @@ from .model import HybridSystem
 from .modelfile import builtin_models
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
-_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_hopper", "_cli_sweep")
+_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_hopper", "_cli_sweep",
+                   "_cli_derive")
 
 
 # ---------------------------------------------------------------------------- models / show

@@ -662,6 +662,10 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
     t = sp.Dummy("t", real=True)
     steps: list[FoldStep] = []
     want_numeric = bool(numeric)
+    x1s, x2s = _fixed_point(form, gexpr, where, fixed_point)
+    fp_vals = dict(vals)
+    fp_vals.update({form.symbols[k]: _num(v, vals) for k, v in x2s.items()})
+    fp_vals[U[0]] = _num(x1s, vals)
     x = {s: form.chart[s] for s in src.states}   # state as a function of the liftoff point u
     x = _apply_reset(src, exit_g, x)
     if not want_numeric:
@@ -694,7 +698,7 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
             steps.append(FoldStep(mode=m.name, guard=gd.name, method="symbolic", flight_time=tau_u,
                                   detail=f"Lie series terminates; {gd.direction} root of a polynomial in t: "
                                          f"tau = {to_text(tau)}"))
-            steps[-1] = _checked(steps[-1], hdot.xreplace(entry), gd, x, form, exit_g, fixed_point, notes)
+            _check_root(steps[-1], hdot.xreplace(entry), gd, x, form, fp_vals, notes)
             x = _apply_reset(src, gd, x)
     if want_numeric:
         return _numeric_chart_model(form, cycle, notes, name, desc)
@@ -708,10 +712,6 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
     # a+ = sqrt(y^2 + (y'/omega)^2) with the radicand expanded, not split into factors (a > 0 is
     # known during the derivation, but the model's symbols are only real)
     a_plus = sp.sqrt(sp.expand(_simp(yv**2 + (ydv / w) ** 2)))
-    x1s, x2s = _fixed_point(form, gexpr, where, fixed_point)
-    fp_vals = dict(vals)
-    fp_vals.update({form.symbols[k]: _num(v, vals) for k, v in x2s.items()})
-    fp_vals[U[0]] = _num(x1s, vals)
     if yv == 0:
         # on the entry guard y = 0: psi+ is 0 where y' > 0 and pi where y' < 0 ('sin'); checked at x*
         yd_star = _num(ydv, fp_vals)
@@ -753,17 +753,10 @@ def _fixed_point(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Basic
     return x1s, x2s
 
 
-def _checked(step: FoldStep, hdot: sp.Basic, gd: Guard, x_event: Mapping[str, sp.Basic], form: OscillatorForm,
-             exit_g: Guard, given: Mapping[str, Any] | None, notes: list[str]) -> FoldStep:
-    """Check t* > 0, Delta > 0 (h' != 0 in the right direction) and the region at the nominal cycle x*."""
+def _check_root(step: FoldStep, hdot: sp.Basic, gd: Guard, x_event: Mapping[str, sp.Basic],
+                form: OscillatorForm, fp: Mapping[sp.Basic, float], notes: list[str]) -> None:
+    """Check t* > 0, h'(t*) != 0 with the guard's sign, and the guard's region, at the nominal cycle x*."""
     src = form.source
-    vals = {form.symbols[p]: v for p, v in src.params.items()}
-    gexpr = _simp(form.to_new(exit_g.expr))
-    where = tuple(form.to_new(w) for w in exit_g.where)
-    x1s, x2s = _fixed_point(form, gexpr, where, given)
-    fp = dict(vals)
-    fp.update({form.symbols[k]: _num(v, vals) for k, v in x2s.items()})
-    fp[form.symbols[form.phase]] = _num(x1s, vals)
     tau = _num(step.flight_time, fp)  # type: ignore[arg-type]
     hd = _num(hdot, fp)
     sign = 1 if gd.direction == "rising" else -1
@@ -773,9 +766,8 @@ def _checked(step: FoldStep, hdot: sp.Basic, gd: Guard, x_event: Mapping[str, sp
     if not (tau > 0 and sign * hd > 0 and in_region):
         raise DerivationError(f"the closed-form event of guard {gd.name!r} is not the next {gd.direction} crossing at "
                               f"the nominal cycle: tau = {tau}, h'(tau) = {hd}, in its region: {in_region}")
-    notes.append(f"guard {gd.name!r}: at x* the flight time is tau = {tau:.12g} > 0, h'(tau) = {hd:.12g} "
-                 f"({gd.direction}), in its region: the root is the next crossing")
-    return step
+    notes.append(f"guard {gd.name!r}: at x* the flight time is tau = {tau:.12g} > 0 and h'(tau) = {hd:.12g} "
+                 f"({gd.direction}, Delta > 0), in its region: the root is the next crossing")
 
 
 def _numeric_chart_model(form: OscillatorForm, cycle: Sequence[Guard], notes: list[str], name: str,
