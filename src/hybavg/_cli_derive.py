@@ -74,7 +74,7 @@ def format_derivation(der: Derivation) -> str:
     else:
         lines.append(f"chart: y = {y} = {f.amplitude}*cos({f.phase}), y' = -{f.amplitude}*omega*sin({f.phase}), "
                      f"omega = {to_text(f.omega)}   ({f.amplitude} > 0)")
-    lines.append(f"  " + ", ".join(f"{s} = {to_text(e)}" for s, e in f.chart.items()))
+    lines.append("  " + ", ".join(f"{s} = {to_text(e)}" for s, e in f.chart.items()))
     lines.append(f"y'' + omega^2 y = {f.eps}*g with g = {to_text(f.g)}")
     lines += der.equations()
     for step in der.steps:

@@ -214,10 +214,8 @@ def _parse(system: HybridSystem, text: Any, what: str) -> sp.Basic:
     if isinstance(text, sp.Basic):
         known = _symbols_of(system)
         return text.xreplace({s: known[s.name] for s in text.free_symbols if getattr(s, "name", None) in known})
-    try:
-        return parse_expression(text, _symbols_of(system), field=what)
-    except Exception as exc:  # a ModelSyntaxError already names the field; keep it
-        raise DerivationError(f"{what}: {exc}") from None
+    # a ModelSyntaxError names the field and the position; it is raised as it is
+    return parse_expression(text, _symbols_of(system), field=what)
 
 
 def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordinate: Any = None, *,
@@ -632,7 +630,6 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
     src = form.source
     cycle = _mode_cycle(src, form.mode)
     U = [form.symbols[n] for n in form.states]
-    e = form.symbols[form.eps]
     vals = {form.symbols[p]: v for p, v in src.params.items()}
     notes = [f"chart: {to_text(form.coordinate)} = {form.amplitude} "
              f"{'sin' if form.convention == 'sin' else 'cos'}({form.phase}), valid for {form.amplitude} > 0"]
@@ -878,8 +875,9 @@ def _check(der: Derivation, *, eps: float | None, rtol: float, atol: float) -> E
 def _numeric_reference(der: Derivation, system: HybridSystem) -> dict[str, float]:
     """A point on the entry guard of the chart model near the nominal cycle: psi = 2 pi, a from f_bar."""
     form = der.form
-    gexpr = _simp(form.to_new(form.source.guard(der.exit_guard).expr))
-    where = tuple(form.to_new(w) for w in form.source.guard(der.exit_guard).where)
+    exit_g = form.source.guard(str(der.exit_guard))
+    gexpr = _simp(form.to_new(exit_g.expr))
+    where = tuple(form.to_new(w) for w in exit_g.where)
     _, x2s = _fixed_point(form, gexpr, where, None)
     vals = {form.symbols[p]: v for p, v in system.params.items()}
     out = {form.phase: 2 * math.pi}
@@ -893,7 +891,7 @@ def _chart_numeric(form: OscillatorForm, u: Mapping[str, float], src: HybridSyst
     return {s: _num(form.chart[s], vals) for s in src.states}
 
 
-def _reset_numeric(src: HybridSystem, guard: str, x: Sequence[float]) -> dict[str, float]:
+def _reset_numeric(src: HybridSystem, guard: str, x: Sequence[float] | np.ndarray) -> dict[str, float]:
     g = src.guard(guard)
     vals = {src.symbol(p): v for p, v in src.params.items()}
     vals.update({src.symbol(s): float(v) for s, v in zip(src.states, x, strict=True)})

@@ -96,7 +96,7 @@ def dumps(system: HybridSystem, *, comment: str = "") -> str:
             if g.where:
                 lines.append("where = [" + ", ".join(_s(to_text(w)) for w in g.where) + "]")
             if not single:
-                lines.append(f"to = {_s(g.target)}")
+                lines.append(f"to = {_s(str(g.target))}")
             lines.append(f"[{prefix}guards.reset]")
             _expr_table(lines, system.states, g.reset)
     return "\n".join(lines) + "\n"
