@@ -70,3 +70,20 @@ def test_errors_are_one_line_exit_2(capsys, argv, message):
     code, out, err = run(capsys, *argv)
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and message in err
+
+
+def test_declared_oscillator_table(capsys, tmp_path):
+    """hopper-physical declares [oscillator] mode = "stance", coordinate = "z0 - z": derive and analyze use it."""
+    from hybavg.derive import declared_oscillator
+
+    assert declared_oscillator("hopper-physical") == {"mode": "stance", "coordinate": "z0 - z", "convention": "sin"}
+    assert declared_oscillator("hopper") is None
+    assert same_system(derive("hopper-physical").system, derive("hopper-physical", "stance", "z0 - z").system)
+    code, out, _ = run(capsys, "analyze", "hopper-physical")
+    assert code == 0 and "model: hopper-physical-oscillator" in out and "verdict: STABLE" in out
+    code, out, err = run(capsys, "derive", "bouncing-ball")
+    assert code == 2 and "[oscillator]" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(hybavg.modelfile.builtin_path("hopper-physical").replace('coordinate = "z0 - z"', 'coord = "z"'))
+    with pytest.raises(hybavg.errors.ModelFileError, match=r"\[oscillator\] needs 'coordinate'"):
+        hybavg.load_model(str(bad))

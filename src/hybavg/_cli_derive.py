@@ -12,7 +12,7 @@ from typing import Any
 
 from ._cli_common import add_model_arguments, load_from_args, print_json
 from ._expr import to_text
-from .derive import Derivation, EquivalenceCheck, derive, parse_oscillator_spec
+from .derive import Derivation, EquivalenceCheck, declared_oscillator, derive, parse_oscillator_spec
 from .model import HybridSystem
 from .modelwriter import dump
 
@@ -24,10 +24,11 @@ def add_oscillator_argument(p: argparse.ArgumentParser, *, required: bool) -> No
     """``--oscillator MODE:EXPR`` and the options of the phase-amplitude chart."""
     p.add_argument("--oscillator", required=required, metavar="MODE:EXPR",
                    help="the mode whose flow is y'' + omega^2 y = eps g, and y as an expression in the states "
-                        "(e.g. stance:z0-z); the other modes are folded into the reset")
+                        "(e.g. stance:z0-z); the other modes are folded into the reset (default: the model "
+                        "file's [oscillator] table, if it has one)")
     p.add_argument("--omega", metavar="EXPR", help="the frequency (default: read off the flow at eps = 0)")
     p.add_argument("--eps-name", metavar="NAME", help="the parameter that is eps (default: eps)")
-    p.add_argument("--convention", choices=("sin", "cos"), default="sin",
+    p.add_argument("--convention", choices=("sin", "cos"), default=None,
                    help="sin: y = a sin(psi), y' = a omega cos(psi), as the paper's hopper (default); "
                         "cos: y = a cos(psi), y' = -a omega sin(psi)")
     p.add_argument("--numeric", action="store_true",
@@ -41,7 +42,7 @@ def add_parser(subparsers: Any) -> None:
         description="Phase-amplitude form of an oscillator mode (derived by SymPy), the other modes folded into "
                     "the reset, and the true return maps of both models compared (fixed point, multipliers).")
     add_model_arguments(p)
-    add_oscillator_argument(p, required=True)
+    add_oscillator_argument(p, required=False)
     p.add_argument("--out", metavar="FILE.toml", help="write the derived model file")
     p.add_argument("--no-check", action="store_true", help="skip the return-map comparison")
     p.add_argument("--json", action="store_true", help="print JSON (only that, on stdout)")
@@ -49,16 +50,18 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _derive(system: HybridSystem, args: argparse.Namespace) -> Derivation:
-    mode, expr = parse_oscillator_spec(args.oscillator)
+    spec = getattr(args, "oscillator", None)
+    mode, expr = parse_oscillator_spec(spec) if spec else (None, None)
     return derive(system, mode, expr, omega=getattr(args, "omega", None), eps=getattr(args, "eps_name", None),
-                  convention=getattr(args, "convention", "sin"), numeric=True if getattr(args, "numeric", False)
+                  convention=getattr(args, "convention", None), numeric=True if getattr(args, "numeric", False)
                   else None)
 
 
 def derived_from_args(args: argparse.Namespace) -> HybridSystem:
-    """The model of ``args`` with ``--oscillator`` applied (the model itself without it)."""
+    """The model of ``args`` with ``--oscillator`` (or the file's ``[oscillator]`` table) applied; the
+    model itself when neither is given."""
     system = load_from_args(args)
-    if not getattr(args, "oscillator", None):
+    if not getattr(args, "oscillator", None) and declared_oscillator(system) is None:
         return system
     return _derive(system, args).system
 

@@ -65,11 +65,13 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from . import errors as hybavg_errors
 from ._expr import parse_expression, to_text
 from .errors import DerivationError
 from .model import Guard, HybridSystem, Mode, hybrid_system
 
-__all__ = ["Derivation", "EquivalenceCheck", "OscillatorForm", "derive", "fold_modes", "oscillator_form"]
+__all__ = ["Derivation", "EquivalenceCheck", "OscillatorForm", "declared_oscillator", "derive", "fold_modes",
+           "oscillator_form", "parse_oscillator_spec"]
 
 CONVENTIONS = ("sin", "cos")
 _LIE_ORDER = 8          # longest Lie series tried for a closed-form flow
@@ -803,13 +805,59 @@ def _numeric_chart_model(form: OscillatorForm, cycle: Sequence[Guard], notes: li
 
 
 # ====================================================================== one call
+def declared_oscillator(model: HybridSystem | str) -> dict[str, str] | None:
+    """The ``[oscillator]`` table of the model's file (built-in or path), or None.
+
+    The table (keys ``mode``, ``coordinate`` and optionally ``omega``, ``eps``, ``convention``,
+    ``phase``, ``amplitude``, all strings) declares the arguments of :func:`derive`; the model file's
+    system itself is the physical model as written. The file is read again as data (TOML only).
+    """
+    from .modelfile import builtin_models, builtin_path, tomllib
+
+    if isinstance(model, HybridSystem):
+        src = model.source
+        if not src:
+            return None
+        name = src[len("<built-in "):-1] if src.startswith("<built-in ") and src.endswith(">") else None
+    else:
+        src, name = str(model), (str(model) if str(model) in builtin_models() else None)
+    try:
+        if name is not None:
+            text = builtin_path(name)
+        else:
+            from pathlib import Path
+
+            text = Path(src).read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, hybavg_errors.ModelError):
+        return None
+    table = data.get("oscillator")
+    return dict(table) if isinstance(table, dict) else None
+
+
 def derive(model: HybridSystem | str, mode: str | None = None, coordinate: Any = None, *,
-           omega: Any = None, eps: str | None = None, convention: str = "sin", phase: str = "psi",
-           amplitude: str = "a", fixed_point: Mapping[str, Any] | None = None,
+           omega: Any = None, eps: str | None = None, convention: str | None = None, phase: str | None = None,
+           amplitude: str | None = None, fixed_point: Mapping[str, Any] | None = None,
            numeric: bool | None = None) -> Derivation:
-    """:func:`oscillator_form` followed by :func:`fold_modes`; see both for the parameters."""
-    form = oscillator_form(model, mode, coordinate, omega=omega, eps=eps, convention=convention, phase=phase,
-                           amplitude=amplitude)
+    """:func:`oscillator_form` followed by :func:`fold_modes`; see both for the parameters.
+
+    Without ``coordinate`` the model file's ``[oscillator]`` table (:func:`declared_oscillator`) gives
+    the mode, the coordinate and the options not passed here.
+    """
+    if coordinate is None:
+        decl = declared_oscillator(model)
+        if decl is None:
+            raise DerivationError("give the oscillator coordinate (MODE:EXPR), or declare it in the model file's "
+                                  "[oscillator] table")
+        mode = decl.get("mode") if mode is None else mode
+        coordinate = decl["coordinate"]
+        omega = decl.get("omega") if omega is None else omega
+        eps = decl.get("eps") if eps is None else eps
+        convention = decl.get("convention") if convention is None else convention
+        phase = decl.get("phase") if phase is None else phase
+        amplitude = decl.get("amplitude") if amplitude is None else amplitude
+    form = oscillator_form(model, mode, coordinate, omega=omega, eps=eps, convention=convention or "sin",
+                           phase=phase or "psi", amplitude=amplitude or "a")
     return fold_modes(form, fixed_point=fixed_point, numeric=numeric)
 
 

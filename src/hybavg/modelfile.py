@@ -22,7 +22,10 @@ else:  # pragma: no cover - Python 3.10
 
 MAX_FILE_BYTES = 1_000_000
 _TOP_KEYS = {"name", "description", "state", "parameters", "averaging", "definitions", "flow", "guards",
-             "modes"}
+             "modes", "oscillator"}
+# [oscillator] declares the phase-amplitude derivation (read and checked by hybavg.derive; the
+# system itself is the physical model as written)
+OSCILLATOR_KEYS = {"mode", "coordinate", "omega", "eps", "convention", "phase", "amplitude"}
 
 
 def _table(data: Mapping[str, Any], key: str, where: str, *, required: bool = False) -> dict[str, Any]:
@@ -98,6 +101,12 @@ def system_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> H
     extra_state = set(state) - {"names", "phase", "slow"}
     if extra_state:
         raise ModelFileError(f"{where}: unknown key(s) {sorted(extra_state)} in [state]")
+    osc = _table(data, "oscillator", where)
+    if set(osc) - OSCILLATOR_KEYS or (osc and "coordinate" not in osc):
+        raise ModelFileError(f"{where}: [oscillator] needs 'coordinate' and may have {sorted(OSCILLATOR_KEYS)}; "
+                             f"got {sorted(osc)}")
+    if not all(isinstance(v, str) for v in osc.values()):
+        raise ModelFileError(f"{where}: [oscillator] values must be strings")
     avg_table = _table(data, "averaging", where)
     if avg_table:
         if "phase" not in state:
