@@ -158,12 +158,13 @@ class OscillatorForm:
 
     # ------------------------------------------------------------ maps between the charts
     def to_new(self, expr: sp.Basic) -> sp.Basic:
-        """Rewrite an expression in the original states as one in the new states (x = X(u))."""
-        src = self.source
-        e = src.expand(sp.sympify(expr))
-        subs = {src.symbol(s): self.chart[s] for s in src.states}
-        subs.update({src.symbol(p): self.symbols[p] for p in src.params})
-        return e.xreplace(subs)
+        """Rewrite an expression in the original states as one in the new states (x = X(u)).
+
+        Each helper definition is rewritten and simplified once (``definitions_new``), then
+        substituted, so a shared subexpression (the hopper's a = sqrt((z0 - z)^2 + (zdot/omega)^2),
+        which becomes a) is simplified once, not in every expression that uses it.
+        """
+        return sp.sympify(expr).xreplace(_chart_subs(self))
 
     def chart_point(self, u: Mapping[str, float]) -> dict[str, float]:
         """X(u) numerically, at the source's parameter values."""
@@ -210,6 +211,28 @@ class OscillatorForm:
             avg = sp.integrate(sp.expand(sp.expand_trig(first)), (psi, 0, 2 * sp.pi)) / (2 * sp.pi)
             out.append(sp.simplify(avg))
         return tuple(out)
+
+
+def _chart_subs(form: OscillatorForm) -> dict[sp.Basic, sp.Basic]:
+    """Original symbol -> new expression, definitions included (rewritten and simplified once, cached)."""
+    cached = form.__dict__.get("_chart_subs")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    src = form.source
+    subs: dict[sp.Basic, sp.Basic] = {src.symbol(s): form.chart[s] for s in src.states}
+    subs.update({src.symbol(p): form.symbols[p] for p in src.params})
+    done: dict[sp.Basic, sp.Basic] = {}
+    pending = dict(src.definitions)
+    while pending:   # definitions are acyclic (checked when the system was built)
+        for name, expr in list(pending.items()):
+            deps = {x for x in expr.free_symbols if x.name in pending and x.name != name}
+            if deps:
+                continue
+            done[src.symbol(name)] = _simp(expr.xreplace(done).xreplace(subs))
+            del pending[name]
+    subs.update(done)
+    object.__setattr__(form, "_chart_subs", subs)
+    return subs
 
 
 def _parse(system: HybridSystem, text: Any, what: str) -> sp.Basic:
@@ -348,16 +371,18 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
 
     # push the flow forward: DX(u) u' = F(X(u))
     subs = {system.symbol(s): chart[s] for s in system.states}
-    FX = sp.Matrix([f.xreplace(subs) for f in F])
     DX = sp.Matrix([[sp.diff(chart[s], u) for u in U] for s in system.states])
     det = _simp(DX.det())
     if det == 0:
         raise DerivationError("the chart (psi, a) -> x is singular")
-    flow = tuple(_simp(c) for c in DX.LUsolve(FX))
-    g = _simp(((ydd + w**2 * y) / e).xreplace(subs))
     form = OscillatorForm(source=system, mode=mode, coordinate=y, omega=w, eps=eps, convention=convention,
                           phase=phase, amplitude=amplitude, solved=(involved[0].name, involved[1].name),
-                          states=new_states, chart=chart, inverse=inverse, flow=flow, g=g, symbols=syms)
+                          states=new_states, chart=chart, inverse=inverse, flow=(), g=sp.Integer(0), symbols=syms)
+    FX = sp.Matrix([form.to_new(f) for f in m.flow])
+    flow = tuple(_simp(c) for c in DX.LUsolve(FX))
+    g = _simp(((ydd + w**2 * y) / e).xreplace(subs))
+    object.__setattr__(form, "flow", flow)
+    object.__setattr__(form, "g", g)
     # the proof of the derivation: the pushed-forward flow is the phase-amplitude identity
     for got, want, name in zip(flow[:2], form.expected_flow(), (phase, amplitude), strict=True):
         if not _is_zero(got - want):
