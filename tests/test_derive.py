@@ -329,3 +329,57 @@ def test_writer_round_trip_derived(der, drag, tmp_path):
         assert same_system(back, d.system)
     with pytest.raises(hybavg.errors.ModelFileError, match="cannot write"):
         hybavg.modelwriter.dump(der.system, tmp_path / "missing-dir" / "x.toml")
+
+
+# ------------------------------------------------------------------------------------- numeric folded reset
+def _DRbar(system, DR, eps):
+    """Eq. (npDRgeneral) at x* = (pi, a*): DR_bar = pi_2 (D_2 R - (DR F)(D_2 gamma)/(D gamma . F)), with the
+    stance flow F and the liftoff guard gamma of the derived model and a given DR."""
+    s = system.with_params(eps=eps)
+    vals = {s.symbol(p): v for p, v in s.params.items()}
+    vals.update({s.symbol("psi"): math.pi, s.symbol("a"): K / BETA})
+    F = np.array([float(f.xreplace(vals)) for f in s.modes[0].flow])
+    gam = s.guards[0].expr
+    Dg = np.array([float(sp.diff(gam, s.symbol(n)).xreplace(vals)) for n in ("psi", "a")])
+    return DR[1, 1] - (DR @ F)[1] * Dg[1] / (Dg @ F)
+
+
+def test_folded_reset_numeric_equals_symbolic_for_ballistic_flight(der):
+    """The numeric flow-to-event map (variational equations + saltation) against the closed-form fold
+    (eq. vertHopReset) and its Jacobian by SymPy; and eq. (npDRgeneral) with it gives the closed-form
+    DR_bar(x2*) = 1 - eps g beta^2/(k omega^3)."""
+    from hybavg.derive import folded_reset
+
+    s = der.system
+    R = sp.Matrix(s.guards[0].reset)
+    for u in ({"psi": math.pi + 0.05, "a": 0.04}, {"psi": math.pi - 0.1, "a": 0.03}, {"psi": 3.0, "a": 0.06}):
+        got = folded_reset(der, u)
+        vals = {s.symbol(p): v for p, v in s.params.items()}
+        vals.update({s.symbol(k): v for k, v in u.items()})
+        want = [float(e.xreplace(vals)) for e in R]
+        Jwant = np.array(R.jacobian(s.state_symbols).xreplace(vals).evalf(), dtype=float)
+        assert abs(got.value["psi"]) <= 1e-12 and abs(got.value["a"] - want[1]) <= 1e-12
+        assert np.abs(got.jacobian - Jwant).max() <= 1e-9
+    for eps in (2.0, 0.5):
+        xs = {"psi": math.pi, "a": K / BETA}
+        DR = folded_reset(der, xs, params={"eps": eps}).jacobian
+        assert abs(_DRbar(der.system, DR, eps) - (1 - eps * G * BETA**2 / (K * OMEGA**3))) <= 1e-9
+
+
+def test_folded_reset_numeric_with_drag_matches_differences(drag):
+    from hybavg.derive import folded_reset
+
+    u = {"psi": math.pi + 0.02, "a": 0.04}
+    r = folded_reset(drag, u)
+    h = 1e-6
+    fd = np.zeros((2, 2))
+    for j, k in enumerate(("psi", "a")):
+        up, um = dict(u), dict(u)
+        up[k] += h
+        um[k] -= h
+        vp, vm = folded_reset(drag, up).value, folded_reset(drag, um).value
+        fd[:, j] = [(vp[n] - vm[n]) / (2 * h) for n in ("psi", "a")]
+    assert np.abs(r.jacobian - fd).max() <= 1e-6
+    # drag takes energy: the amplitude at touchdown is below the ballistic one
+    ball = folded_reset(derive(_drag_model().with_params(drag=0.0), "stance", "z0 - z"), u)
+    assert r.value["a"] < ball.value["a"] - 1e-4 and r.flight_times[0] < ball.flight_times[0]

@@ -70,8 +70,8 @@ from ._expr import parse_expression, to_text
 from .errors import DerivationError
 from .model import Guard, HybridSystem, Mode, hybrid_system
 
-__all__ = ["Derivation", "EquivalenceCheck", "OscillatorForm", "declared_oscillator", "derive", "fold_modes",
-           "oscillator_form", "parse_oscillator_spec"]
+__all__ = ["Derivation", "EquivalenceCheck", "FoldedResetValue", "OscillatorForm", "declared_oscillator", "derive",
+           "fold_modes", "folded_reset", "oscillator_form", "parse_oscillator_spec"]
 
 CONVENTIONS = ("sin", "cos")
 _LIE_ORDER = 8          # longest Lie series tried for a closed-form flow
@@ -978,3 +978,116 @@ def _inverse_with(form: OscillatorForm, src: HybridSystem, x: Mapping[str, float
     out.update({s: float(x[s]) for s in form.states[2:]})
     return out
 
+
+
+# ====================================================================== numeric folded reset
+@dataclass(frozen=True)
+class FoldedResetValue:
+    """R(u) and its Jacobian DR(u) in the new coordinates, from :func:`folded_reset`."""
+
+    u: dict[str, float]               # the point on the exit guard
+    value: dict[str, float]           # R(u)
+    jacobian: np.ndarray              # DR(u), rows and columns in the order of the new states
+    flight_times: tuple[float, ...]   # the event time of each folded mode
+
+
+def folded_reset(der: Derivation, u: Mapping[str, float], *, params: Mapping[str, float] | None = None,
+                 rtol: float = 1e-12, atol: float = 1e-14, t_max: float = 100.0) -> FoldedResetValue:
+    r"""The folded reset R = T o R_k o Phi_k(tau_k) o ... o R_1 o X and its exact Jacobian, numerically.
+
+    Each folded mode is integrated (SciPy DOP853) together with its variational equation
+    dPhi/dt = DF Phi until its guard fires in its direction and region; at the event the Jacobian
+    gets the saltation factor I - F Dh / (Dh . F) (eq. gradTTI: d tau = -Dh dx / (Dh . F)), then the
+    guard's reset and its Jacobian. The chart's Jacobians DX and DT close the chain, so DR is exact
+    to the integration tolerance. This is the flow-to-event map of a fold that SymPy cannot do in
+    closed form; for one it can, it reproduces the symbolic reset (tested).
+
+    Parameters
+    ----------
+    der : Derivation
+        From :func:`derive` (any method: the cycle is taken from the original model).
+    u : mapping
+        The point on the exit guard, in the new coordinates.
+    params : mapping, optional
+        Parameter values replacing the model's.
+    rtol, atol, t_max : float
+        Integration tolerances and the longest flight allowed.
+
+    Raises
+    ------
+    DerivationError
+        When a folded mode's guard is not reached within ``t_max`` or is reached tangentially.
+    """
+    from scipy.integrate import solve_ivp
+
+    form = der.form
+    src = form.source if not params else form.source.with_params(**params)
+    if der.exit_guard is None:
+        raise DerivationError("the model has no other modes to fold")
+    cycle = _mode_cycle(src, form.mode)
+    X = list(src.state_symbols)
+    P = list(src.param_symbols)
+    pv = [src.params[p] for p in src.params]
+    n = len(X)
+    U = [form.symbols[k] for k in form.states]
+    uv = [float(u[k]) for k in form.states]
+    upv = [form.source.params[p] if not params or p not in params else float(params[p]) for p in src.params]
+    Xu = sp.Matrix([form.chart[s] for s in src.states])
+    x = np.array(sp.lambdify([U, [form.symbols[p] for p in src.params]], Xu, "numpy")(uv, upv), float).ravel()
+    J = np.array(sp.lambdify([U, [form.symbols[p] for p in src.params]], Xu.jacobian(U), "numpy")(uv, upv), float)
+
+    def lam(expr: Any) -> Any:
+        return sp.lambdify([X, P], expr, "numpy")
+
+    def apply(g: Guard, x: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R = sp.Matrix([src.expand(r) for r in g.reset])
+        xr = np.array(lam(R)(list(x), pv), float).ravel()
+        return xr, np.array(lam(R.jacobian(X))(list(x), pv), float) @ J
+
+    x, J = apply(cycle[0], x, J)
+    times = []
+    for gd in cycle[1:]:
+        m = src.guard_mode(gd.name)
+        F = sp.Matrix([src.expand(f) for f in m.flow])
+        f_num, df_num = lam(F), lam(F.jacobian(X))
+        h = src.expand(gd.expr)
+        h_num, dh_num = lam(h), lam(sp.Matrix([h]).jacobian(X))
+        region = [lam(w.lhs - w.rhs) for w in (src.expand(w) for w in gd.where)]
+        signs = [1.0 if isinstance(w, sp.StrictGreaterThan) else -1.0 for w in gd.where]
+
+        def rhs(t: float, y: np.ndarray, f_num: Any = f_num, df_num: Any = df_num) -> np.ndarray:
+            xs, Phi = y[:n], y[n:].reshape(n, n)
+            return np.concatenate([np.array(f_num(list(xs), pv), float).ravel(),
+                                   (np.array(df_num(list(xs), pv), float) @ Phi).ravel()])
+
+        def event(t: float, y: np.ndarray, h_num: Any = h_num) -> float:
+            return float(h_num(list(y[:n]), pv))
+
+        event.terminal = False  # type: ignore[attr-defined]
+        event.direction = {"rising": 1.0, "falling": -1.0, "either": 0.0}[gd.direction]  # type: ignore[attr-defined]
+        sol = solve_ivp(rhs, (0.0, t_max), np.concatenate([x, np.eye(n).ravel()]), method="DOP853",
+                        rtol=rtol, atol=atol, events=event, dense_output=False)
+        hit = None
+        for te, ye in zip(sol.t_events[0], sol.y_events[0], strict=True):
+            if te > 0 and all(s * float(r(list(ye[:n]), pv)) > 0 for r, s in zip(region, signs, strict=True)):
+                hit = (float(te), ye)
+                break
+        if hit is None:
+            raise DerivationError(f"guard {gd.name!r} of mode {m.name!r} not reached within t = {t_max}")
+        te, ye = hit
+        xe, Phi = ye[:n], ye[n:].reshape(n, n)
+        Fe = np.array(f_num(list(xe), pv), float).ravel()
+        Dh = np.array(dh_num(list(xe), pv), float).ravel()
+        rate = float(Dh @ Fe)
+        if rate == 0 or not math.isfinite(rate):
+            raise DerivationError(f"guard {gd.name!r} reached tangentially (Dh . F = {rate})")
+        saltation = np.eye(n) - np.outer(Fe, Dh) / rate
+        x, J = apply(gd, xe, saltation @ Phi @ J)
+        times.append(te)
+    # back to the new coordinates: T and DT
+    T = sp.Matrix([*form.inverse, *[src.symbol(s) for s in form.states[2:]]])
+    out = np.array(lam(T)(list(x), pv), float).ravel()
+    J = np.array(lam(T.jacobian(X))(list(x), pv), float) @ J
+    return FoldedResetValue(u=dict(zip(form.states, uv, strict=True)),
+                            value=dict(zip(form.states, map(float, out), strict=True)), jacobian=J,
+                            flight_times=tuple(times))
