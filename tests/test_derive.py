@@ -173,6 +173,14 @@ def test_phase_convention_is_a_parameter(der):
     d = derive("hopper-physical", "stance", "z0 - z", convention="cos")
     assert d.system.guards[0].reset[0] == -sp.pi / 2       # touchdown (y = 0, y' > 0) is psi = -pi/2
     assert d.system.averaging.fixed_point["psi"] == sp.pi / 2
+    # the analysis does not depend on where psi = 0 is: the cycle runs over (-pi/2, pi/2]
+    rc, rh = hybavg.analyze(d.system), hybavg.analyze("hopper")
+    assert rc.averageable and rc.averaged_field.phase_shift == pytest.approx(-math.pi / 2, abs=1e-15)
+    assert same(rc.averaged_field.expr[0], rh.averaged_field.expr[0])
+    for name in ("DRbar", "S0", "S1", "DPbar"):
+        np.testing.assert_allclose(getattr(rc, name), getattr(rh, name), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rc.orthogonal_reset.W, rh.orthogonal_reset.W, rtol=1e-12)
+    assert rc.verdict == rh.verdict
 
 
 # ------------------------------------------------------------------------------------- root choice

@@ -436,16 +436,15 @@ class Derivation:
     def equations(self) -> list[str]:
         """The derived model's equations as text lines."""
         s = self.system
-        lines = [f"{u}' = {to_text(f)}" for u, f in zip(s.states, s.modes[0].flow, strict=True)]
+        lines: list[str] = []
         for m in s.modes:
+            label = f"mode {m.name}: " if len(s.modes) > 1 else ""
+            lines += [f"{label}{u}' = {to_text(f)}" for u, f in zip(s.states, m.flow, strict=True)]
             for gd in m.guards:
                 where = f" where {' and '.join(to_text(x) for x in gd.where)}" if gd.where else ""
                 lines.append(f"guard {gd.name} ({m.name} -> {gd.target}): {to_text(gd.expr)} = 0, "
                              f"{gd.direction}{where}")
                 lines += [f"  {u}+ = {to_text(r)}" for u, r in zip(s.states, gd.reset, strict=True)]
-        if len(s.modes) > 1:
-            for m in s.modes[1:]:
-                lines += [f"mode {m.name}: {u}' = {to_text(f)}" for u, f in zip(s.states, m.flow, strict=True)]
         if s.averaging is not None:
             fp = ", ".join(f"{k} = {to_text(v)}" for k, v in s.averaging.fixed_point.items())
             lines.append(f"averaging: eps = {s.averaging.eps}; x* = ({fp}); domain {self.form.amplitude} > 0")
@@ -565,9 +564,14 @@ def _num(e: sp.Basic, vals: Mapping[sp.Basic, float]) -> float:
     return v.real
 
 
+def _phase_origin(form: OscillatorForm) -> sp.Basic:
+    """The phase of the upward zero crossing of y (y = 0, y' > 0): 0 ('sin'), -pi/2 ('cos')."""
+    return sp.Integer(0) if form.convention == "sin" else -sp.pi / 2
+
+
 def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Basic],
-                    slow_vals: Mapping[sp.Basic, float]) -> sp.Basic:
-    """x1*: the zero of gamma(psi, a)|_{eps=0} in the guard's region, in (0, 2 pi]."""
+                    slow_vals: Mapping[sp.Basic, float], shift: sp.Basic) -> sp.Basic:
+    """x1*: the zero of gamma(psi, a)|_{eps=0} in the guard's region, in (c, c + 2 pi], c = ``shift``."""
     psi = form.symbols[form.phase]
     e = form.symbols[form.eps]
     g0 = _simp(gexpr.subs(e, 0))
@@ -579,10 +583,11 @@ def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Ba
     for r in roots:
         if r.free_symbols - set(form.symbols[p] for p in form.source.params):
             continue
-        for k in (-1, 0, 1, 2):
+        c = _num(shift, slow_vals)
+        for k in (-2, -1, 0, 1, 2):
             rk = sp.nsimplify(r + 2 * k * sp.pi) if r.is_number else r + 2 * k * sp.pi
             v = _num(rk, slow_vals)
-            if not (0 < v <= 2 * math.pi + 1e-12):
+            if not (c < v <= c + 2 * math.pi + 1e-12):
                 continue
             vv = dict(slow_vals)
             vv[psi] = v
@@ -594,7 +599,7 @@ def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Ba
             uniq.append(c)
     if len(uniq) != 1:
         raise DerivationError(f"the phase x1* where the guard {to_text(g0)} = 0 (at eps = 0) in its region is "
-                              f"not unique in (0, 2 pi]: candidates {uniq}")
+                              f"not unique in ({to_text(shift)}, {to_text(shift)} + 2 pi]: candidates {uniq}")
     return uniq[0]
 
 
@@ -686,7 +691,10 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
     t = sp.Dummy("t", real=True)
     steps: list[FoldStep] = []
     want_numeric = bool(numeric)
-    x1s, x2s = _fixed_point(form, gexpr, where, fixed_point)
+    # the phase after the return is the upward zero crossing of y (checked below, and x* found again
+    # if the return lands elsewhere)
+    shift = _phase_origin(form)
+    x1s, x2s = _fixed_point(form, gexpr, where, fixed_point, shift)
     fp_vals = dict(vals)
     fp_vals.update({form.symbols[k]: _num(v, vals) for k, v in x2s.items()})
     fp_vals[U[0]] = _num(x1s, vals)
@@ -745,6 +753,8 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
             psi_plus = -sp.pi / 2 if yd_star > 0 else sp.pi / 2
         notes.append(f"at the return to mode {form.mode!r}: y = 0 identically and y' = {yd_star:.12g} "
                      f"at x*, so {form.phase}+ = {to_text(psi_plus)}")
+        if psi_plus != shift:
+            x1s, x2s = _fixed_point(form, gexpr, where, fixed_point, psi_plus)
     else:
         psi_plus = _simp(form.inverse[0].xreplace({**psub, **{src.symbol(s): x[s] for s in src.states}}))
     others = {s: _simp(x[s]) for s in form.states[2:]}
@@ -767,13 +777,14 @@ def _apply_reset(src: HybridSystem, g: Guard, x: Mapping[str, sp.Basic]) -> dict
 
 
 def _fixed_point(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Basic],
-                 given: Mapping[str, Any] | None) -> tuple[sp.Basic, dict[str, sp.Basic]]:
+                 given: Mapping[str, Any] | None, shift: sp.Basic) -> tuple[sp.Basic, dict[str, sp.Basic]]:
+    """x* = (x1*, x2*) for a cycle whose phase starts at c = ``shift`` (pi_1 R = c, Def. 1(v)(a))."""
     vals = {form.symbols[p]: v for p, v in form.source.params.items()}
     # x1* does not depend on x2 at eps = 0 (Def. 1 footnote); evaluate the region at a = 1 first
     probe = dict(vals)
     probe.update({form.symbols[s]: 1.0 for s in form.states[1:]})
-    x1s = _phase_at_guard(form, gexpr, where, probe)
-    x2s = _slow_fixed_point(form, x1s, sp.Integer(0), given)
+    x1s = _phase_at_guard(form, gexpr, where, probe, shift)
+    x2s = _slow_fixed_point(form, x1s, shift, given)
     return x1s, x2s
 
 
@@ -946,14 +957,15 @@ def _check(der: Derivation, *, eps: float | None, rtol: float, atol: float) -> E
 
 
 def _numeric_reference(der: Derivation, system: HybridSystem) -> dict[str, float]:
-    """A point on the entry guard of the chart model near the nominal cycle: psi = 2 pi, a from f_bar."""
+    """A point on the entry guard of the chart model near the nominal cycle: psi = c + 2 pi, a from f_bar."""
     form = der.form
     exit_g = form.source.guard(str(der.exit_guard))
     gexpr = _simp(form.to_new(exit_g.expr))
     where = tuple(form.to_new(w) for w in exit_g.where)
-    _, x2s = _fixed_point(form, gexpr, where, None)
+    shift = _phase_origin(form)
+    _, x2s = _fixed_point(form, gexpr, where, None, shift)
     vals = {form.symbols[p]: v for p, v in system.params.items()}
-    out = {form.phase: 2 * math.pi}
+    out = {form.phase: _num(shift, vals) + 2 * math.pi}
     out.update({k: _num(v, vals) for k, v in x2s.items()})
     return out
 
