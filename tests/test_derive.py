@@ -391,3 +391,15 @@ def test_folded_reset_numeric_with_drag_matches_differences(drag):
     # drag takes energy: the amplitude at touchdown is below the ballistic one
     ball = folded_reset(derive(_drag_model().with_params(drag=0.0), "stance", "z0 - z"), u)
     assert r.value["a"] < ball.value["a"] - 1e-4 and r.flight_times[0] < ball.flight_times[0]
+
+
+def test_compare_accepts_the_derived_model(der):
+    """Thm. 1 on the derived model: the gap between true and predicted multipliers is O(eps^2), and the
+    true multipliers are the built-in hopper's."""
+    got = hybavg.compare(der.system, [0.01, 0.02, 0.05, 0.1])
+    want = hybavg.compare("hopper", [0.01, 0.02, 0.05, 0.1])
+    assert abs(got.slope - 2.0) < 0.1
+    for t, e in zip(got.true_eigenvalues, got.eps, strict=True):
+        assert abs(t[0] - hopper_multiplier(float(e))) <= 1e-9
+    np.testing.assert_allclose(np.concatenate(got.predicted_eigenvalues),
+                               np.concatenate(want.predicted_eigenvalues), rtol=1e-12)
