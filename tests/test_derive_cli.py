@@ -87,3 +87,17 @@ def test_declared_oscillator_table(capsys, tmp_path):
     bad.write_text(hybavg.modelfile.builtin_path("hopper-physical").replace('coordinate = "z0 - z"', 'coord = "z"'))
     with pytest.raises(hybavg.errors.ModelFileError, match=r"\[oscillator\] needs 'coordinate'"):
         hybavg.load_model(str(bad))
+
+
+def test_derive_numeric_fold_of_the_ballistic_hopper(capsys, tmp_path):
+    """--numeric: the flight kept in the (psi, a) chart and integrated by the engine; the check compares it with
+    hopper-physical on the touchdown guard, and its multiplier is the closed form."""
+    path = tmp_path / "chart.toml"
+    code, out, _ = run(capsys, "derive", "hopper-physical", "--numeric", "--json", "--out", str(path))
+    assert code == 0
+    d = json.loads(out)
+    assert d["method"] == "numeric" and d["check"]["agree"]
+    want = (1 - 2 * 9.81 * 100 / (0.4 * 50**3)) * math.exp(-math.pi * 2 * 10 / 100)
+    assert abs(d["check"]["derived_multipliers"][0][0] - want) <= 1e-9
+    assert "mode flight: a' = (a*omega**2*sin(psi) + g)*cos(psi)/omega" in d["equations"]
+    assert hybavg.load_model(str(path)).mode_names == ("stance", "flight")
