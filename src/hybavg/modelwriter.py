@@ -1,9 +1,10 @@
 """Writing model files: TOML text from a :class:`~hybavg.model.HybridSystem`.
 
 The inverse of :func:`hybavg.modelfile.loads` for the layout of ``docs/model-files.md``: every
-expression is printed in the model-file syntax (:func:`hybavg._expr.to_text`, which the whitelist
-parser reads back), strings are TOML basic strings, parameter values are written with ``repr`` (the
-shortest text that reads back to the same float). :func:`same_system` compares two systems
+expression is printed in the model-file syntax (as :func:`hybavg._expr.to_text`, but with each
+float written as ``repr`` of its float64 value, so that the whitelist parser reads back the same
+number), strings are TOML basic strings, parameter values are written with ``repr`` (the shortest
+text that reads back to the same float). :func:`same_system` compares two systems
 field by field (``HybridSystem`` itself compares by identity), so ``same_system(loads(dumps(s)), s)``
 is the round-trip property.
 """
@@ -15,12 +16,44 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import sympy as sp
+from sympy.printing.str import StrPrinter
 
-from ._expr import to_text
 from .errors import ModelFileError
 from .model import DEFAULT_MODE, HybridSystem
 
 __all__ = ["dump", "dumps", "same_system"]
+
+
+class _FilePrinter(StrPrinter):
+    """The model-file syntax, with every float printed as the shortest text of its float64 value.
+
+    Compiled code evaluates numbers in float64 and the parser reads a literal as a Python float,
+    so ``repr(float(f))`` is exact for the model; ``sstr`` prints a Float with its own decimal
+    precision, which can be too few digits to give back the same float64.
+    """
+
+    def _print_Float(self, expr: sp.Float) -> str:
+        return repr(float(expr))
+
+
+def to_text(expr: sp.Basic) -> str:
+    """An expression in the model-file syntax (read back by :func:`hybavg._expr.parse_expression`)."""
+    text = _FilePrinter().doprint(expr)
+    return text.replace("Abs(", "abs(").replace("Min(", "min(").replace("Max(", "max(")
+
+
+def _f64(e: sp.Basic) -> sp.Basic:
+    """Every Float rounded to float64, the precision a model's numbers have in compiled code."""
+    floats = e.atoms(sp.Float)
+    return e.xreplace({f: sp.Float(float(f)) for f in floats}) if floats else e
+
+
+def _same(a: sp.Basic, b: sp.Basic) -> bool:
+    return bool(_f64(a) == _f64(b))
+
+
+def _same_all(a: tuple[sp.Basic, ...], b: tuple[sp.Basic, ...]) -> bool:
+    return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
 
 
 def _s(text: str) -> str:
@@ -111,20 +144,26 @@ def dump(system: HybridSystem, path: str | Path, *, comment: str = "") -> None:
 
 
 def same_system(a: HybridSystem, b: HybridSystem) -> bool:
-    """Field-by-field equality of two systems (expressions compared structurally); ``source`` is ignored."""
+    """Field-by-field equality of two systems; ``source`` is ignored.
+
+    Expressions are compared structurally, with every float rounded to float64 first (a Float made
+    by arithmetic on literals can carry a few more bits than the float64 it stands for).
+    """
     if (a.name, a.description, a.states, dict(a.params)) != (b.name, b.description, b.states, dict(b.params)):
         return False
-    if list(a.definitions) != list(b.definitions) or any(a.definitions[k] != b.definitions[k] for k in a.definitions):
+    if list(a.definitions) != list(b.definitions) or not all(
+            _same(a.definitions[k], b.definitions[k]) for k in a.definitions):
         return False
     if a.mode_names != b.mode_names:
         return False
     for ma, mb in zip(a.modes, b.modes, strict=True):
-        if tuple(ma.flow) != tuple(mb.flow) or len(ma.guards) != len(mb.guards):
+        if not _same_all(tuple(ma.flow), tuple(mb.flow)) or len(ma.guards) != len(mb.guards):
             return False
         for ga, gb in zip(ma.guards, mb.guards, strict=True):
             if (ga.name, ga.direction, ga.target) != (gb.name, gb.direction, gb.target):
                 return False
-            if ga.expr != gb.expr or tuple(ga.reset) != tuple(gb.reset) or tuple(ga.where) != tuple(gb.where):
+            if not (_same(ga.expr, gb.expr) and _same_all(tuple(ga.reset), tuple(gb.reset))
+                    and _same_all(tuple(ga.where), tuple(gb.where))):
                 return False
     if (a.averaging is None) != (b.averaging is None):
         return False
@@ -132,6 +171,6 @@ def same_system(a: HybridSystem, b: HybridSystem) -> bool:
         x, y = a.averaging, b.averaging
         if (x.phase, tuple(x.slow), x.eps) != (y.phase, tuple(y.slow), y.eps):
             return False
-        if x.fixed_point_exprs() != y.fixed_point_exprs():
+        if not _same_all(x.fixed_point_exprs(), y.fixed_point_exprs()):
             return False
     return True
