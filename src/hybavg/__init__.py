@@ -9,6 +9,8 @@
   :class:`AveragedSystem`.
 - Continuation of the true fixed point in any parameter, with bifurcations and the validity range of
   Thm. 1's prediction: :func:`continuation` -> :class:`Branch`.
+- From a physical model to the averageable form (phase-amplitude chart, mode folding):
+  :func:`oscillator_form`, :func:`fold_modes`, :func:`derive`.
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from .averaging import time_to_event as time_to_event
 from .continuation import Branch as Branch
 from .continuation import continuation as continuation
 from .continuation import validity_range as validity_range
+from .derive import derive as derive
+from .derive import fold_modes as fold_modes
+from .derive import oscillator_form as oscillator_form
 from .errors import HybavgError as HybavgError
 from .errors import ModelError as ModelError
 from .errors import ModelSyntaxError as ModelSyntaxError
@@ -88,9 +93,12 @@ __all__ = [
     "builtin_models",
     "compare",
     "continuation",
+    "derive",
     "errors",
+    "fold_modes",
     "hybrid_system",
     "load_model",
+    "oscillator_form",
     "plot_comparison",
     "plot_states",
     "plot_trajectory",

@@ -39,6 +39,9 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--validity", action="store_true",
                    help="also continue the true fixed point in eps up to the model's value and report the validity "
                         "range of the prediction (see `hybavg continue`)")
+    from ._cli_derive import add_oscillator_argument
+
+    add_oscillator_argument(p, required=False)
     p.set_defaults(func=run_analyze)
     p = subparsers.add_parser(
         "compare", help="Thm. 1's predicted eigenvalues against the true return map's, over eps",
@@ -55,7 +58,9 @@ def add_parsers(subparsers: Any) -> None:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Run ``hybavg analyze``."""
-    system = load_from_args(args)
+    from ._cli_derive import derived_from_args
+
+    system = derived_from_args(args)
     rep = analyze(system, true_map=bool(getattr(args, "true_map", False)))
     validity = None
     if getattr(args, "validity", False):
