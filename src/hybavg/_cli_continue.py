@@ -143,7 +143,7 @@ def run_continue(args: argparse.Namespace) -> int:
         raise ParameterError(f"--max-points must be at least 2, got {args.max_points}")
     br = continuation(system, name, start, stop, guess=guess, step=args.step, max_points=args.max_points,
                       eig_atol=atol, eig_rtol=rtol, section=args.section, coords=args.coords,
-                      progress=bool(sys.stderr.isatty()) and not args.json)
+                      progress=bool(sys.stderr.isatty()) and not args.json and not getattr(args, "quiet", False))
     if args.plot:
         import matplotlib
 

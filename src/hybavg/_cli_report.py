@@ -61,7 +61,8 @@ def run_report(args: argparse.Namespace) -> int:
     from .report import build_report, write_report
 
     def say(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
+        if not getattr(args, "quiet", False):
+            print(msg, file=sys.stderr, flush=True)
 
     eps = _eps_list(args.eps)
     system = load_model(args.model, **parse_assignments(args.param))

@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
         if adder is None:
             raise RuntimeError(f"hybavg.{modname} defines no add_parser(s)")
         adder(sub)
+    for sp_ in sub.choices.values():  # --quiet / --debug also after the subcommand
+        sp_.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                         help="no progress messages on stderr")
+        sp_.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
     return parser
 
 

@@ -430,13 +430,7 @@ class _Family:
         if m is None:
             if len(self._cache) > 64:
                 self._cache.clear()
-            values = {**dict(self.rm.params), self.pname: float(p)}
-            try:
-                pv = np.array(self.rm._p, dtype=np.float64)
-                pv[self.index] = p
-                m = dataclasses.replace(self.rm, params=values, _p=pv)
-            except (AttributeError, TypeError):   # a ReturnMap without that layout: the public (slower) route
-                m = self.rm.with_params(**values)
+            m = self.rm.at(**{self.pname: float(p)})
             self._cache[p] = m
         return m
 

@@ -41,6 +41,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import functools
 import math
@@ -460,12 +461,17 @@ _BATCH_UNIT_MIN = 16     # tasks per call of the compiled batch kernel (one work
 _BATCH_UNIT_MAX = 2048   # ... and at most this many, so that Ctrl-C and progress stay prompt
 
 
+_RMAP: Any = None
+
+
 def _rmap():  # type: ignore[no-untyped-def]
     """The compiled return-map kernels (imported, and compiled if need be, on first use)."""
+    global _RMAP
     from ._engine import rmap
     from ._engine.warmup import ensure_engine
 
     ensure_engine()
+    _RMAP = rmap
     return rmap
 
 
@@ -515,6 +521,23 @@ class ReturnMap:
         return return_map(self.system, self.section, list(self.coords), on=self.on,
                           params={**dict(self.params), **values}, **self._options)
 
+    def at(self, **values: float) -> ReturnMap:
+        """The same map with some parameter values replaced, cheaply (no model or section work):
+        unlike :meth:`with_params`, the reference point and ``max_time`` stay those of this map.
+        For continuation and sweeps, which move one parameter many times."""
+        names = self.param_names
+        unknown = [k for k in values if k not in names]
+        if unknown:
+            raise ParameterError(f"unknown parameter(s) {unknown} (parameters: {', '.join(names)})")
+        p = self._p.copy()
+        for k, v in values.items():
+            fv = float(v)
+            if not math.isfinite(fv):
+                raise ParameterError(f"parameter {k} = {v!r} is not finite")
+            p[names.index(k)] = fv
+        return dataclasses.replace(self, params={**dict(self.params), **{k: float(v) for k, v in values.items()}},
+                                   _p=p, _pk=self._compiled.kernel_params(p))
+
     def _point(self, x2: Any, what: str = "x2") -> np.ndarray:
         if type(x2) is np.ndarray and x2.dtype is _F64 and x2.shape == (len(self.coords),):
             # fast path (Newton loops, sweeps): a float vector of the right shape
@@ -548,8 +571,8 @@ class ReturnMap:
         out_J = np.empty((nc, nc))
         out_x = np.full(len(self.reference), np.nan)
         info = np.zeros(3)
-        code = _rmap().rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg, self.reference,
-                                     bool(jacobian), out_u, out_J, out_x, info)
+        code = (_RMAP or _rmap()).rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg,
+                                                 self.reference, bool(jacobian), out_u, out_J, out_x, info)
         st = Status.OK if code == 0 else Status(int(code))
         if code != 0:
             out_u[:] = np.nan
@@ -558,21 +581,31 @@ class ReturnMap:
         return _make(ReturnMapResult, {}, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
                      flow_time=ft, x_end=out_x, status=st, steps=int(nst), events=int(nev))
 
+    def _cycle(self, x2: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """The lean path of __call__ and jacobian: (status code, point, P, DP) with no result object."""
+        u = self._point(x2)
+        nc = u.shape[0]
+        out_u = np.empty(nc)
+        out_J = np.empty((nc, nc))
+        code = (_RMAP or _rmap()).rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg,
+                                                 self.reference, jacobian, out_u, out_J,
+                                                 np.empty(self.reference.shape[0]), np.empty(3))
+        return code, u, out_u, out_J
+
     def __call__(self, x2: Any) -> np.ndarray:
         """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
-        res = self.evaluate(x2)
-        if not res.success:
-            raise _map_error(res.status, f"return map of {self.system.name!r} at {self._named(res.x2)}")
-        return res.x2_next
+        code, u, out_u, _ = self._cycle(x2, False)
+        if code != 0:
+            raise _map_error(Status(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
+        return out_u
 
     def jacobian(self, x2: Any) -> np.ndarray:
         """DP(x2) from the variational equations with the saltation correction at each event."""
-        res = self.evaluate(x2, jacobian=True)
-        if not res.success:
-            raise _map_error(res.status, f"Jacobian of the return map of {self.system.name!r} at "
-                                         f"{self._named(res.x2)}")
-        assert res.jacobian is not None
-        return res.jacobian
+        code, u, _, out_J = self._cycle(x2, True)
+        if code != 0:
+            raise _map_error(Status(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
+                                                f"{self._named(u)}")
+        return out_J
 
     def _named(self, u: np.ndarray) -> str:
         return ", ".join(f"{c}={v:.12g}" for c, v in zip(self.coords, u, strict=True))
@@ -612,8 +645,8 @@ class ReturnMap:
         out_J = np.empty((nc, nc))
         out_x = np.empty(len(self.reference))
         info = np.zeros(6)
-        code = _rmap().rm_newton(self._compiled.md, u0, self._pk, self._icfg, self._fcfg, self.reference,
-                                 float(tol), int(maxiter), out_u, out_J, out_x, info)
+        code = (_RMAP or _rmap()).rm_newton(self._compiled.md, u0, self._pk, self._icfg, self._fcfg,
+                                             self.reference, float(tol), int(maxiter), out_u, out_J, out_x, info)
         if code != 0:
             st = Status(int(code))
             inner = Status(int(info[3])) if int(info[3]) else st
