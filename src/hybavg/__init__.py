@@ -5,6 +5,7 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
+- Parameter sweeps, truth against prediction at every grid point: :func:`sweep` -> :class:`SweepResult`.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from .simulate import Event as Event
 from .simulate import HybridTrajectory as HybridTrajectory
 from .simulate import Status as Status
 from .simulate import simulate as simulate
+from .sweep import SweepResult as SweepResult
+from .sweep import sweep as sweep
 
 __version__ = "0.1.0"
 
@@ -63,6 +66,7 @@ __all__ = [
     "ReturnMapResult",
     "ReturnMapStatus",
     "Status",
+    "SweepResult",
     "__version__",
     "analyze",
     "builtin_models",
@@ -77,5 +81,6 @@ __all__ = [
     "reduced_reset",
     "return_map",
     "simulate",
+    "sweep",
     "time_to_event",
 ]
