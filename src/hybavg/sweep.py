@@ -15,9 +15,10 @@ At each grid point p:
   once, at the sweep's base parameters; when it gives closed forms for DR_bar (eq. npDRgeneral), S0, S1
   (eq. DRtaylor) and Df_bar (eq. AveragedSystem), they are turned into NumPy functions of the parameters
   once and evaluated at every point, and the parameter-dependent parts of Def. 1 are checked again per
-  point with numbers (see :class:`SweepResult`). Otherwise (numeric analysis, a multi-mode cycle, or a
-  point whose parameter signs differ from the base point's, for which SymPy's closed forms were not
-  derived) :func:`hybavg.analyze` runs at that point.
+  point with numbers (:meth:`_ClosedForm._def1`). SymPy's closed forms hold for one sign pattern of
+  the parameters, so :func:`hybavg.analyze` runs once more for each other sign pattern met in the
+  grid; where it gives no closed forms (numeric analysis, a multi-mode cycle) it runs at every such
+  point.
 
 Results do not depend on how the work is split: every point is computed by the same compiled code
 from the same inputs, whatever ``workers``, ``chunk_size`` or the Dask cluster.
@@ -37,7 +38,7 @@ import numpy as np
 import sympy as sp
 
 from . import stability
-from .errors import AnalysisError, HybavgError, ParameterError, ReturnMapError
+from .errors import HybavgError, ParameterError, ReturnMapError
 from .model import HybridSystem
 from .return_map import ReturnMap, Status, return_map
 
@@ -582,7 +583,8 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
           params: Mapping[str, float] | None = None, section: str | None = None,
           coords: Sequence[str] | str | None = None, on: str | None = None, tol: float = 1e-12,
           maxiter: int = 50, rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
-          max_step: float = math.inf, workers: int | None = None, scheduler: Any = None,
+          max_step: float = math.inf, max_steps: int = 100_000, max_events: int = 1000,
+          workers: int | None = None, scheduler: Any = None,
           chunk_size: int | None = None, progress: bool = True) -> SweepResult:
     r"""True fixed points and multipliers against the averaged prediction over a parameter grid.
 
@@ -605,7 +607,7 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         parallelises and does not depend on the chunking.
     params : mapping, optional
         Base parameter values (the grid's values replace them at each point).
-    section, coords, on, rtol, atol, max_time, max_step
+    section, coords, on, rtol, atol, max_time, max_step, max_steps, max_events
         As for :func:`hybavg.return_map`; one map is built at the base parameters and every point
         replaces its parameter vector (``max_time`` is the base map's unless given).
     tol, maxiter
@@ -659,7 +661,8 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
     axes, shape, gnames, gvals = _grid(system, grid)
     options: dict[str, Any] = {
         "section": section, "coords": list(coords) if isinstance(coords, list | tuple) else coords, "on": on,
-        "rtol": rtol, "atol": atol, "max_time": max_time, "max_step": max_step}
+        "rtol": rtol, "atol": atol, "max_time": max_time, "max_step": max_step, "max_steps": max_steps,
+        "max_events": max_events}
     P = return_map(system, **options)
     options["max_time"] = P.max_time
     options["section"], options["on"], options["coords"] = P.section, P.on, list(P.coords)
@@ -807,8 +810,26 @@ def _run_dask(system: HybridSystem, options: Mapping[str, Any], PP: np.ndarray, 
             client.close()
 
 
+def _closed_form(system: HybridSystem, report: Any, coords: tuple[str, ...]) -> _ClosedForm | None:
+    """A :class:`_ClosedForm` from a report, or None when some closed form is missing."""
+    assert system.averaging is not None
+    af = report.averaged_field
+    if (len(system.modes) != 1 or report.DRbar_expr is None or report.S0_expr is None or report.S1_expr is None
+            or af.jacobian_expr is None or af.expr is None or tuple(system.averaging.slow) != tuple(coords)):
+        return None
+    return _ClosedForm(system, report, report.guard)
+
+
 def _predict(system: HybridSystem, P: ReturnMap, PP: np.ndarray, *, progress: bool
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Thm. 1's prediction at every row of PP.
+
+    SymPy's closed forms hold for one sign pattern of the parameters (:mod:`hybavg.averaging` makes
+    positive parameters positive symbols), so the points are grouped by sign pattern and
+    :func:`hybavg.analyze` runs once per group, at the group's first point (the base parameters for
+    the base pattern); its closed forms are evaluated at every point of the group. A group whose
+    analysis has no closed form (numeric quadrature, a multi-mode cycle) is analysed point by point.
+    """
     from .averaging import analyze
 
     M, nc = PP.shape[0], P.dimension
@@ -819,44 +840,49 @@ def _predict(system: HybridSystem, P: ReturnMap, PP: np.ndarray, *, progress: bo
         pstatus[:] = "the model has no averaging data"
         verdict[:] = ""
         return pred, verdict, pstatus, "not available"
-    try:
-        report = analyze(system)
-    except AnalysisError as exc:
-        report = None
-        why = str(exc)
-    closed = (report is not None and len(system.modes) == 1 and report.DRbar_expr is not None
-              and report.S0_expr is not None and report.S1_expr is not None
-              and report.averaged_field.jacobian_expr is not None and report.averaged_field.expr is not None
-              and tuple(system.averaging.slow) == tuple(P.coords))
-    todo = np.arange(M)
-    method = "analyze per point"
-    if closed:
-        assert report is not None
-        cf = _ClosedForm(system, report, report.guard)
-        signs = (PP > 0).astype(int) - (PP < 0).astype(int)
-        same = np.all(signs == cf.signs[None, :], axis=1)
-        structural = [c for c in report.conditions if c.id in ("ii", "v_a") and c.status == "fail"]
-        if structural:
-            pstatus[:] = "Def. 1 (" + ", ".join(c.id for c in structural) + ") fails"
-            return pred, verdict, pstatus, "closed form"
-        if same.any():
-            e, v, s = cf(PP[same])
-            pred[same], verdict[same], pstatus[same] = e, v, s
-        todo = np.flatnonzero(~same)
-        method = "closed form" if not todo.size else f"closed form; analyze at {todo.size} point(s)"
-    elif report is None:
-        pstatus[:] = f"analysis failed: {why}"
-        return pred, verdict, pstatus, "not available"
-    if todo.size:
-        bar = _bar(int(todo.size), progress, f"analyze {system.name}")
+    names = tuple(system.params)
+    base_signs = np.array([(v > 0) - (v < 0) for v in system.params.values()])
+    signs = (PP > 0).astype(int) - (PP < 0).astype(int)
+    patterns, inverse = np.unique(signs, axis=0, return_inverse=True)
+    inverse = np.asarray(inverse).reshape(-1)
+    per_point: list[int] = []
+    n_closed = 0
+    for gi, pat in enumerate(patterns):
+        rows = np.flatnonzero(inverse == gi)
+        at = system if np.array_equal(pat, base_signs) else system.with_params(
+            **dict(zip(names, PP[rows[0]].tolist(), strict=True)))
         try:
-            for i in todo:
+            report = analyze(at)
+        except HybavgError as exc:
+            pstatus[rows] = f"analysis failed: {exc}"
+            continue
+        structural = [c.id for c in report.conditions if c.id in ("ii", "v_a") and c.status == "fail"]
+        if structural:  # the form of F or of pi_1 R, not a parameter value: the same for the whole group
+            pstatus[rows] = "Def. 1 (" + ", ".join(structural) + ") fails"
+            continue
+        cf = _closed_form(at, report, P.coords)
+        if cf is None:
+            per_point.extend(rows.tolist())
+            continue
+        e, v, st = cf(PP[rows])
+        pred[rows], verdict[rows], pstatus[rows] = e, v, st
+        n_closed += rows.size
+    if per_point:
+        bar = _bar(len(per_point), progress, f"analyze {system.name}")
+        try:
+            for i in per_point:
                 pred[i], verdict[i], pstatus[i] = _analyze_point(system, PP[i], nc)
                 if bar is not None:
                     bar.update(1)
         finally:
             if bar is not None:
                 bar.close()
+    if not per_point:
+        method = "closed form"
+    elif not n_closed:
+        method = "analyze per point"
+    else:
+        method = f"closed form; analyze at {len(per_point)} point(s)"
     return pred, verdict, pstatus, method
 
 
