@@ -15,10 +15,11 @@ At each grid point p:
   once, at the sweep's base parameters; when it gives closed forms for DR_bar (eq. npDRgeneral), S0, S1
   (eq. DRtaylor) and Df_bar (eq. AveragedSystem), they are turned into NumPy functions of the parameters
   once and evaluated at every point, and the parameter-dependent parts of Def. 1 are checked again per
-  point with numbers (:meth:`_ClosedForm._def1`). SymPy's closed forms hold for one sign pattern of
-  the parameters, so :func:`hybavg.analyze` runs once more for each other sign pattern met in the
-  grid; where it gives no closed forms (numeric analysis, a multi-mode cycle) it runs at every such
-  point.
+  point with numbers: (i) x1* - c > 0, (iii), (iv), (v)(b), (vi)(a)-(c) (:class:`_ClosedForm`); (ii)
+  and (v)(a) concern the form of F and R and are taken from the analysis. SymPy's closed forms hold
+  for one sign pattern of the parameters, so :func:`hybavg.analyze` runs once more for each other
+  sign pattern met in the grid; where it gives no closed forms (numeric analysis, a multi-mode
+  cycle) it runs at every such point.
 
 Results do not depend on how the work is split: every point is computed by the same compiled code
 from the same inputs, whatever ``workers``, ``chunk_size`` or the Dask cluster.
@@ -373,7 +374,8 @@ class _ClosedForm:
             m = sp.Matrix(m).xreplace(slow_subs).xreplace(phase_subs)
             if m.has(sp.zoo):
                 m = m.xreplace({sp.zoo: sp.nan})
-            return sp.lambdify(psyms, m, modules="numpy", cse=True)
+            # nested lists, not a Matrix: NumPy cannot stack constant entries with array entries
+            return sp.lambdify(psyms, m.tolist(), modules="numpy", cse=True)
 
         af = report.averaged_field
         self.DR = lam(report.DRbar_expr)
@@ -381,11 +383,31 @@ class _ClosedForm:
         self.S1 = lam(report.S1_expr)
         self.Df = lam(af.jacobian_expr)
         self.fbar = lam(sp.Matrix(af.expr))
-        # x1* - c: the phase period (c = pi_1 R at x*, a constant by Def. 1(v)(a))
-        g = system.guard(guard)
         ip = system.states.index(avg.phase)
-        shift = system.expand(g.reset[ip]).xreplace(slow_subs).xreplace(phase_subs)
-        self.L = lam(sp.Matrix([phase_subs[system.symbol(avg.phase)] - shift]))
+        x1s = phase_subs[system.symbol(avg.phase)]
+        self.guard_checks: Callable[..., Any] | None = None
+        self.where: list[Callable[..., Any]] = []
+        self.direction = 0
+        if guard in {gg.name for gg in system.guards}:
+            # x1* - c: the phase period (c = pi_1 R at x*, a constant by Def. 1(v)(a))
+            g = system.guard(guard)
+            X = system.state_symbols
+            xsub = {X[i]: system.expand(avg.fixed_point[st]) for i, st in enumerate(system.states)}
+            shift = system.expand(g.reset[ip]).xreplace(xsub)
+            self.L = lam(sp.Matrix([x1s - shift]))
+            # Def. 1(iv): gamma(x*) = 0, D gamma . F != 0 in the guard's direction; (v)(b): pi_2 R(x*) = x2*
+            gam = system.expand(g.expr)
+            grad = [sp.diff(gam, x) for x in X]
+            F = [system.expand(e) for e in system.modes[0].flow]
+            dgf = sum((a * b for a, b in zip(grad, F, strict=True)), sp.Integer(0))
+            islow = [system.states.index(st) for st in avg.slow]
+            rows = [gam, dgf, *grad, *(system.expand(g.reset[j]) - X[j] for j in islow), *(X[j] for j in islow)]
+            self.guard_checks = lam(sp.Matrix([[e.xreplace(xsub) for e in rows]]))
+            self.n_states = len(X)
+            self.where = [sp.lambdify(psyms, system.expand(w).xreplace(xsub), modules="numpy") for w in g.where]
+            self.direction = g.direction_sign
+        else:  # no guard: the phase circle [0, x1*], R = (0, x2) (classical averaging)
+            self.L = lam(sp.Matrix([x1s]))
         self.eps_index = self.names.index(avg.eps)
         self.n = len(avg.slow)
         self.signs = np.array([(v > 0) - (v < 0) for v in system.params.values()])
@@ -397,7 +419,7 @@ class _ClosedForm:
         out = np.empty((M,) + shape)
         for i in range(shape[0]):
             for j in range(shape[1]):
-                v = np.broadcast_to(np.asarray(raw[i][j] if np.ndim(raw) >= 2 else raw[i]), (M,))
+                v = np.broadcast_to(np.asarray(raw[i][j]), (M,))
                 if np.iscomplexobj(v):
                     v = np.where(v.imag == 0, v.real, np.nan)
                 out[:, i, j] = v
@@ -424,12 +446,13 @@ class _ClosedForm:
         DP = DR @ (I[None] + (eps * L)[:, None, None] * Df)
         if finite.any():
             eig[finite] = np.linalg.eigvals(DP[finite])
+        guard_why = self._guard(PP)
         for i in range(M):
             if not finite[i]:
                 status[i] = "DR_bar, S0, S1, Df_bar or f_bar is not finite at x2* here"
                 verdict[i] = "inconclusive"
                 continue
-            why = self._def1(S0[i], S1[i], Df[i], fb[i], float(L[i]))
+            why = guard_why[i] or self._def1(S0[i], S1[i], Df[i], fb[i], float(L[i]))
             if why:
                 status[i] = why
                 verdict[i] = "inconclusive"
@@ -437,9 +460,39 @@ class _ClosedForm:
             verdict[i] = stability.leading_order_verdict(S0[i], S1[i], Df[i], float(L[i])).verdict
         return eig, verdict, status
 
+    def _guard(self, PP: np.ndarray) -> list[str]:
+        """Per point: why Def. 1(iv) or (v)(b) fails at x* ('' if they hold), with the tolerances of
+        hybavg.averaging (relative to |D gamma| |x*| and |x2*|)."""
+        M = PP.shape[0]
+        out = [""] * M
+        if self.guard_checks is None:
+            return out
+        n, ns = self.n_states, self.n
+        v = self._eval(self.guard_checks, PP, (1, 2 + n + 2 * ns))[:, 0, :]
+        gam, dgf, grad = v[:, 0], v[:, 1], v[:, 2:2 + n]
+        rdiff, x2s = v[:, 2 + n:2 + n + ns], v[:, 2 + n + ns:]
+        inside = np.ones(M, dtype=bool)
+        for w in self.where:
+            with np.errstate(all="ignore"):
+                inside &= np.broadcast_to(np.asarray(w(*PP.T), dtype=bool), (M,))
+        for i in range(M):
+            gtol = RTOL * max(1.0, float(np.linalg.norm(grad[i])) * max(1.0, float(np.linalg.norm(x2s[i]))))
+            if not (np.isfinite(gam[i]) and abs(gam[i]) <= gtol):
+                out[i] = f"Def. 1 (iv) fails: gamma(x*) = {gam[i]:.6g}"
+            elif not (np.isfinite(dgf[i]) and abs(dgf[i]) > gtol):
+                out[i] = f"Def. 1 (iv) fails: the flow is tangent to the guard at x* (D gamma . F = {dgf[i]:.3g})"
+            elif self.direction and np.sign(dgf[i]) != self.direction:
+                out[i] = "Def. 1 (iv) fails: the flow crosses the guard at x* against its direction"
+            elif not inside[i]:
+                out[i] = "Def. 1 (iv) fails: x* is outside the guard's 'where' region"
+            elif not (np.all(np.isfinite(rdiff[i]))
+                      and np.max(np.abs(rdiff[i]), initial=0.0) <= RTOL * max(1.0, float(np.linalg.norm(x2s[i])))):
+                out[i] = f"Def. 1 (v_b) fails: pi_2 R(x*) - x2* = {rdiff[i].tolist()}"
+        return out
+
     @staticmethod
     def _def1(S0: np.ndarray, S1: np.ndarray, Df: np.ndarray, fb: np.ndarray, L: float) -> str:
-        """Why Def. 1 fails at this point ('' if the re-checked conditions hold): (i) x1* - c > 0,
+        """Why Def. 1 fails at this point ('' if these conditions hold): (i) x1* - c > 0,
         (iii) f_bar(x2*) = 0, (vi)(a) S0 invertible, (vi)(b) unit eigenvalues of S0 semisimple,
         (vi)(c) S1 + x1* S0 Df_bar invertible (the tolerances of hybavg.averaging)."""
         if not L > 0:
