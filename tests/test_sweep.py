@@ -231,3 +231,28 @@ def test_bad_options_are_refused(kw: dict[str, object], match: str) -> None:
         pytest.importorskip("dask.distributed")
     with pytest.raises(ParameterError, match=match):
         hybavg.sweep("hopper", {"k": [0.4]}, progress=False, **kw)  # type: ignore[arg-type]
+
+
+def test_scalar_checks_agree_with_the_matrix_versions() -> None:
+    # The vectorised 1 x 1 path must give the same Def. 1 messages and verdicts as _ClosedForm._def1 and
+    # stability.leading_order_verdict, including the edge cases of each rule (|s0| = 1, S0 - 1 near the
+    # vi_b tolerance, A1 = 0, x1* <= 0, f_bar(x2*) != 0).
+    from hybavg import stability
+    from hybavg.sweep import _ClosedForm, _scalar_verdicts
+
+    s0v = [1.0, -1.0, 1.0 + 1e-12, 1.0 - 1e-12, 1.0 + 1e-7, 1.0 + 1e-4, 0.5, -0.7, 2.0, -3.0, 1e-12, 0.0]
+    s1v = [-0.3, 0.0, 0.25, 1e-12]
+    dfv = [-0.1, 0.0, 0.2]
+    Lv = [math.pi, 0.0, -1.0]
+    fbv = [0.0, 1e-3]
+    rows = np.array([(a, b, c, d, e) for a in s0v for b in s1v for c in dfv for d in Lv for e in fbv])
+    rng = np.random.default_rng(7)
+    rows = np.vstack([rows, np.column_stack([rng.normal(1, 0.5, 200), rng.normal(0, 1, 200), rng.normal(0, 1, 200),
+                                             rng.uniform(0.1, 7, 200), np.zeros(200)])])
+    why, verdict = _scalar_verdicts(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4], rows[:, 3])
+    for i, (s0, s1, df, L, fb) in enumerate(rows):
+        m = [np.array([[v]]) for v in (s0, s1, df)]
+        want = _ClosedForm._def1(m[0], m[1], m[2], np.array([fb]), float(L))
+        assert why[i] == want, (s0, s1, df, L, fb)
+        if not want:
+            assert verdict[i] == stability.leading_order_verdict(m[0], m[1], m[2], float(L)).verdict, (s0, s1, df, L)

@@ -447,17 +447,23 @@ class _ClosedForm:
         if finite.any():
             eig[finite] = np.linalg.eigvals(DP[finite])
         guard_why = self._guard(PP)
+        if n == 1:
+            why1, v1 = _scalar_verdicts(S0[:, 0, 0], S1[:, 0, 0], Df[:, 0, 0], fb[:, 0], L)
         for i in range(M):
             if not finite[i]:
                 status[i] = "DR_bar, S0, S1, Df_bar or f_bar is not finite at x2* here"
                 verdict[i] = "inconclusive"
                 continue
-            why = guard_why[i] or self._def1(S0[i], S1[i], Df[i], fb[i], float(L[i]))
+            if n == 1:
+                why, v = guard_why[i] or why1[i], v1[i]
+            else:
+                why = guard_why[i] or self._def1(S0[i], S1[i], Df[i], fb[i], float(L[i]))
+                v = "" if why else stability.leading_order_verdict(S0[i], S1[i], Df[i], float(L[i])).verdict
             if why:
                 status[i] = why
                 verdict[i] = "inconclusive"
-                continue
-            verdict[i] = stability.leading_order_verdict(S0[i], S1[i], Df[i], float(L[i])).verdict
+            else:
+                verdict[i] = v
         return eig, verdict, status
 
     def _guard(self, PP: np.ndarray) -> list[str]:
@@ -512,6 +518,50 @@ class _ClosedForm:
         if not smin_c > tol_c:
             return f"Def. 1 (vi_c) fails: S1 + x1* S0 Df_bar is singular (sigma_min {smin_c:.3g})"
         return ""
+
+
+def _scalar_verdicts(s0: np.ndarray, s1: np.ndarray, df: np.ndarray, fb: np.ndarray, L: np.ndarray
+                     ) -> tuple[list[str], np.ndarray]:
+    """:meth:`_ClosedForm._def1` and :func:`hybavg.stability.leading_order_verdict` for one slow state,
+    on arrays of points (the same tests and tolerances written out for 1 x 1 matrices, where every
+    norm and singular value is an absolute value). Returns (why Def. 1 fails or '', verdict)."""
+    M = s0.shape[0]
+    why = [""] * M
+    a0 = np.abs(s0)
+    tol0 = RTOL * np.maximum(1.0, a0)
+    A1 = s1 + L * s0 * df
+    tol_c = RTOL * np.maximum(np.maximum(1.0, np.abs(s1)), np.abs(L) * np.abs(df))
+    d1 = np.abs(s0 - 1.0)
+    alg = d1 <= np.maximum(np.sqrt(tol0), 1e-6)
+    geo = ~(d1 > tol0)
+    bad_L = ~(L > 0)
+    bad_iii = np.abs(fb) > RTOL * np.maximum(1.0, np.abs(df))
+    bad_a = ~(a0 > tol0)
+    bad_b = alg != geo
+    bad_c = ~(np.abs(A1) > tol_c)
+    for i in np.flatnonzero(bad_L | bad_iii | bad_a | bad_b | bad_c):
+        if bad_L[i]:
+            why[i] = f"Def. 1 (i) fails: phase period x1* - c = {L[i]:.6g} is not positive"
+        elif bad_iii[i]:
+            why[i] = f"Def. 1 (iii) fails: f_bar(x2*) = {[float(fb[i])]} is not 0"
+        elif bad_a[i]:
+            why[i] = f"Def. 1 (vi_a) fails: S0 is singular (sigma_min {a0[i]:.3g})"
+        elif bad_b[i]:
+            why[i] = (f"Def. 1 (vi_b) fails: eigenvalue 1 of S0 has algebraic multiplicity {int(alg[i])}, "
+                      f"geometric {int(geo[i])}")
+        else:
+            why[i] = f"Def. 1 (vi_c) fails: S1 + x1* S0 Df_bar is singular (sigma_min {abs(A1[i]):.3g})"
+    # leading_order_verdict: rule 1 (|mu| = |s0| off the unit circle), else the first-order rate:
+    # W = S0^T S1 + x1* Df_bar when S0 is orthogonal (|s0^2 - 1| <= tol), else Re(conj(mu) A1) = s0 A1
+    off = a0 - 1.0
+    ortho = np.abs(s0 * s0 - 1.0) <= tol0
+    W = s0 * s1 + L * df
+    rate = np.where(ortho, W, s0 * A1)
+    wtol = RTOL * np.maximum(1.0, np.abs(np.where(ortho, W, A1)))
+    verdict = np.where(rate < -wtol, "stable", np.where(rate > wtol, "unstable", "inconclusive")).astype(object)
+    verdict[off < -tol0] = "stable"
+    verdict[off > tol0] = "unstable"
+    return why, verdict
 
 
 def _analyze_point(system: HybridSystem, p: np.ndarray, n: int) -> tuple[np.ndarray, str, str]:
@@ -650,9 +700,10 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         sequence gives the points one by one (parameters a point leaves out keep the base values).
     quantities : sequence of {'true', 'prediction'}
         What to compute: the true fixed point ('true') and/or the averaged prediction ('prediction').
-    guess : array-like (nc,) or (M, nc), optional
-        Newton's start (one for all points or one per point); default: x2* at each point (the
-        model's averaging fixed point; the map's reference point for a model without one).
+    guess : array-like (nc,) or (M, nc), or mapping coordinate -> value, optional
+        Newton's start (one for all points or one per point; a mapping fixes some coordinates and
+        leaves the others at x2*); default: x2* at each point (the model's averaging fixed point;
+        the map's reference point for a model without one).
     continuation : bool
         Continuation order: along the last grid axis (a list of points: in its order), each point
         starts from the previous point's converged fixed point (from its own start if that failed);
@@ -732,7 +783,18 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         x2s = xs[:, [system.states.index(c) for c in P.coords]]
     else:
         x2s = np.broadcast_to(P.default_guess(), (M, nc)).copy()
-    if guess is None:
+    if isinstance(guess, Mapping):
+        unknown = [k for k in guess if k not in P.coords]
+        if unknown:
+            raise ReturnMapError(f"guess names {unknown}, which are not section coordinates "
+                                 f"(coordinates: {', '.join(P.coords)})")
+        U0 = x2s.copy()
+        for j, c in enumerate(P.coords):
+            if c in guess:
+                U0[:, j] = float(guess[c])
+        if not np.all(np.isfinite(U0)):
+            raise ReturnMapError("guess must be finite (and x2* finite for the coordinates it leaves out)")
+    elif guess is None:
         U0 = x2s.copy()
         if not np.all(np.isfinite(U0)):
             badrows = np.flatnonzero(~np.all(np.isfinite(U0), axis=1))
@@ -824,7 +886,7 @@ def _run_dask(system: HybridSystem, options: Mapping[str, Any], PP: np.ndarray, 
     try:
         from dask.distributed import Client, as_completed
     except ImportError:  # pragma: no cover - depends on the environment
-        raise ImportError("scheduler= needs dask.distributed (pip install 'hybavg[distributed]')") from None
+        raise ParameterError("scheduler= needs dask.distributed (pip install 'hybavg[distributed]')") from None
     own = False
     if isinstance(scheduler, str):
         try:
