@@ -76,6 +76,8 @@ def parse_grid(items: list[str]) -> dict[str, np.ndarray]:
                     raise ValueError
                 start, stop = float(parts[0]), float(parts[1])
                 n = int(parts[2])
+                if not (np.isfinite(start) and np.isfinite(stop)):
+                    raise ParameterError(f"--grid {item!r}: the values must be finite numbers")
                 if n < 1:
                     raise ParameterError(f"--grid {item!r}: N must be at least 1, got {n}")
                 vals = np.linspace(start, stop, n)
