@@ -31,7 +31,8 @@ def assert_same_bits(a: hybavg.SweepResult, b: hybavg.SweepResult) -> None:
 def client() -> Iterator[object]:
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address=None, silence_logs=50)
-    cl = distributed.Client(cluster)
+    # not the default client: a sweep given an address must work without one
+    cl = distributed.Client(cluster, set_as_default=False)
     try:
         yield cl
     finally:

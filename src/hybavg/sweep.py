@@ -31,6 +31,7 @@ import hashlib
 import math
 import pickle
 import sys
+import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -648,6 +649,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
 
 # ---------------------------------------------------------------------- worker side
 _WORKER_MAPS: dict[str, ReturnMap] = {}
+_WORKER_LOCK = threading.Lock()
 
 
 def _payload(system: HybridSystem) -> bytes:
@@ -676,8 +678,12 @@ def _worker_map(payload: bytes, key: str, options: Mapping[str, Any]) -> ReturnM
 def _run_chunk(payload: bytes, key: str, options: Mapping[str, Any], PP: np.ndarray, U0: np.ndarray,
                lines: int | None, tol: float, maxiter: int, workers: int | None) -> dict[str, np.ndarray]:
     """One chunk, in a Dask worker process (module-level so that it pickles by reference)."""
-    P = _worker_map(payload, key, options)
-    return _solve(P, PP, U0, lines, tol=tol, maxiter=maxiter, workers=workers)
+    # One chunk at a time per process: each chunk's batch already runs on all of the process's
+    # cores (or ``workers`` threads), and Numba's default threading layer does not allow parallel
+    # kernels launched from several threads at once (a Dask worker with --nthreads > 1).
+    with _WORKER_LOCK:
+        P = _worker_map(payload, key, options)
+        return _solve(P, PP, U0, lines, tol=tol, maxiter=maxiter, workers=workers)
 
 
 # ====================================================================== sweep
@@ -913,7 +919,7 @@ def _run_dask(system: HybridSystem, options: Mapping[str, Any], PP: np.ndarray, 
             fut = client.submit(_run_chunk, payload, key, dict(options), PP[s].copy(), U0[s].copy(), lines,
                                 tol, maxiter, workers, pure=False)
             futures[fut] = s
-        for fut in as_completed(list(futures)):
+        for fut in as_completed(list(futures), loop=client.loop):  # this client's, not a default one
             s = futures[fut]
             res = fut.result()
             for k, v in res.items():
