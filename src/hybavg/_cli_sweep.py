@@ -7,7 +7,8 @@ progress bar goes to stderr, and only when stderr is a terminal and ``--quiet`` 
 ::
 
     hybavg sweep MODEL --grid NAME=START:STOP:N [--grid ...] [--param NAME=VALUE ...] [--guess NAME=VALUE]
-                 [--continuation] [--workers N] [--scheduler ADDRESS] [--chunk-size N]
+                 [--section GUARD] [--on reset|guard] [--coords NAMES] [--continuation] [--workers N]
+                 [--scheduler ADDRESS] [--chunk-size N]
                  [--out FILE.csv] [--plot FILE.png] [--json] [--quiet]
 """
 
@@ -42,6 +43,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "NAME=V1,V2,... (repeatable; the grid is the full product, first axis slowest)")
     p.add_argument("--guess", "-g", action="append", metavar="NAME=VALUE",
                    help="Newton's start for a section coordinate at every point (default: x2* at each point)")
+    p.add_argument("--section", "-s", metavar="GUARD",
+                   help="section guard (default: the last guard, on its reset image x1 = 0)")
+    p.add_argument("--on", choices=("reset", "guard"),
+                   help="section on the guard's reset image or on the guard surface (default: reset "
+                        "without --section, guard with it)")
+    p.add_argument("--coords", metavar="NAMES", help="comma-separated section coordinates")
     p.add_argument("--continuation", action="store_true",
                    help="start each point from the previous point's fixed point along the last grid axis")
     p.add_argument("--workers", type=int, metavar="N", help="threads of the compiled batch (default: all cores)")
@@ -134,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("--plot needs at least two --grid axes")
     progress = not args.quiet and sys.stderr.isatty()
     res = sweep(args.model, axes, params=params or None, guess=guess, continuation=args.continuation,
+                section=args.section, on=args.on, coords=args.coords,
                 tol=args.tol, workers=args.workers, scheduler=args.scheduler, chunk_size=args.chunk_size,
                 progress=progress)
     if args.out:

@@ -260,6 +260,8 @@ class SweepResult:
         def clean(v: Any) -> Any:
             if isinstance(v, str):
                 return v
+            if isinstance(v, int | np.integer) and not isinstance(v, bool):
+                return int(v)
             f = float(v)
             return f if math.isfinite(f) else None
 
