@@ -721,7 +721,8 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         Base parameter values (the grid's values replace them at each point).
     section, coords, on, rtol, atol, max_time, max_step, max_steps, max_events
         As for :func:`hybavg.return_map`; one map is built at the base parameters and every point
-        replaces its parameter vector (``max_time`` is the base map's unless given).
+        replaces its parameter vector (``max_time`` and, on a guard section, the reference point from
+        which the solved state is found are the base map's).
     tol, maxiter
         As for :meth:`hybavg.ReturnMap.fixed_point`.
     workers : int, optional
