@@ -5,7 +5,8 @@
 - True return maps, fixed points and exact Jacobians: :func:`return_map` -> :class:`ReturnMap`.
 - The averaging analysis (Def. 1, Thm. 1, Cor. 1): :func:`analyze` -> :class:`AveragingReport`, and
   prediction against truth over eps: :func:`compare` -> :class:`Comparison`.
-- Parameter sweeps, truth against prediction at every grid point: :func:`sweep` -> :class:`SweepResult`.
+- Parameter sweeps, truth against prediction at every grid point: :func:`sweep` -> :class:`SweepResult`,
+  drawn by :func:`plot_sweep`.
 """
 
 from __future__ import annotations
@@ -42,7 +43,9 @@ from .simulate import Event as Event
 from .simulate import HybridTrajectory as HybridTrajectory
 from .simulate import Status as Status
 from .simulate import simulate as simulate
+from .sweep import SweepPlot as SweepPlot
 from .sweep import SweepResult as SweepResult
+from .sweep import plot_sweep as plot_sweep
 from .sweep import sweep as sweep
 
 __version__ = "0.1.0"
@@ -66,6 +69,7 @@ __all__ = [
     "ReturnMapResult",
     "ReturnMapStatus",
     "Status",
+    "SweepPlot",
     "SweepResult",
     "__version__",
     "analyze",
@@ -76,6 +80,7 @@ __all__ = [
     "load_model",
     "plot_comparison",
     "plot_states",
+    "plot_sweep",
     "plot_trajectory",
     "plotting",
     "reduced_reset",
