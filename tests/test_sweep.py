@@ -256,3 +256,19 @@ def test_scalar_checks_agree_with_the_matrix_versions() -> None:
         assert why[i] == want, (s0, s1, df, L, fb)
         if not want:
             assert verdict[i] == stability.leading_order_verdict(m[0], m[1], m[2], float(L)).verdict, (s0, s1, df, L)
+
+
+def test_analyze_per_point_fallback_agrees_with_the_closed_forms(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Without closed forms (as for a model SymPy cannot integrate) analyze() runs at every point; its
+    # DP_bar eigenvalues are the same numbers as the lambdified closed forms'.
+    import sys
+
+    mod = sys.modules["hybavg.sweep"]  # the module (the attribute hybavg.sweep is the function)
+    grid = {"k": [0.3, 0.6], "beta": [8.0, 14.0]}
+    closed = hybavg.sweep("hopper", grid, quantities=["prediction"], progress=False)
+    monkeypatch.setattr(mod, "_closed_form", lambda *a, **k: None)
+    numeric = hybavg.sweep("hopper", grid, quantities=["prediction"], progress=False)
+    assert closed.prediction_method == "closed form" and numeric.prediction_method == "analyze per point"
+    np.testing.assert_allclose(numeric.predicted_spectral_radius, closed.predicted_spectral_radius, rtol=1e-12)
+    assert list(numeric.verdict) == list(closed.verdict) == ["stable"] * 4
+    assert list(numeric.prediction_status) == ["ok"] * 4
