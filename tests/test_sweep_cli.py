@@ -72,6 +72,8 @@ def test_json_equals_the_library(capsys: pytest.CaptureFixture[str]) -> None:
     assert d["columns"]["verdict"] == ["stable", "stable"]
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="needs a POSIX pseudo-terminal")
 def test_progress_bar_only_on_a_terminal(tmp_path: Path) -> None:
     # stderr a pipe: nothing on it; a pseudo-terminal: tqdm draws there (unless --quiet)
     import fcntl
