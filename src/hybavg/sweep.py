@@ -609,7 +609,11 @@ def _fixed_point_batch(P: ReturnMap, guesses: np.ndarray, params: np.ndarray, *,
         numba.set_num_threads(old)
 
 
-_FIELDS = ("x2", "eigenvalues", "status", "iterations", "residual", "flow_time", "guesses")
+def _empty(M: int, nc: int) -> dict[str, np.ndarray]:
+    """Result arrays of :func:`_solve` for M points before anything is computed."""
+    return {"x2": np.full((M, nc), np.nan), "eigenvalues": np.full((M, nc), np.nan, dtype=complex),
+            "status": np.zeros(M, dtype=np.int64), "iterations": np.zeros(M, dtype=np.int64),
+            "residual": np.full(M, np.nan), "flow_time": np.full(M, np.nan), "guesses": np.full((M, nc), np.nan)}
 
 
 def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, tol: float, maxiter: int,
@@ -627,9 +631,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
     M, nc = U0.shape
     length = M // lines
     idx = np.arange(M).reshape(lines, length)
-    out = {"x2": np.full((M, nc), np.nan), "eigenvalues": np.full((M, nc), np.nan, dtype=complex),
-           "status": np.zeros(M, dtype=np.int64), "iterations": np.zeros(M, dtype=np.int64),
-           "residual": np.full(M, np.nan), "flow_time": np.full(M, np.nan), "guesses": np.full((M, nc), np.nan)}
+    out = _empty(M, nc)
     prev: np.ndarray | None = None
     for j in range(length):
         rows = idx[:, j]
@@ -821,14 +823,12 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
     line = shape[-1] if continuation else None
 
     # ---- truth
-    empty = {"x2": np.full((M, nc), np.nan), "eigenvalues": np.full((M, nc), np.nan, dtype=complex),
-             "status": np.zeros(M, dtype=np.int64), "iterations": np.zeros(M, dtype=np.int64),
-             "residual": np.full(M, np.nan), "flow_time": np.full(M, np.nan), "guesses": U0.copy()}
     if "true" in q:
         true = _run(P, system, options, PP, U0, line, tol=tol, maxiter=maxiter, workers=workers,
                     scheduler=scheduler, chunk_size=chunk_size, progress=progress)
     else:
-        true = empty
+        true = _empty(M, nc)
+        true["guesses"][:] = U0
         true["status"][:] = -1
 
     # ---- prediction
@@ -866,9 +866,8 @@ def _bar(total: int, progress: bool, desc: str) -> Any:
 def _run(P: ReturnMap, system: HybridSystem, options: Mapping[str, Any], PP: np.ndarray, U0: np.ndarray,
          line: int | None, *, tol: float, maxiter: int, workers: int | None, scheduler: Any,
          chunk_size: int | None, progress: bool) -> dict[str, np.ndarray]:
-    M = PP.shape[0]
-    out = {k: np.empty((M,) + v.shape[1:], dtype=v.dtype) for k, v in
-           _solve(P, PP[:1], U0[:1], None, tol=tol, maxiter=maxiter, workers=1).items()}
+    M, nc = U0.shape
+    out = _empty(M, nc)
     bar = _bar(M, progress, f"sweep {system.name}")
     try:
         if scheduler is None:
