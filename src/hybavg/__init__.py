@@ -11,6 +11,8 @@
   Thm. 1's prediction: :func:`continuation` -> :class:`Branch`.
 - From a physical model to the averageable form (phase-amplitude chart, mode folding):
   :func:`oscillator_form`, :func:`fold_modes`, :func:`derive`.
+- Parameter sweeps, truth against prediction at every grid point: :func:`sweep` -> :class:`SweepResult`,
+  drawn by :func:`plot_sweep`.
 """
 
 from __future__ import annotations
@@ -58,6 +60,10 @@ from .simulate import Event as Event
 from .simulate import HybridTrajectory as HybridTrajectory
 from .simulate import Status as Status
 from .simulate import simulate as simulate
+from .sweep import SweepPlot as SweepPlot
+from .sweep import SweepResult as SweepResult
+from .sweep import plot_sweep as plot_sweep
+from .sweep import sweep as sweep
 
 __version__ = "0.1.0"
 
@@ -87,6 +93,8 @@ __all__ = [
     "ReturnMapResult",
     "ReturnMapStatus",
     "Status",
+    "SweepPlot",
+    "SweepResult",
     "__version__",
     "analyze",
     "averaged_system",
@@ -101,11 +109,13 @@ __all__ = [
     "oscillator_form",
     "plot_comparison",
     "plot_states",
+    "plot_sweep",
     "plot_trajectory",
     "plotting",
     "reduced_reset",
     "return_map",
     "simulate",
+    "sweep",
     "time_to_event",
     "validity_range",
 ]

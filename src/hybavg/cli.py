@@ -23,7 +23,7 @@ from .modelfile import builtin_models
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
 # A module listed here that cannot be imported is an error, not a missing command.
 _COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_report", "_cli_continue",
-                    "_cli_derive")
+                    "_cli_derive", "_cli_sweep")
 
 
 # ---------------------------------------------------------------------------- models / show
@@ -173,9 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
             raise RuntimeError(f"hybavg.{modname} defines no add_parser(s)")
         adder(sub)
     for sp_ in sub.choices.values():  # --quiet / --debug also after the subcommand
-        sp_.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                         help="no progress messages on stderr")
-        sp_.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
+        have = {o for a in sp_._actions for o in a.option_strings}
+        if "--quiet" not in have:
+            sp_.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                             help="no progress messages on stderr")
+        if "--debug" not in have:
+            sp_.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                             help="show tracebacks on errors")
     return parser
 
 
