@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import sympy as sp
 from hypothesis import given
 from hypothesis import strategies as st
@@ -37,6 +38,16 @@ def test_any_unicode_parses_or_raises_syntax_error(text: str) -> None:
     assert isinstance(out, sp.Basic) and out.free_symbols <= {X, Y}
 
 
+def _not_finite_real(e: sp.Basic) -> bool:
+    if not e.is_number:
+        return False
+    try:
+        z = complex(sp.N(e, 17))
+    except (TypeError, ValueError, OverflowError):
+        return True
+    return z.imag != 0 or not np.isfinite(z.real)
+
+
 UNARY = [name for name, (_, counts) in FUNCTIONS.items() if 1 in counts]
 
 
@@ -61,10 +72,17 @@ def exprs() -> st.SearchStrategy[tuple[str, sp.Basic]]:
 @given(exprs())
 def test_generated_expressions_parse_exactly(pair: tuple[str, sp.Basic]) -> None:
     text, want = pair
-    got = parse_expression(text, SYMS)
+    try:
+        got = parse_expression(text, SYMS)
+    except ModelSyntaxError:
+        # refused only when some constant in it is not a finite real number (asin(pi), log(0), sqrt(-1))
+        assert any(_not_finite_real(sub) for sub in sp.preorder_traversal(want)), text
+        return
     assert got == want
     # what we print reads back to the same expression
-    assert parse_expression(to_text(got), SYMS) == got
+    # what we print reads back to the same expression (SymPy may group a sign differently:
+    # -(x + y)*sin(x) reads back as (-x - y)*sin(x))
+    assert sp.expand(parse_expression(to_text(got), SYMS) - got) == 0
 
 
 @given(st.text(ALPHABET, max_size=40), st.sampled_from(["flow.v", "reset", "expr", "where", "param"]))

@@ -12,6 +12,10 @@ comparisons ``<``, ``>``, ``<=``, ``>=``.
 from __future__ import annotations
 
 import ast
+import math
+import sys
+import threading
+import time
 from collections.abc import Callable, Mapping
 
 import sympy as sp
@@ -20,6 +24,14 @@ from .errors import ModelSyntaxError, UnknownSymbolError
 
 MAX_LENGTH = 10_000
 MAX_DEPTH = 100
+#: Largest integer exponent accepted (``x**1024`` is allowed, ``x**1025`` and ``10**10**10`` are not), so
+#: that SymPy never evaluates a power of astronomical size.
+MAX_INT_EXPONENT = 1024
+#: Largest size (bits of numerator or denominator) of an exact constant built while parsing; beyond
+#: float range anyway (2**1024 ~ 1.8e308), so nothing representable is lost.
+MAX_CONSTANT_BITS = 1100
+#: Wall-clock budget (seconds) for turning one expression into SymPy.
+TIME_BUDGET = 5.0
 
 # whitelisted functions: name -> (SymPy constructor, allowed argument counts)
 FUNCTIONS: dict[str, tuple[Callable[..., sp.Expr], tuple[int, ...]]] = {
@@ -51,6 +63,15 @@ _BINOPS: dict[type, Callable[[sp.Expr, sp.Expr], sp.Expr]] = {
     ast.Div: lambda a, b: a / b,
     ast.Pow: lambda a, b: a**b,
 }
+# Left-associative operators whose chains (a + b - c + ...) are converted iteratively, as one
+# n-ary SymPy Add / Mul: a flat sum of many terms is not "deep".
+_ADDITIVE = (ast.Add, ast.Sub)
+_MULTIPLICATIVE = (ast.Mult, ast.Div)
+# ast.parse recurses once per link of a left-nested chain; MAX_LENGTH characters hold at most
+# MAX_LENGTH // 2 links. Deep right-nesting (unary chains, x**x**...) is refused by the parser itself.
+_PARSE_RECURSION = MAX_LENGTH + 2_000
+_PARSE_LOCK = threading.Lock()
+
 _CMPOPS: dict[type, Callable[[sp.Expr, sp.Expr], sp.Basic]] = {
     ast.Lt: lambda a, b: sp.StrictLessThan(a, b),
     ast.Gt: lambda a, b: sp.StrictGreaterThan(a, b),
@@ -66,6 +87,7 @@ class _Converter:
         self.source = source
         self.field = field
         self.allow_comparison = allow_comparison
+        self.deadline = time.monotonic() + TIME_BUDGET
 
     def fail(self, node: ast.AST | None, message: str,
              cls: type[ModelSyntaxError] = ModelSyntaxError) -> ModelSyntaxError:
@@ -84,6 +106,12 @@ class _Converter:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise self.fail(node, f"only numbers are allowed as literals, not {type(value).__name__}"
                                       f" {value!r}")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise self.fail(node, f"the number {value!r} is out of the floating-point range "
+                                      "(about 1e-308 to 1e308)")
+            if isinstance(value, int) and value.bit_length() > MAX_CONSTANT_BITS:
+                raise self.fail(node, f"the integer {_short(sp.Integer(value))} is out of the "
+                                      "floating-point range (at most about 1.8e308)")
             return sp.Integer(value) if isinstance(value, int) else sp.Float(repr(value))
         if isinstance(node, ast.Name):
             name = node.id
@@ -98,14 +126,19 @@ class _Converter:
                 raise self.fail(node, cls=UnknownSymbolError, message=f"unknown name {name!r} (expected a state,"
                                 f" parameter or definition; known: {known})")
             return self.symbols[name]
+        if time.monotonic() > self.deadline:
+            raise self.fail(node, f"expression takes longer than {TIME_BUDGET:g} s to read; simplify it")
         if isinstance(node, ast.BinOp):
             op = _BINOPS.get(type(node.op))
             if op is None:
                 raise self.fail(node, f"operator {type(node.op).__name__} is not allowed"
                                       " (allowed: + - * / **)")
+            if isinstance(node.op, (*_ADDITIVE, *_MULTIPLICATIVE)):
+                return self.chain(node, depth)
             left = self.convert(node.left, depth + 1)
             right = self.convert(node.right, depth + 1)
-            return op(left, right)  # type: ignore[arg-type]
+            self.check_power(node, left, right)
+            return self.checked(node, op(left, right))  # type: ignore[arg-type]
         if isinstance(node, ast.UnaryOp):
             operand = self.convert(node.operand, depth + 1)
             if isinstance(node.op, ast.USub):
@@ -127,7 +160,7 @@ class _Converter:
                 raise self.fail(node, f"{func.id} takes {' or '.join(map(str, counts[:2]))}"
                                       f"{'...' if len(counts) > 2 else ''} arguments, got {len(node.args)}")
             args = [self.convert(a, depth + 1) for a in node.args]
-            return ctor(*args)
+            return self.checked(node, ctor(*args))
         if isinstance(node, ast.Compare):
             if not self.allow_comparison:
                 raise self.fail(node, "comparisons are allowed only in 'where' regions")
@@ -139,8 +172,77 @@ class _Converter:
                                       " (allowed: < > <= >=)")
             left = self.convert(node.left, depth + 1)
             right = self.convert(node.comparators[0], depth + 1)
-            return op(left, right)  # type: ignore[arg-type]
+            try:
+                return op(left, right)  # type: ignore[arg-type]
+            except TypeError as exc:  # SymPy refuses to order non-real values
+                raise self.fail(node, f"cannot compare {to_text(left)} with {to_text(right)}: {exc}") from None
         raise self.fail(node, f"{type(node).__name__} is not allowed in an expression")
+
+    def chain(self, node: ast.BinOp, depth: int) -> sp.Basic:
+        """A left-nested chain of + and - (or of * and /) as one n-ary Add (Mul), without recursion
+        along the chain, so that its length does not count as nesting depth."""
+        kinds = _ADDITIVE if isinstance(node.op, _ADDITIVE) else _MULTIPLICATIVE
+        links: list[tuple[ast.operator, ast.expr]] = []
+        cur: ast.expr = node
+        while isinstance(cur, ast.BinOp) and isinstance(cur.op, kinds):
+            links.append((cur.op, cur.right))
+            cur = cur.left
+        parts = [self.convert(cur, depth + 1)]
+        for op, right in reversed(links):
+            value = self.convert(right, depth + 1)
+            if isinstance(op, ast.Sub):
+                value = -value  # type: ignore[operator]
+            elif isinstance(op, ast.Div):
+                if value == 0:
+                    raise self.fail(right, f"division by zero ({to_text(value)})")
+                value = 1 / value  # type: ignore[operator]
+            parts.append(value)
+        out = sp.Add(*parts) if kinds is _ADDITIVE else sp.Mul(*parts)
+        return self.checked(node, out)
+
+    def check_power(self, node: ast.AST, base: sp.Basic, exponent: sp.Basic) -> None:
+        """Refuse, before SymPy evaluates it, a power whose integer exponent exceeds the limit."""
+        if isinstance(exponent, sp.Integer) and abs(int(exponent)) > MAX_INT_EXPONENT \
+                and base not in (sp.S.Zero, sp.S.One, sp.S.NegativeOne):
+            raise self.fail(node, f"integer exponent {_short(exponent)} is too large (at most "
+                                  f"{MAX_INT_EXPONENT} in absolute value)")
+        if isinstance(exponent, sp.Number) and isinstance(base, sp.Number) and base != 0:
+            # a numeric power: its size in decimal digits is |exponent| * log10|base|
+            try:
+                digits = abs(float(exponent)) * abs(math.log10(abs(float(base))))
+            except (OverflowError, ValueError):
+                digits = math.inf
+            if digits > 400:
+                raise self.fail(node, f"the constant {_short(base)}**{_short(exponent)} is out of the "
+                                      "floating-point range (about 1e-308 to 1e308)")
+
+    def checked(self, node: ast.AST, value: sp.Basic) -> sp.Basic:
+        """``value`` if it is not a constant that is complex, undefined, infinite or out of range."""
+        if value.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            raise self.fail(node, f"the expression is undefined or infinite ({to_text(value)})")
+        if value.has(sp.I):
+            raise self.fail(node, f"the expression is not real ({to_text(value)}); expected a real value")
+        for atom in value.atoms(sp.Number):
+            if isinstance(atom, sp.Rational) and max(atom.p.bit_length(), atom.q.bit_length()) > MAX_CONSTANT_BITS:
+                raise self.fail(node, f"the constant {_short(atom)} is out of the floating-point range")
+            if isinstance(atom, sp.Float) and not math.isfinite(float(atom)):
+                raise self.fail(node, f"the constant {_short(atom)} overflows a float (at most about 1.8e308)")
+        if value.is_number and not value.is_Number:
+            try:
+                c = complex(sp.N(value, 17))
+            except (TypeError, ValueError, OverflowError):
+                raise self.fail(node, f"the constant {to_text(value)} is not a real number") from None
+            if c.imag != 0 and abs(c.imag) > 1e-15 * max(1.0, abs(c.real)):
+                raise self.fail(node, f"the constant {to_text(value)} is not real (= {c}); expected a real value")
+            if not math.isfinite(c.real):
+                raise self.fail(node, f"the constant {to_text(value)} is not finite")
+        return value
+
+
+def _short(v: sp.Basic) -> str:
+    """A number's text, shortened when it has very many digits."""
+    text = str(v)
+    return text if len(text) <= 40 else f"{text[:20]}...{text[-10:]} ({len(text)} characters)"
 
 
 def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: str | None = None,
@@ -166,6 +268,11 @@ def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: 
     if isinstance(text, bool):
         raise ModelSyntaxError(f"expected an expression, got boolean {text!r}", source=source, field=field)
     if isinstance(text, int | float):
+        if isinstance(text, float) and not math.isfinite(text):
+            raise ModelSyntaxError(f"expected a finite number, got {text!r}", source=source, field=field)
+        if isinstance(text, int) and text.bit_length() > MAX_CONSTANT_BITS:
+            raise ModelSyntaxError(f"the integer {_short(sp.Integer(text))} is out of the floating-point "
+                                   "range (at most about 1.8e308)", source=source, field=field)
         return sp.Integer(text) if isinstance(text, int) else sp.Float(repr(float(text)))
     if not isinstance(text, str):
         raise ModelSyntaxError(f"expected an expression string, got {type(text).__name__}",
@@ -186,7 +293,13 @@ def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: 
         elif ch in ")]}":
             depth -= 1
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        with _PARSE_LOCK:
+            old_limit = sys.getrecursionlimit()
+            sys.setrecursionlimit(max(old_limit, _PARSE_RECURSION))
+            try:
+                tree = ast.parse(text.strip(), mode="eval")
+            finally:
+                sys.setrecursionlimit(old_limit)
     except (RecursionError, MemoryError):
         raise ModelSyntaxError(f"expression nested deeper than {MAX_DEPTH} levels", source=source,
                                field=field) from None

@@ -16,6 +16,7 @@ import hashlib
 import keyword
 import math
 import numbers
+import unicodedata
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -258,9 +259,25 @@ class HybridSystem:
 
 
 # ====================================================================== construction
+#: Largest size (nodes of the expression tree, definitions substituted) of one expression. Nested
+#: definitions can describe trees exponentially larger than their text (d_i = sin(d_{i-1})*cos(d_{i-1})),
+#: which code generation would have to differentiate and print; such models are refused at once. The
+#: shipped models stay below 40 nodes.
+MAX_EXPANDED_NODES = 10_000
+#: Largest nesting depth (of functions and powers; sums and products are flat) of one expression with
+#: its definitions substituted: SymPy recurses on it.
+MAX_EXPANDED_DEPTH = 250
+
+
 def _check_name(kind: str, name: object) -> str:
     if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
         raise ModelError(f"{kind} name {name!r} is not a valid identifier")
+    # Python's parser reads identifiers in NFKC form (fullwidth 'ｇ' is read as 'g'), so a name that
+    # NFKC changes could never be referenced, or would silently alias another name.
+    normal = unicodedata.normalize("NFKC", name)
+    if normal != name:
+        raise ModelError(f"{kind} name {name!r} is not in Unicode NFKC form (expressions read it as "
+                         f"{normal!r}); write {normal!r}")
     if name.startswith("__"):
         raise ModelError(f"{kind} name {name!r} may not start with '__'")
     if name in RESERVED:
@@ -278,31 +295,97 @@ def _check_param_value(name: str, value: object) -> float:
     return v
 
 
+def _definition_order(definitions: Mapping[str, sp.Basic]) -> list[str]:
+    """Definitions in dependency order (each after those it uses); raises DefinitionError on a cycle.
+    Iterative, so a long chain of definitions does not exhaust the Python stack."""
+    uses = {name: sorted(s.name for s in expr.free_symbols if s.name in definitions)
+            for name, expr in definitions.items()}
+    order: list[str] = []
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for root in definitions:
+        if state.get(root) == 2:
+            continue
+        path: list[str] = [root]
+        todo: list[list[str]] = [list(uses[root])]
+        state[root] = 1
+        while path:
+            if todo[-1]:
+                nxt = todo[-1].pop()
+                st = state.get(nxt)
+                if st == 2:
+                    continue
+                if st == 1:
+                    cycle = " -> ".join([*path[path.index(nxt):], nxt])
+                    raise DefinitionError(f"definition {nxt!r} refers to itself ({cycle})")
+                state[nxt] = 1
+                path.append(nxt)
+                todo.append(list(uses[nxt]))
+            else:
+                done = path.pop()
+                todo.pop()
+                state[done] = 2
+                order.append(done)
+    return order
+
+
 def _expand_definitions(definitions: Mapping[str, sp.Basic],
                         symbols: Mapping[str, sp.Symbol]) -> dict[sp.Symbol, sp.Basic]:
-    """Definitions with every other definition substituted; raises on cycles."""
+    """Definitions with every other definition substituted; raises on cycles. The substituted
+    expressions share the objects of the definitions they use (a DAG), so this is linear in the
+    size of the definitions' text."""
     done: dict[str, sp.Basic] = {}
-    visiting: list[str] = []
-
-    def visit(name: str) -> sp.Basic:
-        if name in done:
-            return done[name]
-        if name in visiting:
-            cycle = " -> ".join([*visiting[visiting.index(name):], name])
-            raise DefinitionError(f"definition {name!r} refers to itself ({cycle})")
-        visiting.append(name)
+    for name in _definition_order(definitions):
         expr = definitions[name]
-        subs = {}
-        for s in expr.free_symbols:
-            if s.name in definitions:
-                subs[s] = visit(s.name)
-        visiting.pop()
+        subs = {s: done[s.name] for s in expr.free_symbols if s.name in definitions}
         done[name] = expr.xreplace(subs) if subs else expr
-        return done[name]
+    return {symbols[name]: done[name] for name in definitions}
 
-    for name in definitions:
-        visit(name)
-    return {symbols[name]: expr for name, expr in done.items()}
+
+def _expanded_size(expr: sp.Basic, def_sizes: Mapping[sp.Basic, tuple[int, int]],
+                   memo: dict[sp.Basic, tuple[int, int]]) -> tuple[int, int]:
+    """(nodes, depth) of ``expr`` as a tree once every definition symbol (whose (nodes, depth) are
+    ``def_sizes``) is substituted; linear in the size of the DAG: nothing is expanded."""
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, ready = stack.pop()
+        if node in memo:
+            continue
+        if node in def_sizes:
+            memo[node] = def_sizes[node]
+            continue
+        if not ready:
+            stack.append((node, True))
+            stack.extend((a, False) for a in node.args if a not in memo)
+            continue
+        kids = [memo[a] for a in node.args]
+        # sums and products of sums and products are flattened by SymPy: no extra nesting
+        flat = 0 if isinstance(node, sp.Add | sp.Mul) else 1
+        memo[node] = (1 + sum(k[0] for k in kids), flat + max((k[1] for k in kids), default=0))
+    return memo[expr]
+
+
+def _size_error(what: str, size: tuple[int, int]) -> str | None:
+    if size[0] > MAX_EXPANDED_NODES:
+        return (f"{what} expands to an expression of {size[0]} nodes; at most {MAX_EXPANDED_NODES} are "
+                "allowed (nested definitions that use each other several times grow exponentially)")
+    if size[1] > MAX_EXPANDED_DEPTH:
+        return (f"{what} expands to an expression nested {size[1]} levels deep; at most "
+                f"{MAX_EXPANDED_DEPTH} are allowed")
+    return None
+
+
+def _definition_sizes(definitions: Mapping[str, sp.Basic],
+                      symbols: Mapping[str, sp.Symbol]) -> dict[sp.Basic, tuple[int, int]]:
+    """Expanded (nodes, depth) of each definition; raises DefinitionError on a cycle or beyond
+    MAX_EXPANDED_NODES / MAX_EXPANDED_DEPTH, before anything is expanded."""
+    sizes: dict[sp.Basic, tuple[int, int]] = {}
+    for name in _definition_order(definitions):
+        size = _expanded_size(definitions[name], sizes, {})
+        problem = _size_error(f"definition {name!r}", size)
+        if problem:
+            raise DefinitionError(problem)
+        sizes[symbols[name]] = size
+    return sizes
 
 
 class _Builder:
@@ -336,7 +419,12 @@ class _Builder:
         self.definitions: dict[str, sp.Basic] = {
             key: self.expr(val, f"definitions.{key}") for key, val in definitions.items()
         }
-        _expand_definitions(self.definitions, self.symbols)  # raises on cycles
+        # raises on cycles and on definitions that expand beyond the stated size, before any expansion
+        self.def_sizes = _definition_sizes(self.definitions, self.symbols)
+        try:
+            _expand_definitions(self.definitions, self.symbols)
+        except RecursionError:
+            raise DefinitionError("the definitions are nested too deeply to be substituted") from None
 
     def expr(self, value: object, field_name: str, *, allow_states: bool = True,
              comparison: bool = False) -> sp.Basic:
@@ -357,6 +445,11 @@ class _Builder:
         else:
             out = parse_expression(value, symbols, source=self.source, field=field_name,
                                    allow_comparison=comparison)
+        if getattr(self, "def_sizes", None):
+            problem = _size_error(f"{field_name} (with its definitions substituted)",
+                                  _expanded_size(out, self.def_sizes, {}))
+            if problem:
+                raise DefinitionError(problem)
         if comparison:
             if not isinstance(out, sp.StrictLessThan | sp.StrictGreaterThan):
                 raise ModelError(f"{field_name}: a 'where' entry must be a strict inequality (< or >), "

@@ -6,6 +6,8 @@ parsed by the standard library and every expression by :mod:`hybavg._expr`'s whi
 
 from __future__ import annotations
 
+import os
+import stat
 import sys
 from collections.abc import Mapping
 from importlib import resources
@@ -142,14 +144,39 @@ def loads(text: str, *, source: str | None = None) -> HybridSystem:
     return system_from_dict(data, source=source)
 
 
+def _file_kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a named pipe (FIFO)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
 def load(path: str | Path) -> HybridSystem:
-    """Read a model file."""
+    """Read a model file (a regular file of at most ``MAX_FILE_BYTES`` bytes; no more is read)."""
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        st = os.stat(p)
     except OSError as exc:
         raise ModelFileError(f"cannot read model file {str(p)!r}: {exc.strerror or exc}") from None
-    if len(raw) > MAX_FILE_BYTES:
+    if not stat.S_ISREG(st.st_mode):
+        raise ModelFileError(f"model file {str(p)!r} is {_file_kind(st.st_mode)}; expected a .toml file")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ModelFileError(f"{p}: file of {st.st_size} bytes is larger than {MAX_FILE_BYTES} bytes")
+    try:
+        # O_NONBLOCK: should the path be replaced by a FIFO after the check, opening it does not hang
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise ModelFileError(f"model file {str(p)!r} is not a regular file; expected a .toml file")
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ModelFileError(f"cannot read model file {str(p)!r}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_FILE_BYTES:  # the file grew after the size check
         raise ModelFileError(f"{p}: file larger than {MAX_FILE_BYTES} bytes")
     try:
         text = raw.decode("utf-8")
@@ -206,6 +233,8 @@ def load_model(name_or_path: str | Path | HybridSystem, **params: float) -> Hybr
         if text_name in builtin_models():
             system = loads(builtin_path(text_name), source=f"<built-in {text_name}>")
         elif path.is_file():
+            system = load(path)
+        elif path.exists():  # a directory, FIFO or device: say what it is
             system = load(path)
         elif path.suffix == ".toml" or "/" in text_name or "\\" in text_name:
             raise UnknownModelError(f"model file {text_name!r} does not exist")
