@@ -36,7 +36,9 @@ Event rules (what the engine guarantees)
 
 from __future__ import annotations
 
+import collections
 import enum
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -315,21 +317,32 @@ def _raise(cls: type[SimulationError], msg: str, **attrs: Any) -> None:
 
 
 def zeno_estimate(event_times: Sequence[float]) -> float | None:
-    """Accumulation time if the last inter-event times shrink geometrically, else None."""
-    if len(event_times) < _ZENO_WINDOW + 2:
+    """Accumulation time if the last inter-event times shrink geometrically, else None.
+
+    With inter-event times d_k = t_{k+1} - t_k and ratios r_k = d_{k+1} / d_k over the last
+    ``_ZENO_WINDOW`` ratios: all in (0, _ZENO_MAX_RATIO), spread (max - min) at most
+    ``_ZENO_SPREAD`` times their mean; then the geometric tail sum_{j>=1} d_last r^j = d_last r/(1 - r)
+    with r the last ratio gives t_acc = t_last + d_last r/(1 - r). Reads only the last
+    ``_ZENO_WINDOW + 2`` times (O(1) per call; plain floats, no array overhead).
+    """
+    n = len(event_times)
+    if n < _ZENO_WINDOW + 2:
         return None
-    tt = np.asarray(event_times[-(_ZENO_WINDOW + 2):], dtype=np.float64)
-    d = np.diff(tt)
-    if np.any(d <= 0.0):
+    if isinstance(event_times, collections.deque):
+        tt = [float(v) for v in itertools.islice(event_times, n - (_ZENO_WINDOW + 2), n)]
+    else:
+        tt = [float(v) for v in event_times[n - (_ZENO_WINDOW + 2):]]
+    d = [b - a for a, b in zip(tt[:-1], tt[1:], strict=True)]
+    if min(d) <= 0.0:
         return None
-    r = d[1:] / d[:-1]
-    if np.any(r >= _ZENO_MAX_RATIO) or np.any(r <= 0.0):
+    r = [b / a for a, b in zip(d[:-1], d[1:], strict=True)]
+    if max(r) >= _ZENO_MAX_RATIO or min(r) <= 0.0:
         return None
-    rm = float(np.mean(r))
-    if float(np.max(r) - np.min(r)) > _ZENO_SPREAD * rm:
+    rm = sum(r) / len(r)
+    if max(r) - min(r) > _ZENO_SPREAD * rm:
         return None
-    rl = float(r[-1])
-    return float(tt[-1] + d[-1] * rl / (1.0 - rl))
+    rl = r[-1]
+    return tt[-1] + d[-1] * rl / (1.0 - rl)
 
 
 def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float = 10.0,
@@ -438,6 +451,8 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     out_y = np.empty((cap, n))
     xplus = np.empty(n)
     events: list[Event] = []
+    # the last event times, all that zeno_estimate reads: O(1) work per event, not O(n)
+    recent_t: collections.deque[float] = collections.deque(maxlen=_ZENO_WINDOW + 2)
     segments: list[Segment] = []
     seg_t: list[np.ndarray] = []
     seg_x: list[np.ndarray] = []
@@ -547,7 +562,8 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
             status = Status.MAX_EVENTS
             message = f"stopped after max_events = {max_events} events at t = {t:.17g}"
             break
-        zt = zeno_estimate([e.t for e in events])
+        recent_t.append(t)
+        zt = zeno_estimate(recent_t)
         # Declare Zeno only when the accumulation point lies within the horizon and the run has come
         # within the time resolution of it: before that every event is still resolvable, and a run
         # whose horizon ends first is an ordinary T_MAX run.
@@ -557,7 +573,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
             message = (f"Zeno: inter-event times shrink geometrically; accumulation time ~ {zt:.12g} "
                        f"(stopped after {len(events)} events at t = {t:.17g})")
             break
-        if len(events) >= 2 and events[-1].t - events[-2].t <= 1e3 * np.spacing(max(1.0, abs(t))):
+        if len(events) >= 2 and events[-1].t - events[-2].t <= 1e3 * math.ulp(max(1.0, abs(t))):
             status = Status.ZENO
             zeno_time = t
             message = (f"Zeno: events {len(events) - 1} and {len(events)} are within the time "
