@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from ._cli_common import load_from_args, print_json
+from ._cli_common import check_output_path, load_from_args, print_json
 from .averaging import AveragingReport, Comparison, analyze, compare
 from .errors import ParameterError
 
@@ -173,6 +173,8 @@ def _eps_list(text: str) -> list[float]:
             raise ParameterError(f"--eps {part!r}: not a number") from None
         if not (v > 0 and np.isfinite(v)):
             raise ParameterError(f"--eps {part!r}: eps must be positive and finite")
+        if v in out:
+            raise ParameterError(f"--eps {part!r}: given twice; give distinct values")
         out.append(v)
     if not out:
         raise ParameterError("--eps: give at least one value")
@@ -182,6 +184,8 @@ def _eps_list(text: str) -> list[float]:
 def run_compare(args: argparse.Namespace) -> int:
     """Run ``hybavg compare``."""
     eps = _eps_list(args.eps)
+    if getattr(args, "plot", None):
+        check_output_path(args.plot, "--plot", plot=True)
     cmp = compare(load_from_args(args), eps)
     if getattr(args, "plot", None):
         import matplotlib
@@ -190,10 +194,14 @@ def run_compare(args: argparse.Namespace) -> int:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(5, 4))
-        cmp.plot(ax=ax)
-        fig.tight_layout()
-        fig.savefig(args.plot, dpi=120)
-        plt.close(fig)
+        try:
+            cmp.plot(ax=ax)
+            fig.tight_layout()
+            fig.savefig(args.plot, dpi=120)
+        except (OSError, ValueError) as exc:
+            raise ParameterError(f"--plot {args.plot!r}: {getattr(exc, 'strerror', None) or exc}") from None
+        finally:
+            plt.close(fig)
     if args.json:
         print_json(cmp.to_dict())
     else:

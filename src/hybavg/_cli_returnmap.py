@@ -13,13 +13,11 @@ hybavg exceptions; the main CLI prints them as one line on stderr with exit code
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from typing import Any
 
 import numpy as np
 
-from ._cli_common import parse_assignments
+from ._cli_common import parse_assignments, print_json
 from .errors import ParameterError
 from .return_map import FixedPoint, return_map
 
@@ -96,8 +94,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         fp = P.fixed_point(tol=float(getattr(args, "tol", 1e-12)))
     if getattr(args, "json", False):
-        json.dump(fp.to_dict(), sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        print_json(fp.to_dict())
     else:
         print(format_fixed_point(fp))
     return 0

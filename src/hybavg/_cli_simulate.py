@@ -44,9 +44,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``hybavg simulate``; returns the exit code (0, or 1 when the status is not a success)."""
-    from ._cli_common import load_from_args, parse_assignments, print_json
+    from ._cli_common import check_output_path, load_from_args, parse_assignments, print_json
     from .simulate import simulate
 
+    if args.plot:
+        check_output_path(args.plot, "--plot", plot=True)
+    if args.csv:
+        check_output_path(args.csv, "--csv")
     system = load_from_args(args)
     x0 = parse_assignments(args.x0, what="--x0")
     traj = simulate(system, x0, mode=args.mode, t_max=args.t_max, max_events=args.max_events, rtol=args.rtol,
@@ -76,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
             fig.savefig(args.plot, dpi=120)
         except OSError as exc:
             raise SimulationError(f"--plot {args.plot!r}: {exc.strerror}") from None
+        except ValueError as exc:  # matplotlib: a format it cannot write
+            raise SimulationError(f"--plot {args.plot!r}: {exc}") from None
         finally:
             plt.close(fig)
     if args.json:

@@ -1357,7 +1357,7 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
     if fit_max_eps is not None:
         good &= eps_arr <= float(fit_max_eps)
     slope = None
-    if np.count_nonzero(good) >= 2:
+    if np.unique(eps_arr[good]).size >= 2:  # a line needs two distinct eps (repeated values are allowed)
         slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
     first = reports[int(np.argmin(eps_arr))]
     return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),

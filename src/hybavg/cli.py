@@ -1,7 +1,8 @@
 """The ``hybavg`` command line. A thin layer: every command calls the library and prints its result.
 
-Errors raised on purpose (:class:`hybavg.HybavgError`) are printed as one line on stderr with exit
-code 2; ``--debug`` shows the traceback instead.
+Errors raised on purpose (:class:`hybavg.HybavgError`) and bad command-line arguments are printed as
+one line on stderr with exit code 2; any other exception (a bug) as one line with exit code 3;
+``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from ._cli_common import add_model_arguments, load_from_args, print_json
 from ._expr import to_text
@@ -108,9 +109,36 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- main
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error convention: one line on stderr, exit code 2 (no usage block;
+    ``hybavg COMMAND --help`` shows it). Subcommand parsers inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"hybavg: error: {self.prog}: {message} (see `{self.prog} --help`)\n")
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--atol -1e-12`` as ``--atol=-1e-12``: argparse takes a token that starts with '-' and is not
+    a plain decimal (``-1e-12``, ``-inf``) for an option, and then reports a confusing "expected one
+    argument"; joined, the value reaches the option and is judged on its merits."""
+    out: list[str] = []
+    for tok in argv:
+        prev = out[-1] if out else ""
+        if tok.startswith("-") and prev.startswith("--") and "=" not in prev and prev != "--":
+            try:
+                float(tok)
+            except ValueError:
+                pass
+            else:
+                out[-1] = f"{prev}={tok}"
+                continue
+        out.append(tok)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hybavg",
         description="Hybrid dynamical averaging (De, Burden, Koditschek): analysis, simulation, return maps.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -142,7 +170,7 @@ def _version() -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hybavg`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
@@ -158,6 +186,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except (Exception, RecursionError, MemoryError) as exc:  # a bug, not bad input: still one line
+        if args.debug:
+            raise
+        text = " ".join(str(exc).split())[:300]
+        print(f"hybavg: internal error: {type(exc).__name__}: {text} (please report it; rerun with --debug "
+              "for the traceback)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover
