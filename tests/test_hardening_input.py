@@ -229,3 +229,31 @@ def test_deeply_nested_definition_chain_is_refused_with_its_depth() -> None:
     lines += ["[flow]", f'x = "d{n}"']
     with pytest.raises(DefinitionError, match=f"levels deep; at most {MAX_EXPANDED_DEPTH}"):
         loads("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------ found by the model-file fuzzer
+def test_huge_toml_integer_parameter_is_a_parameter_error() -> None:
+    from hybavg.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="finite number"):
+        loads(_ball("-g").replace("g = 9.81", "g = " + "9" * 400))
+
+
+def test_wrong_typed_target_eps_and_phase_are_model_errors() -> None:
+    from hybavg.errors import FixedPointSpecError, ModeError
+
+    with pytest.raises(ModeError, match="target mode"):
+        hybrid_system(name="m", states=["x"], modes=[{"name": "a", "flow": {"x": "1"}, "guards": [
+            {"name": "g", "expr": "x", "reset": {"x": "0"}, "target": ["a"]}]}])
+    avg = {"phase": "x", "slow": ["y"], "eps": ["e"], "fixed_point": {"x": "1", "y": "0"}}
+    with pytest.raises(FixedPointSpecError, match="eps"):
+        hybrid_system(name="m", states=["x", "y"], params={"e": 0.1}, flow={"x": "1", "y": "0"}, averaging=avg)
+    with pytest.raises(FixedPointSpecError, match="phase"):
+        hybrid_system(name="m", states=["x", "y"], params={"e": 0.1}, flow={"x": "1", "y": "0"},
+                      averaging={**avg, "eps": "e", "phase": ["x"]})
+
+
+def test_parser_warnings_do_not_leak(recwarn: pytest.WarningsRecorder) -> None:
+    with pytest.raises(ModelSyntaxError):
+        parse_expression("1e5x", SYMS)
+    assert not [w for w in recwarn if issubclass(w.category, SyntaxWarning)]

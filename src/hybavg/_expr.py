@@ -16,6 +16,7 @@ import math
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Mapping
 
 import sympy as sp
@@ -297,7 +298,9 @@ def parse_expression(text: object, symbols: Mapping[str, sp.Symbol], *, source: 
             old_limit = sys.getrecursionlimit()
             sys.setrecursionlimit(max(old_limit, _PARSE_RECURSION))
             try:
-                tree = ast.parse(text.strip(), mode="eval")
+                with warnings.catch_warnings():  # e.g. "invalid decimal literal": we raise our own error
+                    warnings.simplefilter("ignore", SyntaxWarning)
+                    tree = ast.parse(text.strip(), mode="eval")
             finally:
                 sys.setrecursionlimit(old_limit)
     except (RecursionError, MemoryError):

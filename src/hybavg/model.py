@@ -289,9 +289,13 @@ def _check_param_value(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ParameterError(f"parameter {name!r} must be a real number, got {type(value).__name__} "
                              f"{value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond float range (TOML integers are unbounded)
+        v = math.inf
     if not math.isfinite(v):
-        raise ParameterError(f"parameter {name!r} must be finite, got {value!r}")
+        text = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:20]}... ({len(repr(value))} digits)"
+        raise ParameterError(f"parameter {name!r} must be a finite number (|value| < 1.8e308), got {text}")
     return v
 
 
@@ -500,7 +504,7 @@ class _Builder:
             raise ModelError(f"{fname}.where: expected a list of strict inequalities, got {where_in!r}")
         where = tuple(self.expr(w, f"{fname}.where[{i}]", comparison=True) for i, w in enumerate(where_in))
         target = mode_name if g.target is None else g.target
-        if target not in mode_names:
+        if not isinstance(target, str) or target not in mode_names:
             raise ModeError(f"{fname}.to: target mode {target!r} does not exist "
                             f"(modes: {', '.join(sorted(mode_names))})")
         return Guard(name=gname, expr=expr, direction=g.direction, reset=reset, where=where, target=target)
@@ -511,7 +515,7 @@ class _Builder:
         if isinstance(data, Averaging):
             data = {"phase": data.phase, "slow": data.slow, "eps": data.eps, "fixed_point": data.fixed_point}
         phase = data.get("phase")
-        if phase not in self.states:
+        if not isinstance(phase, str) or phase not in self.states:
             raise FixedPointSpecError(f"averaging.phase: {phase!r} is not a state (states: {list(self.states)})")
         slow = data.get("slow")
         if slow is None:
@@ -523,7 +527,7 @@ class _Builder:
             raise FixedPointSpecError(f"averaging: phase {phase!r} and slow states {list(slow)} must be the "
                                       f"states {list(self.states)}, each once")
         eps = data.get("eps")
-        if eps not in self.params:
+        if not isinstance(eps, str) or eps not in self.params:
             raise FixedPointSpecError(f"averaging.eps: {eps!r} is not a parameter "
                                       f"(parameters: {', '.join(self.params) or 'none'})")
         fp_in = data.get("fixed_point")
