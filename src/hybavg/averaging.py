@@ -559,7 +559,8 @@ def _flow_to_guard_near(num: _Num, x0: np.ndarray, t_max: float) -> tuple[float,
             y = np.asarray(sol.y_events[0][0], dtype=float)
             if abs(num.gamma(y)) <= 1e-6 * scale:    # a genuine root, not a pole of gamma
                 return tau, y
-    raise GuardNotReachedError(f"no crossing of the guard within |t| <= {t_max:.3g} of the point {list(x0)}")
+    raise GuardNotReachedError(f"no crossing of the guard within |t| <= {t_max:.3g} of the point "
+                               f"{[float(v) for v in x0]}")
 
 
 def _nominal_time(core: _Core, num: _Num, shift: float) -> float:
@@ -1175,7 +1176,8 @@ def _section_map(num: _Num, core: _Core, shift: float, x2: np.ndarray, t_max: fl
     for _ in range(20):
         sol = solve_ivp(rhs, (t0, t_max), y0, method="DOP853", events=guard_ev, rtol=ODE_RTOL, atol=ODE_ATOL)
         if not sol.t_events[0].size:
-            raise GuardNotReachedError(f"the guard is not reached from x2 = {list(x2)} within t = {t_max:.3g}")
+            raise GuardNotReachedError(f"the guard is not reached from x2 = {[float(v) for v in x2]} "
+                                       f"within t = {t_max:.3g}")
         y = np.asarray(sol.y_events[0][0], dtype=float)
         x = y[:n1]
         if abs(num.gamma(x)) <= 1e-6 * max(1.0, float(np.linalg.norm(num.Dgamma(x)))):
@@ -1466,7 +1468,7 @@ def _first_guard_root(system: HybridSystem, guard: Any, x2: Sequence[float] | np
                 return float(root)
         prev = cur
     raise GuardNotReachedError(f"guard {guard.name!r} is not reached by the eps = 0 flow from phase "
-                               f"{start:g} (slow state {list(x2)})")
+                               f"{start:g} (slow state {[float(v) for v in x2]})")
 
 
 def _analyze_cycle(system: HybridSystem, *, true_map: bool | TrueMap = False) -> AveragingReport:
