@@ -257,3 +257,11 @@ def test_parser_warnings_do_not_leak(recwarn: pytest.WarningsRecorder) -> None:
     with pytest.raises(ModelSyntaxError):
         parse_expression("1e5x", SYMS)
     assert not [w for w in recwarn if issubclass(w.category, SyntaxWarning)]
+
+
+def test_time_budget_gives_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hybavg import _expr
+
+    monkeypatch.setattr(_expr, "TIME_BUDGET", -1.0)  # already spent
+    with pytest.raises(ModelSyntaxError, match="takes longer than"):
+        parse_expression("x + 1", SYMS)
