@@ -58,6 +58,8 @@ TRIGGERS: dict[str, tuple[Callable[[], Any], str]] = {
                   "target mode 'air'"),
     "DefinitionError": (lambda: _ball(definitions={"a": "b", "b": "a"}), "refers to itself"),
     "UnknownModelError": (lambda: load_model("no-such-model"), "neither a built-in"),
+    "DerivationError": (lambda: hybavg.oscillator_form("hopper-physical", mode="stance", coordinate="z0 - z",
+                                                       convention="tan"), "convention must be"),
     # simulation
     "SimulationError": (lambda: hybavg.simulate("bouncing-ball", {"h": math.nan, "v": 0.0}), "not finite"),
     "FlowError": (lambda: hybavg.simulate("hopper", {"psi": 0.0, "a": 0.0}), "not finite"),
