@@ -45,10 +45,10 @@ def model_text(i: int) -> str:
         eps = 0.05
         [averaging]
         eps = "eps"
-        fixed_point = {{ th = "2*pi", r = "{1 + i}" }}
+        fixed_point = {{ th = "2*pi", r = "{1 + i / 1000}" }}
         [flow]
         th = "1 + eps*sin(th)*r"
-        r = "eps*r*({1 + i} - r)*cos(th)**2"
+        r = "eps*r*({1 + i / 1000} - r)*cos(th)**2"
         [[guards]]
         name = "lap"
         expr = "th - 2*pi"

@@ -563,16 +563,31 @@ class ReturnMap:
         return u
 
     # ------------------------------------------------------------------ evaluation
+    def _one(self, op: int, u: np.ndarray, jacobian: bool, tol: float = 1.0, maxiter: int = 0,
+             ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One task of the batch kernel (a cycle, or a Newton search from u): every return-map path
+        goes through that one compiled entry point, so the engine compiles it once; a batch of one
+        is the same code as any other task. Returns (status code, P or x*, DP, end state, info)."""
+        nc = u.shape[0]
+        out_U = np.empty((1, nc))
+        out_J = np.empty((1, nc, nc))
+        out_X = np.full((1, self.reference.shape[0]), np.nan)  # kept where a model function raised
+        info = np.zeros((1, 6))
+        st = np.zeros(1, dtype=np.int64)
+        (_RMAP or _rmap()).rm_batch(self._compiled.md, op, u.reshape(1, nc), self._pk1, self._icfg, self._fcfg,
+                                    self.reference, jacobian, tol, maxiter, out_U, out_J, out_X, info, st, 0, 1)
+        return int(st[0]), out_U[0], out_J[0], out_X[0], info[0]
+
+    @functools.cached_property
+    def _pk1(self) -> np.ndarray:
+        """The kernel parameters as a batch of one."""
+        return self._pk.reshape(1, -1)
+
     def evaluate(self, x2: Any, *, jacobian: bool = False) -> ReturnMapResult:
         """Evaluate P (and DP) at x2 without raising on failure; see :class:`ReturnMapResult`."""
         u = self._point(x2)
-        nc = self.dimension
-        out_u = np.empty(nc)  # written by rm_cycle_ws on success; NaN otherwise (below)
-        out_J = np.empty((nc, nc))
-        out_x = np.full(len(self.reference), np.nan)
-        info = np.zeros(3)
-        code = (_RMAP or _rmap()).rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg,
-                                                 self.reference, bool(jacobian), out_u, out_J, out_x, info)
+        code, out_u, out_J, out_x, info6 = self._one(_OP_MAP, u, bool(jacobian))
+        info = info6[:3]
         st = Status.OK if code == 0 else Status(int(code))
         if code != 0:
             out_u[:] = np.nan
@@ -584,12 +599,7 @@ class ReturnMap:
     def _cycle(self, x2: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         """The lean path of __call__ and jacobian: (status code, point, P, DP) with no result object."""
         u = self._point(x2)
-        nc = u.shape[0]
-        out_u = np.empty(nc)
-        out_J = np.empty((nc, nc))
-        code = (_RMAP or _rmap()).rm_cycle_safe(self._compiled.md, u, self._pk, self._icfg, self._fcfg,
-                                                 self.reference, jacobian, out_u, out_J,
-                                                 np.empty(self.reference.shape[0]), np.empty(3))
+        code, out_u, out_J, _, _ = self._one(_OP_MAP, u, jacobian)
         return code, u, out_u, out_J
 
     def __call__(self, x2: Any) -> np.ndarray:
@@ -641,12 +651,7 @@ class ReturnMap:
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
         u0 = self._point(self.default_guess() if guess is None else guess, "guess")
         nc = self.dimension
-        out_u = np.empty(nc)  # every entry is written by rm_newton
-        out_J = np.empty((nc, nc))
-        out_x = np.empty(len(self.reference))
-        info = np.zeros(6)
-        code = (_RMAP or _rmap()).rm_newton(self._compiled.md, u0, self._pk, self._icfg, self._fcfg,
-                                             self.reference, float(tol), int(maxiter), out_u, out_J, out_x, info)
+        code, out_u, out_J, out_x, info = self._one(_OP_NEWTON, u0, True, float(tol), int(maxiter))
         if code != 0:
             st = Status(int(code))
             inner = Status(int(info[3])) if int(info[3]) else st

@@ -74,7 +74,10 @@ from ._engine.contract import (
     W_Y,
 )
 
-# Zeno detection: this many consecutive inter-event ratios must agree
+# Zeno detection: two events this many ulps of t apart count as simultaneous (a few of the engine's
+# smallest steps, 10 ulps: relative to t, so that shifting or scaling time changes nothing)
+_ZENO_SAME_TIME_ULPS = 64.0
+# this many consecutive inter-event ratios must agree
 _ZENO_WINDOW = 6
 _ZENO_MAX_RATIO = 0.95
 _ZENO_SPREAD = 0.05
@@ -390,7 +393,8 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     zeno_resolution : float
         Relative time resolution of a Zeno accumulation: when event times shrink geometrically
         towards a time within ``t_max``, the run stops with status ZENO once the time left to the
-        accumulation is at most ``zeno_resolution * max(1, |t_acc|)``.
+        accumulation is at most ``zeno_resolution * (t_acc - t0)`` (relative to the run's span, so
+        that shifting or scaling time changes nothing).
 
     Returns
     -------
@@ -578,13 +582,13 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         # Declare Zeno only when the accumulation point lies within the horizon and the run has come
         # within the time resolution of it: before that every event is still resolvable, and a run
         # whose horizon ends first is an ordinary T_MAX run.
-        if zt is not None and zt <= t_max and zt - t <= zeno_resolution * max(1.0, abs(zt)):
+        if zt is not None and zt <= t_max and zt - t <= zeno_resolution * (zt - float(t0)):
             status = Status.ZENO
             zeno_time = zt
             message = (f"Zeno: inter-event times shrink geometrically; accumulation time ~ {zt:.12g} "
                        f"(stopped after {len(events)} events at t = {t:.17g})")
             break
-        if len(events) >= 2 and events[-1].t - events[-2].t <= 1e3 * math.ulp(max(1.0, abs(t))):
+        if len(events) >= 2 and events[-1].t - events[-2].t <= _ZENO_SAME_TIME_ULPS * math.ulp(abs(t)):
             status = Status.ZENO
             zeno_time = t
             message = (f"Zeno: events {len(events) - 1} and {len(events)} are within the time "

@@ -912,6 +912,14 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
             thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
             ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
                                         or abs(fr) <= noise)
+            if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
+                # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
+                # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
+                # resolution does not depend on t (the event time then rounds to the nearest
+                # representable time; the state is the interpolant's at the root)
+                thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+                ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
+                                            or abs(fr) <= noise)
             if ok and _active_at(md, g, W, nf, thr, p):
                 # transversality: a crossing whose excursion beyond zero stays within the
                 # integration tolerance is a graze, not an event

@@ -68,21 +68,16 @@ def _stages():
 
         kernels.saltation_jacobian(c.md, 0, 0, x, np.eye(2), c.kernel_params(p), J)
 
-    def cycle() -> None:
+    def return_maps() -> None:
+        # every return-map path (P, DP, Newton, batches) is one compiled entry point: rm_batch
         P = return_map(system)
         P(np.array([0.9]))
         P.jacobian(np.array([0.9]))
+        P.fixed_point()
+        P.batch(np.array([[0.9], [1.1]]), jacobian=True, workers=1)
+        P.fixed_point_batch(np.array([[0.9], [1.1]]), workers=1)
 
-    def newton() -> None:
-        return_map(system).fixed_point()
-
-    def batch() -> None:
-        P = return_map(system)
-        P.batch(np.array([[0.9], [1.1]]), jacobian=True)
-        P.fixed_point_batch(np.array([[0.9], [1.1]]))
-
-    return [("model calls", model_functions), ("flow and events", simulation), ("return-map cycle", cycle),
-            ("Newton", newton), ("parallel batch", batch)]
+    return [("model calls", model_functions), ("flow and events", simulation), ("return maps", return_maps)]
 
 
 def ensure_engine(progress: bool = True) -> None:
