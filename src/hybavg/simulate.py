@@ -76,7 +76,7 @@ from ._engine.contract import (
 
 # Zeno detection: two events this many ulps of t apart count as simultaneous (a few of the engine's
 # smallest steps, 10 ulps: relative to t, so that shifting or scaling time changes nothing)
-_ZENO_SAME_TIME_ULPS = 64.0
+_ZENO_SAME_TIME_ULPS = 16.0
 # this many consecutive inter-event ratios must agree
 _ZENO_WINDOW = 6
 _ZENO_MAX_RATIO = 0.95
