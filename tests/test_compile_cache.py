@@ -31,7 +31,9 @@ def _ball(**kw):
 
 
 def _artefacts() -> set[str]:
-    return {p.name for p in _cache.models_dir().iterdir()}
+    """Compiled artefacts of the model cache (generated sources, Numba's cache files); the small
+    structure-index entries (JSON) that only skip SymPy work are not compiled code."""
+    return {p.name for p in _cache.models_dir().iterdir() if not p.name.startswith("structure-")}
 
 
 def test_labels_values_and_unused_parameters_reuse_the_compiled_code(caplog) -> None:
@@ -202,3 +204,25 @@ def test_cli_announces_compiles_on_stderr_unless_quiet(tmp_path, quiet: bool) ->
     else:
         assert "compiling kernels for 'announce-me'" in err1 and "compiled kernels for 'announce-me' in" in err1
     assert "compiling" not in err2
+
+
+def test_a_known_structure_needs_no_symbolic_work_in_a_new_process(monkeypatch) -> None:
+    """The structure index on disk maps a system's structure to its generated text, so a later
+    process loads the compiled functions without running SymPy's differentiation and CSE again."""
+    from hybavg import _codegen
+
+    s = _ball(name="indexed", params={"g": 3.0, "e": 0.5})
+    first = compile_model(s)
+    monkeypatch.setattr(_codegen, "_generated_by_structure", {})  # as in a new process
+
+    def no_sympy(system):  # pragma: no cover - must not be called
+        raise AssertionError("generate() ran although the structure is indexed")
+
+    monkeypatch.setattr(_codegen, "generate", no_sympy)
+    again = compile_model(s)
+    assert again.key == first.key and list(again.used_params) == list(first.used_params)
+    # a damaged index entry is ignored (the text is generated again)
+    monkeypatch.undo()
+    monkeypatch.setattr(_codegen, "_generated_by_structure", {})
+    _codegen._index_path(s.structure_key()).write_text("{not json")
+    assert compile_model(s).key == first.key

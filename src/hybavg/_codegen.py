@@ -433,6 +433,36 @@ def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.
 _generated_by_structure: dict[str, tuple[str, tuple[int, ...]]] = {}
 
 
+def _index_path(skey: str) -> Path:
+    return cache_dir() / f"structure-{GENERATOR_VERSION}-{skey[:32]}.json"
+
+
+def _read_structure_index(skey: str) -> tuple[str, tuple[int, ...]] | None:
+    """The generated text of a structure seen by an earlier process (its SymPy work skipped): the
+    index (JSON data) names the source file, whose text must hash to its name."""
+    import json
+
+    try:
+        data = json.loads(_index_path(skey).read_text(encoding="utf-8"))
+        key, used = str(data["key"]), tuple(int(j) for j in data["used"])
+        if data.get("structure") != skey:
+            return None
+        source = (cache_dir() / f"hybavg_model_{key}.py").read_text(encoding="utf-8")
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return (source, used) if source_key(source) == key else None
+
+
+def _write_structure_index(skey: str, hit: tuple[str, tuple[int, ...]]) -> None:
+    import json
+
+    try:
+        _cache.atomic_write(_index_path(skey), json.dumps(
+            {"structure": skey, "key": source_key(hit[0]), "used": list(hit[1])}).encode())
+    except OSError:  # the index only saves time
+        pass
+
+
 def compile_model(system: HybridSystem) -> CompiledModel:
     """Generate (or find in the cache) and load the compiled functions of ``system``.
 
@@ -441,9 +471,11 @@ def compile_model(system: HybridSystem) -> CompiledModel:
     eps scan, a sweep) costs no SymPy work at all.
     """
     skey = system.structure_key()
-    hit = _generated_by_structure.get(skey)
+    hit = _generated_by_structure.get(skey) or _read_structure_index(skey)
     if hit is None:
-        hit = _generated_by_structure[skey] = generate(system)
+        hit = generate(system)
+        _write_structure_index(skey, hit)
+    _generated_by_structure[skey] = hit
     source, used = hit
     generated = _import_generated(source, system.name)
     return CompiledModel(
