@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -780,7 +781,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                  tol: float = 1e-12, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
                  section: str | None = None, coords: Sequence[str] | str | None = None, on: str | None = None,
                  rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
-                 stop_on_def1: bool = True, progress: bool = False) -> Branch:
+                 stop_on_def1: bool = True, progress: bool = True) -> Branch:
     r"""Pseudo-arclength continuation of a fixed point of the true return map in one parameter.
 
     Parameters
@@ -820,7 +821,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         prediction; with the analysis at every point this check is not made). The map failing (guard
         not reached, phase rate not positive, grazing: Def. 1(i), (iv)) always ends the branch.
     progress : bool
-        Show a tqdm progress bar over the points.
+        Show a tqdm progress counter over the points on stderr, when stderr is a terminal (never in
+        a pipe, a log file or a notebook without one).
 
     Returns
     -------
@@ -956,10 +958,11 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                                          message=f"{what} ({param} = {start:.12g})"))
 
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    if progress and sys.stderr.isatty():
+        from tqdm import tqdm
 
-        bar = tqdm(desc=f"continuation in {param}", unit="pt")   # a counter: the length of a branch is unknown
+        # a counter: the length of a branch is unknown
+        bar = tqdm(desc=f"continuation in {param}", unit="pt", file=sys.stderr, leave=False)
         bar.update(1)
 
     def1_hit: list[Any] = []     # [point, message] where a Def. 1 condition that held at the start fails
