@@ -1,6 +1,6 @@
 """The averaged system (hybavg.averaged_system) on the hopper of Sec. IV.
 
-Closed forms, derived here from the corrected stance equations (PAPER_NOTES 1): in phase time
+Closed forms, derived here from the corrected stance equations (docs/paper-notes.md#1): in phase time
 (d/ds = (1/omega) d/dt) da/ds = eps (k - a beta) cos^2(psi)/omega, whose average over [0, pi] is
 f_bar(a) = (k - a beta)/(2 omega). The averaged ODE a' = eps f_bar(a) is linear:
 a(s) = a* + (a0 - a*) exp(-eps beta s/(2 omega)), a* = k/beta. Over one phase period pi:

@@ -2,7 +2,7 @@
 counterexample (Sec. V), classical averaging (van der Pol), and bad input.
 
 Closed forms are derived in the comments (not copied from the paper's printed formulas, which have
-errors: PAPER_NOTES 1-3) and compared with ``sp.simplify(got - want) == 0``.
+errors: docs/paper-notes.md#1-3) and compared with ``sp.simplify(got - want) == 0``.
 """
 
 from __future__ import annotations
@@ -262,7 +262,7 @@ def test_modes_that_do_not_form_a_cycle_are_unsupported() -> None:
 
 
 def test_phase_rate_not_positive_fails_i() -> None:
-    # x1' = 1 + eps sin(2 pi x1) * 5 vanishes somewhere when eps = 0.5 (PAPER_NOTES 6)
+    # x1' = 1 + eps sin(2 pi x1) * 5 vanishes somewhere when eps = 0.5 (docs/paper-notes.md#6)
     rep = analyze(_simple(flow={"x1": "1 + 5*eps*sin(2*pi*x1)", "x2": "eps*(1 - x2)"}, params={"eps": 0.5}))
     assert rep.condition("i").status == "fail" and "phase rate is not positive" in rep.condition("i").detail
 

@@ -22,7 +22,7 @@ OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 
 
 def hopper_true_multiplier(eps: float) -> float:
-    # Linearise the corrected stance flow about a = k/beta (PAPER_NOTES 1): a' = -eps (a beta - k) cos^2 psi,
+    # Linearise the corrected stance flow about a = k/beta (docs/paper-notes.md#1): a' = -eps (a beta - k) cos^2 psi,
     # psi' = omega + O(a - k/beta), so d(da)/dpsi = -eps beta cos^2(psi) da / omega over [0, pi] gives
     # exp(-eps beta pi/(2 omega)); then section-to-guard-and-reset is DR_bar = 1 - eps g beta^2/(k omega^3).
     return math.exp(-eps * BETA * math.pi / (2 * OMEGA)) * (1 - eps * G * BETA**2 / (K * OMEGA**3))

@@ -83,7 +83,7 @@ def test_tilted_DRbar_against_finite_differences(tilted) -> None:
         e[j] = h
         fd[:, j] = (reduced_reset(tilted, x2s + e) - reduced_reset(tilted, x2s - e)) / (2 * h)
     assert np.max(np.abs(fd - rep.DRbar)) < 1e-7
-    # tau takes both signs around x2*: forward and backward flow to the guard (PAPER_NOTES 4)
+    # tau takes both signs around x2*: forward and backward flow to the guard (docs/paper-notes.md#4)
     taus = [time_to_event(tilted, x2s + d) for d in ([0.1, 0.0], [-0.1, 0.0])]
     assert taus[0] * taus[1] < 0
     assert time_to_event(tilted, x2s) == 0.0

@@ -7,7 +7,7 @@ through the chart and never types the phase-amplitude equations in):
   y'' + omega^2 y = -eps (k/a - beta) zdot, and with eq. (vhEPcoords), zdot = -a omega cos psi,
   g = omega (k - a beta) cos psi. Then psi' = omega - eps g sin psi/(a omega) and
   a' = eps g cos psi/omega = eps (k - a beta) cos^2 psi = -eps v cos psi / omega with
-  v = omega (a beta - k) cos psi: eq. (vertHopVF) with its 1/omega (PAPER_NOTES 1).
+  v = omega (a beta - k) cos psi: eq. (vertHopVF) with its 1/omega (docs/paper-notes.md#1).
 * Liftoff: zacc = omega^2 a sin psi + eps omega (a beta - k) cos psi = omega a cos psi gamma_h with
   gamma_h = omega tan psi - eps (k/a - beta) the printed guard (vertHopGuard).
 * Ballistic flight from (z, zdot): z(t) = z + zdot t - g t^2/2 reaches z0 falling at

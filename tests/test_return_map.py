@@ -1,4 +1,4 @@
-"""True return maps (issue 4): known answers, Jacobians against finite differences, Newton, batches.
+"""True return maps: known answers, Jacobians against finite differences, Newton, batches.
 
 Closed forms used here (derived in the comments next to each test):
 - hopper: a* = k/beta for every eps, multiplier exp(-eps beta pi/(2 omega)) (1 - eps g beta^2/(k omega^3));
@@ -32,7 +32,7 @@ OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 
 
 def hopper_multiplier(eps: float) -> float:
-    """DP(a*) of the hopper, derived from the corrected stance equations (PAPER_NOTES 1).
+    """DP(a*) of the hopper, derived from the corrected stance equations (docs/paper-notes.md#1).
 
     Stance: a' = -eps (a beta - k) cos^2 psi, psi' = omega + eps (a beta - k) sin psi cos psi / a.
     On the orbit a = a* = k/beta, psi = omega t, so the linearisation is
@@ -112,7 +112,7 @@ def test_hopper_map_matches_scipy_reference(hopper):
         def liftoff(t, x, eps=eps):
             psi, a = x
             # the liftoff branch psi in (pi/2, 3pi/2): the downward crossing of cos(psi) * gamma
-            # (proportional to the stance acceleration, PAPER_NOTES 5), which has no poles
+            # (proportional to the stance acceleration, docs/paper-notes.md#5), which has no poles
             return math.sin(psi) * OMEGA - eps * (K / a - BETA) * math.cos(psi)
 
         liftoff.terminal = True

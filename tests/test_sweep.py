@@ -1,6 +1,6 @@
 """Parameter sweeps: truth against Thm. 1's prediction over grids (hybavg.sweep).
 
-Closed forms (hopper of Sec. IV, corrected stance equations, PAPER_NOTES 1; derived in
+Closed forms (hopper of Sec. IV, corrected stance equations, docs/paper-notes.md#1; derived in
 test_return_map.hopper_multiplier): the fixed point is a* = k/beta for every eps, the true multiplier is
     (1 - eps g beta^2/(k omega^3)) exp(-pi eps beta/(2 omega))
 (stance: da(pi/omega) = exp(-eps beta pi/(2 omega)) da(0); the liftoff reset and the guard's flow-time

@@ -4,7 +4,7 @@ r"""The averaged system as an object: the averaged flow in phase time and the av
 
 * the **averaged flow** x2' = eps f_bar(x2) in phase time s (eq. (AveragedSystem); f_bar is the
   average per unit phase, the model's field divided by its constant nominal phase rate omega,
-  PAPER_NOTES 2), with :meth:`AveragedSystem.simulate` for a trajectory over a number of cycles;
+  docs/paper-notes.md#2), with :meth:`AveragedSystem.simulate` for a trajectory over a number of cycles;
 * the **averaged return map** P_bar = R_bar o Q_bar (Sec. III-B), Q_bar the flow of eps f_bar for
   one phase period L = x1* - c (c = pi_1 R, 0 unless the reset shifts the phase), R_bar the reduced
   reset of eq. (vftRst) (:func:`hybavg.reduced_reset`), and its Jacobian

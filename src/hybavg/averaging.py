@@ -7,7 +7,7 @@ Conventions (each derived again here, not copied from the paper's printed formul
 
 * **Phase time.** Def. 1(ii) wants F = e1 + eps [F1; F2]. A model may have a constant nominal phase
   rate omega, F|_{eps=0} = (omega, 0, ..., 0) with omega free of the state; the analysis divides F by
-  omega (PAPER_NOTES 2), so F2|_{eps=0} = (d/d eps F_slow)|_{eps=0} / omega and f_bar is an average per
+  omega (docs/paper-notes.md#2), so F2|_{eps=0} = (d/d eps F_slow)|_{eps=0} / omega and f_bar is an average per
   unit phase. (Dividing by omega does not change orbits, guards or resets, so R_bar and DR_bar are the
   same in real and phase time: eq. (npDRgeneral) is homogeneous of degree 0 in F.)
 * **Averaged field**, eq. (AveragedSystem): f_bar(x2) = (1/x1*) \int_0^{x1*} F2(sigma, x2)|_{eps=0}
@@ -15,7 +15,7 @@ Conventions (each derived again here, not copied from the paper's printed formul
   the phase is shifted by c: the period is x1* - c and the integral runs over [c, x1*].
 * **Time-to-event and R_bar**, eqs. (TTI), (vftRst): tau solves gamma(Phi(tau, (x1*, x2))) = 0 near
   tau = 0 (forward or backward: tau < 0 when the guard is crossed before the phase reaches x1*,
-  PAPER_NOTES 4); R_bar(x2) = pi_2 R(Phi(tau, (x1*, x2))).
+  docs/paper-notes.md#4); R_bar(x2) = pi_2 R(Phi(tau, (x1*, x2))).
 * **DR_bar at x2***, eq. (npDRgeneral): differentiating gamma(Phi(tau(x), x)) = 0 at x* (tau = 0,
   D2 Phi = I, D1 Phi = F) gives D tau = -D gamma / (D gamma . F), hence
   DR_bar = pi_2 (D_2 R - (DR . F)(D_2 gamma) / (D gamma . F)), D_2 = derivative in x2, exact in eps
@@ -25,7 +25,7 @@ Conventions (each derived again here, not copied from the paper's printed formul
   gamma_0(s, x2) = 0 and S0(x2) = pi_2 (D_2 R_0 - D_1 R_0 D_2 gamma_0 / D_1 gamma_0); the footnote
   to eq. (DRtaylor) asks that this not depend on x2, which is checked.
 * **Thm. 1**: DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)).
-* **Cor. 1**: W = S0^T S1 + x1* Df_bar (the proof's form, PAPER_NOTES 3; the printed definition has
+* **Cor. 1**: W = S0^T S1 + x1* Df_bar (the proof's form, docs/paper-notes.md#3; the printed definition has
   S0 S1). See :mod:`hybavg.stability` for the verdict rules.
 * **No guard**: a model with averaging data and no guard is the classical case (Remark "Relation to
   classical averaging"): the phase lives on the circle [0, x1*]/(0 ~ x1*), i.e. gamma = x1 - x1* and
@@ -138,7 +138,7 @@ class AveragedField:
     method: str
     jacobian_at_fixed_point: np.ndarray | None
     jacobian_expr: sp.Matrix | None
-    phase_rate: sp.Expr | None            # omega = F_1|_{eps=0}, divided out (PAPER_NOTES 2)
+    phase_rate: sp.Expr | None            # omega = F_1|_{eps=0}, divided out (docs/paper-notes.md#2)
     phase_period: float                   # x1* - c
     phase_shift: float                    # c = pi_1 R (0 unless shifted)
     modes: tuple[Mapping[str, Any], ...] = ()   # several modes: one entry per mode of the cycle
@@ -226,7 +226,7 @@ class AveragingReport:
         raise KeyError(cid)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dict with the keys of issue 5 (``true_eigenvalues`` and ``gap`` only when the
+        """JSON-safe dict (``true_eigenvalues`` and ``gap`` only when the
         true map was evaluated, ``analyze(..., true_map=True)``)."""
         out = {
             "model": self.model,
@@ -427,7 +427,7 @@ def _guard_sym(core: _Core, g: _GuardSym) -> dict[str, Any]:
                                for j, v in zip(islow, core.x2s, strict=True)]
     c["Dgamma"] = Dg
     c["DR"] = DR
-    # eq. (AveragedSystem), in phase time (PAPER_NOTES 2)
+    # eq. (AveragedSystem), in phase time (docs/paper-notes.md#2)
     c.update(_averaged_field_sym(core, shift))
     return c
 
@@ -745,7 +745,7 @@ def reduced_reset(model: HybridSystem | str, x2: Sequence[float], *, eps: float 
     Notes
     -----
     The flow runs backward when tau < 0 (the guard is crossed before the phase reaches x1*,
-    PAPER_NOTES 4). Tolerances: ``solve_ivp(method='DOP853', rtol=1e-12, atol=1e-14)``.
+    docs/paper-notes.md#4). Tolerances: ``solve_ivp(method='DOP853', rtol=1e-12, atol=1e-14)``.
     """
     system, core, g, num, _ = _setup(model, eps, guard)
     x0 = num.point(num.value(core.x1s), x2)
@@ -936,7 +936,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
         else:
             how = ("already in normal form (omega = 1)" if core.omega == 1 else
                    f"F|_(eps=0) = ({sp.sstr(core.omega)}, 0) with constant omega = {_fmt(omega_val or 0.0)}; F divided "
-                   "by omega to reach phase time (Def. 1(ii), PAPER_NOTES 2): f_bar is per unit phase")
+                   "by omega to reach phase time (Def. 1(ii), docs/paper-notes.md#2): f_bar is per unit phase")
             conds["ii"] = Condition("ii", "pass", how, {"phase_rate": sp.sstr(core.omega),
                                                         "phase_rate_value": omega_val})
 
@@ -951,7 +951,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
             problems.append("the flow is not finite somewhere on the nominal orbit")
         if not mn > 0:
             problems.append(f"the phase rate is not positive on the nominal orbit at eps = {_fmt(eps_val)} "
-                            f"(min {_fmt(mn)}; PAPER_NOTES 6)")
+                            f"(min {_fmt(mn)}; docs/paper-notes.md#6)")
         if not in_reg:
             problems.append(f"x* is outside the region of guard {g.name!r}")
         vals: dict[str, Any] = {"phase_period": L, "min_phase_rate": mn, "x_star_in_guard_region": in_reg}
@@ -1299,7 +1299,7 @@ def _scipy_true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np
 def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """(x2 fixed point, Jacobian, which implementation) of the true return map.
 
-    ``hybavg.return_map`` (issue 4, compiled) on its reset-image section {x1 = 0}; hybavg's own SciPy
+    ``hybavg.return_map`` (compiled) on its reset-image section {x1 = 0}; hybavg's own SciPy
     reference (:func:`_scipy_true_fixed_point`) where that does not apply: a model without a guard
     (the phase circle) or with a phase shift pi_1 R = c != 0 (section {x1 = c}).
     """
@@ -1313,7 +1313,7 @@ def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarr
         own = g0.synthetic or _guard_sym(core, g0)["shift"] != 0
     if not own:
         try:
-            from .return_map import return_map as _rm  # issue 4
+            from .return_map import return_map as _rm
         except ImportError:  # pragma: no cover - return_map ships with hybavg
             _rm = None  # type: ignore[assignment]
         if _rm is not None:

@@ -20,7 +20,7 @@ determinant a omega, whose solution with y'' = -omega^2 y + eps g is
 
 The code checks that the pushed-forward flow equals these identities (a proof of the derivation,
 not its source). For the hopper this is eq. (vertHopVF) with the a-equation's factor 1/omega that
-the printed version lacks (PAPER_NOTES 1). The chart is valid for a > 0 (the determinant a omega
+the printed version lacks (docs/paper-notes.md#1). The chart is valid for a > 0 (the determinant a omega
 vanishes at a = 0): the derived model's domain is a > 0.
 
 **Mode folding** (:func:`fold_modes`). For a cycle averaged mode -> M_1 -> ... -> averaged mode,

@@ -126,7 +126,7 @@ __all__ = [
 ]
 
 
-# --------------------------------------------------------------------------- averaging analysis (issue 5)
+# --------------------------------------------------------------------------- averaging analysis
 class NoAveragingDataError(AnalysisError):
     """The model has no averaging data (phase, slow states, eps parameter, fixed point x*)."""
 
@@ -142,7 +142,7 @@ class GuardNotReachedError(AnalysisError):
 __all__ += ["GuardNotReachedError", "NoAveragingDataError", "UnsupportedModelError"]
 
 
-# --------------------------------------------------------------------------- return maps (appended by issue 4)
+# --------------------------------------------------------------------------- return maps
 class SectionNotReachedError(ReturnMapError):
     """The cycle did not reach the section guard within the time, step or event limits."""
 

@@ -5,7 +5,7 @@ over real symbols (one per state, parameter and definition); helper definitions 
 the stored expressions (for readable display) and are substituted by :meth:`HybridSystem.expand`.
 
 Notation (paper, Def. 1): x = (x1, x2) with x1 the phase and x2 the slow states; the flow is
-F(x) = omega e1 + eps [F1; F2] (a constant nominal phase rate omega is accepted, PAPER_NOTES 2); the
+F(x) = omega e1 + eps [F1; F2] (a constant nominal phase rate omega is accepted, docs/paper-notes.md#2); the
 guard is G = gamma^{-1}(0); the reset is R; x* = (x1*, x2*) is the averaging fixed point.
 """
 

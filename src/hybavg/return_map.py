@@ -7,7 +7,7 @@ Sections
 --------
 *Reset image* (default for a model with averaging data): the section is {x1 = 0}, the image of the
 reset (Def. 1(v)(a), pi_1 R = 0), in the slow coordinates x2. ``P(x2) = pi_2 R(Phi(tau, (0, x2)))``
-flows from (0, x2) *until the guard* fires (not for a fixed time: PAPER_NOTES 4, the phase rate is
+flows from (0, x2) *until the guard* fires (not for a fixed time: docs/paper-notes.md#4, the phase rate is
 1 + eps F1, not 1), resets, and, with several guards or modes, goes on through the guards in the order
 they fire until the section guard (by default the last guard declared) has fired and reset.
 
@@ -115,7 +115,7 @@ _MESSAGES = {
     Status.SECTION_START: "the point cannot be placed on the section (gamma = 0 not solvable there, or "
                           "outside the guard's 'where' region)",
     Status.OFF_SECTION: "the cycle does not end on the section x1 = 0 (pi_1 R is not 0, Def. 1(v)(a))",
-    Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; PAPER_NOTES 6)",
+    Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; docs/paper-notes.md#6)",
     Status.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
     Status.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
                          "the model's domain",

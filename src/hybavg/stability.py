@@ -7,7 +7,7 @@ answered with singular values against a stated tolerance, never with ``det == 0`
 Notation: DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)) (Thm. 1) = S0 + eps A1 + O(eps^2) with
 A1 = S1 + x1* S0 Df_bar (eq. retMapJac1). When S0 is orthogonal, DP_bar = S0 (I + eps W) + O(eps^2)
 with W = S0^T S1 + x1* Df_bar, because S0^{-1} = S0^T (proof of Cor. 1). Def. "orthogonal reset"
-prints W = S0 S1 + x1* Df_bar, which is the same only when S0^2 = I; we use S0^T (PAPER_NOTES 3).
+prints W = S0 S1 + x1* Df_bar, which is the same only when S0^2 = I; we use S0^T (docs/paper-notes.md#3).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def W_matrix(S0: np.ndarray, S1: np.ndarray, Df_bar: np.ndarray, x1s: float) -> 
 
 
 def W_printed(S0: np.ndarray, S1: np.ndarray, Df_bar: np.ndarray, x1s: float) -> np.ndarray:
-    """The paper's printed W = S0 S1 + x1* Df_bar (kept for display only; see PAPER_NOTES 3)."""
+    """The paper's printed W = S0 S1 + x1* Df_bar (kept for display only; see docs/paper-notes.md#3)."""
     return S0 @ S1 + x1s * Df_bar
 
 
@@ -121,7 +121,7 @@ def leading_order_verdict(S0: np.ndarray, S1: np.ndarray, Df_bar: np.ndarray, x1
                           rtol: float = RTOL) -> Verdict:
     """Decide stability for eps small enough, from S0, S1, Df_bar and x1* (not from DP_bar at one eps).
 
-    Rules, in order (issue 5, item 8):
+    Rules, in order:
 
     1. An eigenvalue of S0 outside the unit circle: ``unstable``; all inside: ``stable``.
     2. S0 orthogonal: DP_bar = S0 (I + eps W) + O(eps^2). On each eigenspace of S0 (eigenvalue mu,
