@@ -13,16 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hybavg import _codegen
-from hybavg._engine.contract import (
-    MD_HEADER,
-    MD_N,
-    MD_NG,
-    MD_NM,
-    MD_NP,
-    MD_PHASE,
-    MODEL_FUNCTION_SLOTS,
-    MODEL_FUNCTIONS,
-)
 
 
 @dataclass
@@ -107,16 +97,8 @@ def harness_model(n: int, params: dict[str, float], modes: list[ModeSpec], state
     pn = tuple(params) if params else ("_unused",)
     pv = dict(params) if params else {"_unused": 0.0}
     guards = [(mi, g) for mi, md in enumerate(modes) for g in md.guards]
-    ng = len(guards)
-    md_ = np.zeros(MD_HEADER + 3 * ng, dtype=np.int64)
-    md_[MD_N], md_[MD_NP], md_[MD_NG], md_[MD_NM], md_[MD_PHASE] = n, len(pn), ng, len(modes), phase_index
-    for fname, slot in zip(MODEL_FUNCTIONS, MODEL_FUNCTION_SLOTS, strict=True):
-        md_[slot] = getattr(mod, fname).address
-    for k, (mi, g) in enumerate(guards):
-        md_[MD_HEADER + k] = mi
-        md_[MD_HEADER + ng + k] = g.to
-        md_[MD_HEADER + 2 * ng + k] = g.direction
-    md_.flags.writeable = False
+    md_ = _codegen.descriptor(n, len(pn), len(modes), phase_index, mod, [mi for mi, _ in guards],
+                              [g.to for _, g in guards], [g.direction for _, g in guards])
     return _codegen.CompiledModel(
         generated=mod, key=_codegen.source_key(text), path=str(mod.__file__), state_names=state_names,
         param_names=pn, guard_names=tuple(g.name for _, g in guards), mode_names=tuple(md.name for md in modes),

@@ -410,24 +410,29 @@ class CompiledModel:
             raise ModelError(f"no mode {name!r} (modes: {', '.join(self.mode_names)})") from None
 
 
-def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.ndarray:
-    guards = system.guards
-    ng = len(guards)
-    mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
+def descriptor(n: int, n_used: int, n_modes: int, phase: int, generated: Any, guard_modes: Any,
+               guard_targets: Any, guard_directions: Any) -> np.ndarray:
+    """The model descriptor ``md`` (layout: :mod:`hybavg._engine.contract`), read-only, from the
+    sizes, the generated module's C functions and the guard tables (mode, target, direction)."""
+    ng = len(guard_modes)
     md = np.zeros(MD_HEADER + 3 * ng, dtype=np.int64)
-    md[MD_N] = len(system.states)
-    md[MD_NP] = n_used
-    md[MD_NG] = ng
-    md[MD_NM] = len(system.modes)
-    md[MD_PHASE] = system.states.index(system.averaging.phase) if system.averaging is not None else -1
+    md[MD_N], md[MD_NP], md[MD_NG], md[MD_NM], md[MD_PHASE] = n, n_used, ng, n_modes, phase
     for name, slot in zip(MODEL_FUNCTIONS, MODEL_FUNCTION_SLOTS, strict=True):
         md[slot] = getattr(generated, name).address
-    for g, guard in enumerate(guards):
-        md[MD_HEADER + g] = mode_of[guard.name]
-        md[MD_HEADER + ng + g] = system.mode_names.index(guard.target)
-        md[MD_HEADER + 2 * ng + g] = guard.direction_sign
+    md[MD_HEADER:MD_HEADER + ng] = guard_modes
+    md[MD_HEADER + ng:MD_HEADER + 2 * ng] = guard_targets
+    md[MD_HEADER + 2 * ng:MD_HEADER + 3 * ng] = guard_directions
     md.flags.writeable = False
     return md
+
+
+def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.ndarray:
+    mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
+    guards = system.guards
+    return descriptor(len(system.states), n_used, len(system.modes),
+                      system.states.index(system.averaging.phase) if system.averaging is not None else -1,
+                      generated, [mode_of[g.name] for g in guards],
+                      [system.mode_names.index(g.target) for g in guards], [g.direction_sign for g in guards])
 
 
 _generated_by_structure: dict[str, tuple[str, tuple[int, ...]]] = {}
