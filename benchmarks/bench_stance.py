@@ -34,6 +34,7 @@ from numba import njit
 from scipy.integrate import solve_ivp
 
 import hybavg
+from hybavg._codegen import compile_model
 from hybavg.simulate import simulate
 
 MIN = False
@@ -65,7 +66,7 @@ def main() -> None:
 
     system = hybavg.load_model("hopper-physical")
     t_c = time.perf_counter()
-    cm = system.compile()
+    cm = compile_model(system)
     from hybavg._engine import kernels
     from hybavg._engine.contract import INFO_NSTEPS, INFO_T, SEG_EVENT, W_Y
 

@@ -48,7 +48,7 @@ y2 = "y2 + 0.3*sin(th - 1)"
 
 @pytest.fixture(scope="module")
 def tilted() -> hybavg.HybridSystem:
-    return hybavg.modelfile.loads(TILTED, source="<tilted>")
+    return hybavg.model.files.loads(TILTED, source="<tilted>")
 
 
 def _tilted_DRbar(eps: float) -> np.ndarray:

@@ -76,7 +76,7 @@ def _close(got: np.ndarray, want: np.ndarray, rel: float) -> bool:
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_compiled_matches_sympy(name: str) -> None:
     system, lo, hi = MODELS[name]()
-    c = system.compile()
+    c = compile_model(system)
     m = c.functions
     p = c.params_array()
     n = len(system.states)
@@ -106,7 +106,7 @@ def _fd_jacobian(fun, x: np.ndarray, m_out: int) -> np.ndarray:
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_compiled_jacobians_match_finite_differences(name: str) -> None:
     system, lo, hi = MODELS[name]()
-    c = system.compile()
+    c = compile_model(system)
     m = c.functions
     p = c.params_array()
     n = len(system.states)
@@ -138,7 +138,7 @@ def test_flow_var_is_flow_and_jacobian_times_columns(name: str) -> None:
     """flow_var(m, y, p, out, ncol): out[:N] = F(x) and the column blocks of DF(x) X, for every
     column count (the ball's DF has structural zeros, which the generator skips)."""
     system, lo, hi = MODELS[name]()
-    c = system.compile()
+    c = compile_model(system)
     m = c.functions
     p = c.params_array()
     n = len(system.states)
@@ -159,7 +159,7 @@ def test_flow_var_is_flow_and_jacobian_times_columns(name: str) -> None:
 
 def test_metadata_and_regions() -> None:
     system, _, _ = kitchen_sink()
-    c = system.compile()
+    c = compile_model(system)
     m = c.functions
     assert (m.N, m.NP, m.NG, m.NM) == (2, 2, 3, 2)
     assert list(m.GUARD_MODE) == [0, 0, 1]
@@ -170,7 +170,7 @@ def test_metadata_and_regions() -> None:
     assert m.guard_active(0, np.array([0.5, 0.5]), p)
     assert not m.guard_active(0, np.array([0.05, 0.5]), p)
     assert m.guard_active(1, np.array([0.05, 0.5]), p)  # no region: always active
-    h = load_model("hopper").compile()
+    h = compile_model(load_model("hopper"))
     ph = h.params_array()
     assert h.functions.PHASE_INDEX == 0
     assert h.functions.guard_active(0, np.array([3.0, 0.04]), ph)
@@ -192,7 +192,8 @@ def test_second_process_loads_from_disk_cache(tmp_path) -> None:
     """The model's C functions are compiled by the first process and loaded by the second."""
     script = textwrap.dedent("""
         import json, numpy as np, hybavg
-        c = hybavg.load_model("hopper").compile()
+        from hybavg._codegen import compile_model
+        c = compile_model(hybavg.load_model("hopper"))
         m = c.functions
         x = np.array([3.0, 0.04]); p = c.params_array(); out = np.empty(2); J = np.empty((2, 2))
         m.flow(0, x, p, out); m.flow_jac(0, x, p, J); m.guard(0, x, p); m.reset(0, x, p, out)

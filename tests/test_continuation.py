@@ -43,7 +43,7 @@ from scipy.optimize import brentq
 import hybavg
 from hybavg.continuation import EIG_ATOL, EIG_RTOL, Branch, _Family, continuation, validity_range
 from hybavg.errors import ParameterError
-from hybavg.modelfile import loads
+from hybavg.model.files import loads
 
 OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 C = G * BETA**2 / (K * OMEGA**3)

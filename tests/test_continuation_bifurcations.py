@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 import hybavg
 from hybavg.continuation import continuation
-from hybavg.modelfile import loads
+from hybavg.model.files import loads
 
 FOLD_FLIP = """
 name = "fold-flip"

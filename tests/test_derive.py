@@ -27,8 +27,8 @@ import sympy as sp
 import hybavg
 from hybavg.derive import Derivation, _event_root, derive, oscillator_form, parse_oscillator_spec
 from hybavg.errors import DerivationError
-from hybavg.modelfile import builtin_path, loads
-from hybavg.modelwriter import dumps, same_system
+from hybavg.model.files import builtin_text, loads
+from hybavg.model.writer import dumps, same_system
 
 OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 
@@ -262,7 +262,7 @@ def test_damped_duffing_textbook_average(convention):
 
 # ------------------------------------------------------------------------------------- numeric folding
 def _drag_model() -> hybavg.HybridSystem:
-    text = builtin_path("hopper-physical").replace("z0 = 1.0", "z0 = 1.0\ndrag = 0.5")
+    text = builtin_text("hopper-physical").replace("z0 = 1.0", "z0 = 1.0\ndrag = 0.5")
     text = text.replace('zdot = "-g"', 'zdot = "-g - drag*zdot"').replace('name = "hopper-physical"',
                                                                            'name = "hopper-drag"')
     return loads(text, source="<hopper with linear drag>")
@@ -332,11 +332,11 @@ def test_writer_round_trip_builtins(name):
 def test_writer_round_trip_derived(der, drag, tmp_path):
     for d in (der, drag):
         path = tmp_path / f"{d.system.name}.toml"
-        hybavg.modelwriter.dump(d.system, path)
+        hybavg.model.writer.dump(d.system, path)
         back = hybavg.load_model(str(path))
         assert same_system(back, d.system)
     with pytest.raises(hybavg.errors.ModelFileError, match="cannot write"):
-        hybavg.modelwriter.dump(der.system, tmp_path / "missing-dir" / "x.toml")
+        hybavg.model.writer.dump(der.system, tmp_path / "missing-dir" / "x.toml")
 
 
 # ------------------------------------------------------------------------------------- numeric folded reset

@@ -11,7 +11,7 @@ import pytest
 import hybavg
 from hybavg.cli import main
 from hybavg.derive import derive
-from hybavg.modelwriter import same_system
+from hybavg.model.writer import same_system
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -84,7 +84,7 @@ def test_declared_oscillator_table(capsys, tmp_path):
     code, out, err = run(capsys, "derive", "bouncing-ball")
     assert code == 2 and "[oscillator]" in err
     bad = tmp_path / "bad.toml"
-    bad.write_text(hybavg.modelfile.builtin_path("hopper-physical").replace('coordinate = "z0 - z"', 'coord = "z"'))
+    bad.write_text(hybavg.model.files.builtin_text("hopper-physical").replace('coordinate = "z0 - z"', 'coord = "z"'))
     with pytest.raises(hybavg.errors.ModelFileError, match=r"\[oscillator\] needs 'coordinate'"):
         hybavg.load_model(str(bad))
 

@@ -14,8 +14,9 @@ import pytest
 
 import hybavg
 from hybavg import errors, load_model
-from hybavg.model import FlowComponentError, ResetComponentError, hybrid_system
-from hybavg.modelfile import loads
+from hybavg.model import hybrid_system
+from hybavg.model.files import loads
+from hybavg.model.system import FlowComponentError, ResetComponentError
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "errors.md"
 simulate_module = importlib.import_module("hybavg.simulate")
@@ -132,8 +133,8 @@ def test_doc_lists_every_status() -> None:
 
 def test_no_other_exception_classes_in_the_package() -> None:
     found = set()
-    for modname in ("hybavg.errors", "hybavg.model", "hybavg.modelfile", "hybavg.simulate", "hybavg.return_map",
-                    "hybavg.averaging", "hybavg.stability", "hybavg._expr", "hybavg.cli"):
+    for modname in ("hybavg.errors", "hybavg.model", "hybavg.model.files", "hybavg.simulate", "hybavg.return_map",
+                    "hybavg.averaging", "hybavg.stability", "hybavg.model.expressions", "hybavg.cli"):
         mod = importlib.import_module(modname)
         for n, obj in vars(mod).items():
             if inspect.isclass(obj) and issubclass(obj, Exception) and obj.__module__.startswith("hybavg"):

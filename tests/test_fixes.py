@@ -142,14 +142,14 @@ def test_returnmap_guess_list_form(capsys) -> None:
 def test_caret_is_reported_at_its_column_with_a_hint() -> None:
     import sympy as sp
 
-    from hybavg._expr import parse_expression
+    from hybavg.model.expressions import parse_expression
 
     with pytest.raises(ModelSyntaxError, match=r"column 6: '\^' is not a power operator here: write \*\*") as ei:
         parse_expression("1 + r^2", {"r": sp.Symbol("r")}, field="flow.x")
     assert "r**2" in str(ei.value)
     text = 'name = "m"\n[state]\nnames = ["r"]\n[flow]\nr = "-r^3"\n'
     with pytest.raises(ModelSyntaxError, match=r"column 3.*write \*\*"):
-        hybavg.modelfile.loads(text)
+        hybavg.model.files.loads(text)
 
 
 def test_compare_plot_says_when_def1_fails() -> None:

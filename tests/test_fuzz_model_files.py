@@ -18,7 +18,7 @@ import pytest
 from hybavg import load_model
 from hybavg.errors import HybavgError
 from hybavg.model import HybridSystem
-from hybavg.modelfile import builtin_models, loads
+from hybavg.model.files import builtin_models, loads
 
 N_MUTANTS = 1200
 PER_MUTANT_SECONDS = 2.0

@@ -11,10 +11,11 @@ import pytest
 import sympy as sp
 
 from hybavg import load_model
-from hybavg._expr import MAX_INT_EXPONENT, parse_expression
 from hybavg.errors import DefinitionError, ModelError, ModelFileError, ModelSyntaxError, UnknownModelError
-from hybavg.model import MAX_EXPANDED_NODES, hybrid_system
-from hybavg.modelfile import MAX_FILE_BYTES, loads
+from hybavg.model import hybrid_system
+from hybavg.model.expressions import MAX_INT_EXPONENT, parse_expression
+from hybavg.model.files import MAX_FILE_BYTES, loads
+from hybavg.model.system import MAX_EXPANDED_NODES
 
 X, V = sp.symbols("x v", real=True)
 SYMS = {"x": X, "v": V}
@@ -221,7 +222,7 @@ def test_unreadable_file_is_a_model_file_error(tmp_path: Path) -> None:
 
 
 def test_deeply_nested_definition_chain_is_refused_with_its_depth() -> None:
-    from hybavg.model import MAX_EXPANDED_DEPTH
+    from hybavg.model.system import MAX_EXPANDED_DEPTH
 
     n = MAX_EXPANDED_DEPTH + 50
     lines = ['name = "c"', "[state]", 'names = ["x"]', "[definitions]", 'd0 = "x"']

@@ -22,8 +22,8 @@ from hybavg.errors import (
     UnknownModelError,
     UnknownSymbolError,
 )
-from hybavg.model import FlowComponentError, ResetComponentError
-from hybavg.modelfile import loads
+from hybavg.model.files import loads
+from hybavg.model.system import FlowComponentError, ResetComponentError
 
 HOPPER_TOML = '''\
 name = "vertical-hopper"

@@ -6,8 +6,8 @@ import hypothesis.strategies as st
 from hypothesis import given
 
 import hybavg
-from hybavg.modelfile import loads
-from hybavg.modelwriter import dumps, same_system
+from hybavg.model.files import loads
+from hybavg.model.writer import dumps, same_system
 
 NAMES = ["x", "y", "p", "q"]
 FUNCS = ["sin", "cos", "exp", "sqrt", "abs", "atan", "tanh"]

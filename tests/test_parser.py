@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import sympy as sp
 
-from hybavg._expr import parse_expression, to_text
 from hybavg.errors import ModelSyntaxError, UnknownSymbolError
+from hybavg.model.expressions import parse_expression, to_text
 
 X, Y = sp.symbols("x y", real=True)
 SYMS = {"x": X, "y": Y}

@@ -8,9 +8,9 @@ import sympy as sp
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hybavg._expr import FUNCTIONS, parse_expression, to_text
 from hybavg.errors import ModelError, ModelSyntaxError
-from hybavg.modelfile import loads
+from hybavg.model.expressions import FUNCTIONS, parse_expression, to_text
+from hybavg.model.files import loads
 
 X, Y = sp.symbols("x y", real=True)
 SYMS = {"x": X, "y": Y}

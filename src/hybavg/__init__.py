@@ -45,8 +45,8 @@ from .model import Guard as Guard
 from .model import HybridSystem as HybridSystem
 from .model import Mode as Mode
 from .model import hybrid_system as hybrid_system
-from .modelfile import builtin_models as builtin_models
-from .modelfile import load_model as load_model
+from .model.files import builtin_models as builtin_models
+from .model.files import load_model as load_model
 from .plotting import plot_states as plot_states
 from .plotting import plot_trajectory as plot_trajectory
 from .return_map import BatchResult as BatchResult

@@ -18,7 +18,7 @@ import numpy as np
 from ._cli_common import parse_assignments, print_json
 from .continuation import EIG_ATOL, EIG_RTOL, Branch, continuation
 from .errors import ParameterError
-from .modelfile import load_model
+from .model.files import load_model
 
 __all__ = ["add_parser", "format_branch", "parse_params", "run_continue"]
 

@@ -1,7 +1,7 @@
 """``hybavg derive``: the averageable model derived from a physical one, with the equivalence check.
 
 A thin layer over :func:`hybavg.derive.derive` and :meth:`hybavg.derive.Derivation.check`; the
-model file is written by :func:`hybavg.modelwriter.dump`. :func:`derived_from_args` is what
+model file is written by :func:`hybavg.model.writer.dump`. :func:`derived_from_args` is what
 ``hybavg analyze MODEL --oscillator MODE:EXPR`` uses.
 """
 
@@ -11,10 +11,10 @@ import argparse
 from typing import Any
 
 from ._cli_common import add_model_arguments, load_from_args, print_json
-from ._expr import to_text
 from .derive import Derivation, EquivalenceCheck, declared_oscillator, derive, parse_oscillator_spec
 from .model import HybridSystem
-from .modelwriter import dump
+from .model.expressions import to_text
+from .model.writer import dump
 
 __all__ = ["add_oscillator_argument", "add_parser", "derived_from_args", "format_check", "format_derivation",
            "run_derive"]

@@ -57,7 +57,7 @@ def run_report(args: argparse.Namespace) -> int:
     matplotlib.use("Agg", force=False)
     from ._cli_analyze import _eps_list
     from ._cli_common import parse_assignments, print_json
-    from .modelfile import load_model
+    from .model.files import load_model
     from .report import build_report, write_report
 
     def say(msg: str) -> None:

@@ -24,6 +24,7 @@ import logging
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -471,10 +472,26 @@ def _write_structure_index(skey: str, hit: tuple[str, tuple[int, ...]]) -> None:
 def compile_model(system: HybridSystem) -> CompiledModel:
     """Generate (or find in the cache) and load the compiled functions of ``system``.
 
-    The generated text depends on the system's structure only, so it is remembered by
+    The result is remembered for the life of ``system`` (systems are immutable), so repeated calls
+    are free. The generated text depends on the system's structure only, so it is also remembered by
     :meth:`HybridSystem.structure_key` for the process: a system with other parameter values (an
     eps scan, a sweep) costs no SymPy work at all.
     """
+    hit_model = _compiled_by_system.get(id(system))
+    if hit_model is not None and hit_model[0]() is system:
+        return hit_model[1]
+    compiled = _compile_model(system)
+    _compiled_by_system[id(system)] = (weakref.ref(system), compiled)
+    weakref.finalize(system, _compiled_by_system.pop, id(system), None)
+    return compiled
+
+
+# id(system) -> (weak reference to the system, its compiled model); entries leave with the system.
+_compiled_by_system: dict[int, tuple[weakref.ref[Any], CompiledModel]] = {}
+
+
+def _compile_model(system: HybridSystem) -> CompiledModel:
+    """:func:`compile_model` without the per-system memo."""
     skey = system.structure_key()
     hit = _generated_by_structure.get(skey) or _read_structure_index(skey)
     if hit is None:

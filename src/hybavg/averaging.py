@@ -617,7 +617,7 @@ def _nominal_time(core: _Core, num: _Num, shift: float) -> float:
 # ====================================================================== public numeric helpers
 def _prepare(model: HybridSystem | str, eps: float | None) -> HybridSystem:
     if isinstance(model, str):
-        from .modelfile import load_model
+        from .model.files import load_model
 
         model = load_model(model)
     if not isinstance(model, HybridSystem):

@@ -16,10 +16,10 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from ._cli_common import add_model_arguments, join_assignment_lists, load_from_args, print_json
-from ._expr import to_text
 from .errors import HybavgError
 from .model import HybridSystem
-from .modelfile import builtin_models
+from .model.expressions import to_text
+from .model.files import builtin_models
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
 # A module listed here that cannot be imported is an error, not a missing command.

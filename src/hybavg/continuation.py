@@ -835,7 +835,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     ReturnMapError
         The first fixed point cannot be found.
     """
-    from .modelfile import load_model
+    from .model.files import load_model
     from .return_map import return_map
 
     system = model if isinstance(model, HybridSystem) else load_model(model)
@@ -1193,7 +1193,7 @@ def validity_range(model: Any, stop: float | None = None, *, start: float | None
     """
     system = model if isinstance(model, HybridSystem) else None
     if system is None:
-        from .modelfile import load_model
+        from .model.files import load_model
 
         system = load_model(model)
     if system.averaging is None:

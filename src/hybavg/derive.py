@@ -66,9 +66,9 @@ import numpy as np
 import sympy as sp
 
 from . import errors as hybavg_errors
-from ._expr import parse_expression, to_text
 from .errors import DerivationError
 from .model import Guard, HybridSystem, Mode, hybrid_system
+from .model.expressions import parse_expression, to_text
 
 __all__ = ["Derivation", "EquivalenceCheck", "FoldedResetValue", "OscillatorForm", "declared_oscillator", "derive",
            "fold_modes", "folded_reset", "oscillator_form", "parse_oscillator_spec"]
@@ -280,7 +280,7 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
     -----
     Domain: a > 0 (the chart is singular at a = 0).
     """
-    from .modelfile import load_model
+    from .model.files import load_model
 
     system = model if isinstance(model, HybridSystem) else load_model(model)
     if convention not in CONVENTIONS:
@@ -848,7 +848,7 @@ def declared_oscillator(model: HybridSystem | str) -> dict[str, str] | None:
     ``phase``, ``amplitude``, all strings) declares the arguments of :func:`derive`; the model file's
     system itself is the physical model as written. The file is read again as data (TOML only).
     """
-    from .modelfile import builtin_models, builtin_path, tomllib
+    from .model.files import builtin_models, builtin_text, tomllib
 
     if isinstance(model, HybridSystem):
         src = model.source
@@ -859,7 +859,7 @@ def declared_oscillator(model: HybridSystem | str) -> dict[str, str] | None:
         src, name = str(model), (str(model) if str(model) in builtin_models() else None)
     try:
         if name is not None:
-            text = builtin_path(name)
+            text = builtin_text(name)
         else:
             from pathlib import Path
 

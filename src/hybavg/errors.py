@@ -14,8 +14,8 @@ class HybavgError(Exception):
 
 
 # --------------------------------------------------------------------------- model layer
-class ModelError(HybavgError):
-    """A model description (Python or file) is not valid."""
+class ModelError(HybavgError, ValueError):
+    """A model description (Python or file) is not valid (also a :class:`ValueError`)."""
 
 
 class ModelFileError(ModelError):
@@ -47,6 +47,14 @@ class UnknownSymbolError(ModelSyntaxError):
 
 class ComponentError(ModelError):
     """A flow or reset lacks a component for some state, or has one for a name that is not a state."""
+
+
+class FlowComponentError(ComponentError):
+    """A mode's flow lacks a component for some state, or names something that is not a state."""
+
+
+class ResetComponentError(ComponentError):
+    """A guard's reset omits a state, or names something that is not a state."""
 
 
 class DirectionError(ModelError):
@@ -96,7 +104,21 @@ class ReturnMapError(HybavgError):
 
 
 class FixedPointError(ReturnMapError):
-    """Newton's method for a fixed point of a return map failed."""
+    """Newton's method for a fixed point of a return map failed.
+
+    Attributes
+    ----------
+    reason : str or None
+        Why, in a word or two: 'diverged', 'left the domain', 'guard not reached', 'off the
+        section', 'grazing', 'singular'; None for a bad argument (e.g. a non-positive ``tol``).
+    status : hybavg.ReturnMapStatus or None
+        The return-map status behind the failure.
+    """
+
+    def __init__(self, message: str, *, reason: str | None = None, status: object = None) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.status = status
 
 
 class AnalysisError(HybavgError):
@@ -110,6 +132,7 @@ __all__ = [
     "DirectionError",
     "FixedPointError",
     "FixedPointSpecError",
+    "FlowComponentError",
     "FlowError",
     "HybavgError",
     "ModeError",
@@ -118,6 +141,7 @@ __all__ = [
     "ModelSyntaxError",
     "ParameterError",
     "PhaseRateError",
+    "ResetComponentError",
     "ResetError",
     "ReturnMapError",
     "SimulationError",

@@ -213,7 +213,7 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
     from scipy.integrate import trapezoid
 
     from .averaged import averaged_system
-    from .modelfile import load_model
+    from .model.files import load_model
     from .return_map import return_map
     from .simulate import simulate
 

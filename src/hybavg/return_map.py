@@ -665,10 +665,7 @@ class ReturnMap:
             else:
                 detail = (f"Newton's iterates left the map's domain ({inner.message}); "
                           f"after {int(info[0])} iteration(s), residual {info[1]:.3g}")
-            exc = FixedPointError(f"{what}: {inner.reason}: {detail}")
-            exc.reason = inner.reason  # type: ignore[attr-defined]
-            exc.status = inner  # type: ignore[attr-defined]
-            raise exc
+            raise FixedPointError(f"{what}: {inner.reason}: {detail}", reason=inner.reason, status=inner)
         eig = out_J[0].astype(complex) if nc == 1 else np.linalg.eigvals(out_J).astype(complex)
         it, res, ft, _, nst, nev = info.tolist()
         return _make(FixedPoint, self._fixed_point_common, x2=out_u, jacobian=out_J, eigenvalues=eig,
@@ -875,14 +872,16 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
         When the section or coordinates do not fit the model.
     """
     from .model import HybridSystem
-    from .modelfile import load_model
+    from .model.files import load_model
 
     options = {"reference": dict(reference) if reference else None, "rtol": rtol, "atol": atol,
                "max_time": max_time, "max_step": max_step, "max_steps": max_steps, "max_events": max_events}
     system = model if isinstance(model, HybridSystem) else load_model(model)
     if params:
         system = system.with_params(**params)
-    compiled = system.compile()
+    from ._codegen import compile_model
+
+    compiled = compile_model(system)
     states = compiled.state_names
     n = len(states)
     guards = compiled.guard_names

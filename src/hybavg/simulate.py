@@ -277,12 +277,14 @@ def resolve_compiled(model: Any, params: Mapping[str, float] | None = None) -> t
     an already compiled model (:class:`hybavg._codegen.CompiledModel`).
     """
     if isinstance(model, str) or hasattr(model, "__fspath__"):
-        from .modelfile import load_model
+        from .model.files import load_model
 
         model = load_model(model)
-    if hasattr(model, "compile") and not hasattr(model, "md"):
+    if not hasattr(model, "md"):  # a HybridSystem (an already compiled model has its descriptor)
+        from ._codegen import compile_model
+
         name = str(getattr(model, "name", "model"))
-        compiled = model.compile()
+        compiled = compile_model(model)
     else:
         compiled = model
         name = str(getattr(model, "name", "model"))
@@ -365,7 +367,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     Parameters
     ----------
     model : HybridSystem, str or compiled model
-        The system, a built-in model name / model file path, or ``system.compile()``.
+        The system, a built-in model name / model file path, or ``hybavg._codegen.compile_model(system)``.
     x0 : mapping state -> value, or array_like
         Initial state.
     mode : str or int, optional

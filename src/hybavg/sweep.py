@@ -744,7 +744,7 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
     for bit to :meth:`ReturnMap.fixed_point`) on the same inputs, and chunks are whole continuation
     lines. Thm. 1's prediction is DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)).
     """
-    from .modelfile import load_model
+    from .model.files import load_model
 
     q = tuple(quantities)
     bad = [x for x in q if x not in QUANTITIES]

@@ -39,6 +39,7 @@ _WARMUP_MODEL = {
 
 def _stages():
     """(label, function) for each group of entry points, in the order they are compiled."""
+    from .._codegen import compile_model
     from ..model import hybrid_system
     from ..return_map import return_map
     from ..simulate import simulate
@@ -50,7 +51,7 @@ def _stages():
         simulate(system, {"psi": 0.0, "a": 0.5}, t_max=1.0, method="RK45")
 
     def model_functions() -> None:
-        c = system.compile()
+        c = compile_model(system)
         f = c.functions
         x = np.array([1.0, 0.5])
         out = np.empty(2)

@@ -1,7 +1,7 @@
 """Model files (TOML) and the built-in models.
 
 The layout is documented in ``docs/model-files.md``. Reading a file never executes anything: TOML is
-parsed by the standard library and every expression by :mod:`hybavg._expr`'s whitelist parser.
+parsed by the standard library and every expression by :mod:`hybavg.model.expressions`'s whitelist parser.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .errors import ModelFileError, UnknownModelError
-from .model import HybridSystem, hybrid_system
+from ..errors import ModelFileError, UnknownModelError
+from .system import HybridSystem, hybrid_system
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -197,7 +197,7 @@ def load(path: str | Path) -> HybridSystem:
 def builtin_models() -> dict[str, str]:
     """Names of the built-in models mapped to their one-line descriptions."""
     out = {}
-    for entry in sorted(resources.files("hybavg.models").iterdir(), key=lambda e: e.name):
+    for entry in sorted(resources.files("hybavg.model").joinpath("builtins").iterdir(), key=lambda e: e.name):
         if entry.name.endswith(".toml"):
             text = entry.read_text(encoding="utf-8")
             try:
@@ -208,9 +208,9 @@ def builtin_models() -> dict[str, str]:
     return out
 
 
-def builtin_path(name: str) -> str:
+def builtin_text(name: str) -> str:
     """Text of a built-in model file."""
-    entry = resources.files("hybavg.models").joinpath(f"{name}.toml")
+    entry = resources.files("hybavg.model").joinpath("builtins").joinpath(f"{name}.toml")
     if not entry.is_file():
         raise UnknownModelError(f"no built-in model {name!r} (built-ins: {', '.join(builtin_models())})")
     return entry.read_text(encoding="utf-8")
@@ -240,7 +240,7 @@ def load_model(name_or_path: str | Path | HybridSystem, **params: float) -> Hybr
         text_name = str(name_or_path)
         path = Path(text_name)
         if text_name in builtin_models():
-            system = loads(builtin_path(text_name), source=f"<built-in {text_name}>")
+            system = loads(builtin_text(text_name), source=f"<built-in {text_name}>")
         elif path.is_file():
             system = load(path)
         elif path.exists():  # a directory, FIFO or device: say what it is

@@ -1,7 +1,7 @@
 """Writing model files: TOML text from a :class:`~hybavg.model.HybridSystem`.
 
-The inverse of :func:`hybavg.modelfile.loads` for the layout of ``docs/model-files.md``: every
-expression is printed in the model-file syntax (as :func:`hybavg._expr.to_text`, but with each
+The inverse of :func:`hybavg.model.files.loads` for the layout of ``docs/model-files.md``: every
+expression is printed in the model-file syntax (as :func:`hybavg.model.expressions.to_text`, but with each
 float written as ``repr`` of its float64 value, so that the whitelist parser reads back the same
 number), strings are TOML basic strings, parameter values are written with ``repr`` (the shortest
 text that reads back to the same float). :func:`same_system` compares two systems
@@ -18,8 +18,8 @@ from pathlib import Path
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
-from .errors import ModelFileError
-from .model import DEFAULT_MODE, HybridSystem
+from ..errors import ModelFileError
+from .system import DEFAULT_MODE, HybridSystem
 
 __all__ = ["dump", "dumps", "same_system"]
 
@@ -37,7 +37,7 @@ class _FilePrinter(StrPrinter):
 
 
 def to_text(expr: sp.Basic) -> str:
-    """An expression in the model-file syntax (read back by :func:`hybavg._expr.parse_expression`)."""
+    """An expression in the model-file syntax (read back by :func:`hybavg.model.expressions.parse_expression`)."""
     text = _FilePrinter().doprint(expr)
     return text.replace("Abs(", "abs(").replace("Min(", "min(").replace("Max(", "max(")
 
@@ -90,7 +90,7 @@ def dumps(system: HybridSystem, *, comment: str = "") -> str:
     Returns
     -------
     str
-        Text that :func:`hybavg.modelfile.loads` reads back to an equal system (:func:`same_system`).
+        Text that :func:`hybavg.model.files.loads` reads back to an equal system (:func:`same_system`).
     """
     lines: list[str] = [f"# {c}".rstrip() for c in comment.splitlines()] if comment else []
     lines.append(f"name = {_s(system.name)}")

@@ -20,38 +20,29 @@ import unicodedata
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Literal, TypeAlias
+from typing import Any, Literal, TypeAlias
 
 import sympy as sp
 
-from ._expr import RESERVED, parse_expression
-from .errors import (
+from ..errors import (
     ComponentError,
     DefinitionError,
     DirectionError,
     FixedPointSpecError,
+    FlowComponentError,
     ModeError,
     ModelError,
     ParameterError,
+    ResetComponentError,
     UnknownSymbolError,
 )
-
-if TYPE_CHECKING:
-    from ._codegen import CompiledModel
+from .expressions import RESERVED, parse_expression
 
 Direction = Literal["rising", "falling", "either"]
 DIRECTIONS: dict[str, int] = {"rising": 1, "falling": -1, "either": 0}
 DEFAULT_MODE = "main"
 
 ExprLike: TypeAlias = "str | float | int | sp.Basic"
-
-
-class FlowComponentError(ComponentError):
-    """A mode's flow lacks a component for some state, or names something that is not a state."""
-
-
-class ResetComponentError(ComponentError):
-    """A guard's reset omits a state, or names something that is not a state."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +132,6 @@ class HybridSystem:
     description: str = ""
     source: str | None = None
     _symbols: Mapping[str, sp.Symbol] = field(default_factory=lambda: MappingProxyType({}), repr=False)
-    _compiled: list[Any] = field(default_factory=list, repr=False, compare=False)
 
     # ------------------------------------------------------------------ symbols and expressions
     def symbol(self, name: str) -> sp.Symbol:
@@ -227,15 +217,7 @@ class HybridSystem:
                 raise ParameterError(f"unknown parameter {key!r} for {self.name!r} "
                                      f"(parameters: {', '.join(self.params) or 'none'})")
             new[key] = _check_param_value(key, value)
-        return dataclasses.replace(self, params=MappingProxyType(new), _compiled=[])
-
-    def compile(self) -> CompiledModel:
-        """The compiled numeric form (generated, Numba-compiled, disk-cached; see ``_codegen``)."""
-        if not self._compiled:
-            from ._codegen import compile_model
-
-            self._compiled.append(compile_model(self))
-        return self._compiled[0]  # type: ignore[no-any-return]
+        return dataclasses.replace(self, params=MappingProxyType(new))
 
     # ------------------------------------------------------------------ identity
     def structure_key(self) -> str:

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 
 import sympy as sp
 
-from .errors import ModelSyntaxError, UnknownSymbolError
+from ..errors import ModelSyntaxError, UnknownSymbolError
 
 MAX_LENGTH = 10_000
 MAX_DEPTH = 100
