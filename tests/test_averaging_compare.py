@@ -11,10 +11,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import hybavg
-from hybavg._cli_analyze import format_comparison, format_report
 from hybavg.averaging import _scipy_true_fixed_point, analyze, compare, plot_comparison
 from hybavg.cli import main
 from hybavg.errors import ParameterError
+from hybavg.formatting import format_comparison, format_report
 
 matplotlib.use("Agg")
 

@@ -10,8 +10,8 @@ import pytest
 
 import hybavg
 from hybavg import analyze
-from hybavg._cli_common import join_assignment_lists, parse_assignments
 from hybavg.cli import main
+from hybavg.cli.common import join_assignment_lists, parse_assignments
 from hybavg.errors import ModelSyntaxError, ParameterError
 
 

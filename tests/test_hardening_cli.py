@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybavg._cli_common import check_output_path, json_safe, print_json
-from hybavg.cli import _join_negative_values, main
+from hybavg.cli import main
+from hybavg.cli.common import check_output_path, json_safe, print_json
+from hybavg.cli.main import _join_negative_values
 from hybavg.errors import ParameterError
 
 
@@ -106,7 +107,7 @@ def test_negative_values_reach_the_option() -> None:
 
 def test_internal_errors_are_one_line_too(capsys: pytest.CaptureFixture[str],
                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    import hybavg.cli as cli
+    import hybavg.cli.models as cli
 
     def boom(system):  # type: ignore[no-untyped-def]
         raise ZeroDivisionError("float division by zero")

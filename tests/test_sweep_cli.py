@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import hybavg
-from hybavg._cli_sweep import parse_grid
 from hybavg.cli import main
+from hybavg.cli.sweep import parse_grid
 from hybavg.errors import ParameterError
 
 OMEGA, G, EPS = 50.0, 9.81, 2.0

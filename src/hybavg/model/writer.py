@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import sympy as sp
 from sympy.printing.str import StrPrinter
@@ -174,3 +175,36 @@ def same_system(a: HybridSystem, b: HybridSystem) -> bool:
         if not _same_all(x.fixed_point_exprs(), y.fixed_point_exprs()):
             return False
     return True
+
+
+def describe(system: HybridSystem) -> dict[str, Any]:
+    """A JSON-safe description of a system: states, parameters, definitions, modes, averaging data."""
+    modes = []
+    for m in system.modes:
+        modes.append({
+            "name": m.name,
+            "flow": {s: to_text(e) for s, e in zip(system.states, m.flow, strict=True)},
+            "guards": [{
+                "name": g.name,
+                "expr": to_text(g.expr),
+                "direction": g.direction,
+                "where": [to_text(w) for w in g.where],
+                "reset": {s: to_text(e) for s, e in zip(system.states, g.reset, strict=True)},
+                "to": g.target,
+            } for g in m.guards],
+        })
+    out: dict[str, Any] = {
+        "name": system.name,
+        "description": system.description,
+        "source": system.source,
+        "states": list(system.states),
+        "parameters": dict(system.params),
+        "definitions": {k: to_text(v) for k, v in system.definitions.items()},
+        "modes": modes,
+        "averaging": None,
+    }
+    if system.averaging is not None:
+        a = system.averaging
+        out["averaging"] = {"phase": a.phase, "slow": list(a.slow), "eps": a.eps,
+                            "fixed_point": {k: to_text(v) for k, v in a.fixed_point.items()}}
+    return out

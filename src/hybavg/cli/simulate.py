@@ -11,12 +11,12 @@ import math
 import sys
 from typing import Any
 
-from .errors import SimulationError
+from ..errors import SimulationError
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``simulate`` subcommand to an argparse subparsers object."""
-    from ._cli_common import add_model_arguments
+    from .common import add_model_arguments
 
     p = subparsers.add_parser(
         "simulate", help="simulate a hybrid system (events, resets, Zeno detection)",
@@ -44,8 +44,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``hybavg simulate``; returns the exit code (0, or 1 when the status is not a success)."""
-    from ._cli_common import check_output_path, load_from_args, parse_assignments, print_json
-    from .simulate import simulate
+    from ..simulate import simulate
+    from .common import check_output_path, load_from_args, parse_assignments, print_json
 
     if args.plot:
         check_output_path(args.plot, "--plot", plot=True)
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        from .plotting import plot_states
+        from ..plotting import plot_states
 
         fig = plt.figure(figsize=(8.0, 1.2 + 1.9 * len(traj.state_names)))
         try:

@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ._cli_common import add_model_arguments, load_from_args, print_json
-from .derive import Derivation, EquivalenceCheck, declared_oscillator, derive, parse_oscillator_spec
-from .model import HybridSystem
-from .model.expressions import to_text
-from .model.writer import dump
+from ..derive import Derivation, EquivalenceCheck, declared_oscillator, derive, parse_oscillator_spec
+from ..model import HybridSystem
+from ..model.expressions import to_text
+from ..model.writer import dump
+from .common import add_model_arguments, load_from_args, print_json
 
 __all__ = ["add_oscillator_argument", "add_parser", "derived_from_args", "format_check", "format_derivation",
            "run_derive"]

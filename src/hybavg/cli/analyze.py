@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from ._cli_common import check_output_path, load_from_args, print_json
-from .averaging import analyze, compare
-from .errors import ParameterError
-from .formatting import format_comparison, format_report
+from ..averaging import analyze, compare
+from ..errors import ParameterError
+from ..formatting import format_comparison, format_report
+from .common import check_output_path, load_from_args, print_json
 
 __all__ = ["add_parsers", "format_comparison", "format_report", "run_analyze", "run_compare"]
 
@@ -39,7 +39,7 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--validity", action="store_true",
                    help="also continue the true fixed point in eps up to the model's value and report the validity "
                         "range of the prediction (see `hybavg continue`)")
-    from ._cli_derive import add_oscillator_argument
+    from .derive import add_oscillator_argument
 
     add_oscillator_argument(p, required=False)
     p.set_defaults(func=run_analyze)
@@ -58,13 +58,13 @@ def add_parsers(subparsers: Any) -> None:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Run ``hybavg analyze``."""
-    from ._cli_derive import derived_from_args
+    from .derive import derived_from_args
 
     system = derived_from_args(args)
     rep = analyze(system, true_map=bool(getattr(args, "true_map", False)))
     validity = None
     if getattr(args, "validity", False):
-        from .continuation import validity_range
+        from ..continuation import validity_range
 
         validity = validity_range(system)
     if args.json:

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ._cli_common import parse_assignments, print_json
-from .errors import ParameterError
-from .return_map import FixedPoint, return_map
+from ..errors import ParameterError
+from ..return_map import FixedPoint, return_map
+from .common import parse_assignments, print_json
 
 __all__ = ["add_parser", "format_fixed_point", "run"]
 

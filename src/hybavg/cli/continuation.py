@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from ._cli_common import parse_assignments, print_json
-from .continuation import EIG_ATOL, EIG_RTOL, Branch, continuation
-from .errors import ParameterError
-from .model.files import load_model
+from ..continuation import EIG_ATOL, EIG_RTOL, Branch, continuation
+from ..errors import ParameterError
+from ..model.files import load_model
+from .common import parse_assignments, print_json
 
 __all__ = ["add_parser", "format_branch", "parse_params", "run_continue"]
 

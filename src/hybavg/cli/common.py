@@ -11,9 +11,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import ModelError, ParameterError
-from .model import HybridSystem
-from .model.files import load_model
+from ..errors import ModelError, ParameterError
+from ..model import HybridSystem
+from ..model.files import load_model
 
 
 def _value(text: str) -> float:
@@ -22,7 +22,7 @@ def _value(text: str) -> float:
         return float(text)
     except ValueError:
         pass
-    from .model.expressions import parse_expression
+    from ..model.expressions import parse_expression
 
     expr = parse_expression(text, {})      # the model files' whitelist parser: data, never eval
     value = complex(expr.evalf(17))

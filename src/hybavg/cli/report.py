@@ -55,10 +55,10 @@ def run_report(args: argparse.Namespace) -> int:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from ._cli_analyze import _eps_list
-    from ._cli_common import parse_assignments, print_json
-    from .model.files import load_model
-    from .report import build_report, write_report
+    from ..model.files import load_model
+    from ..report import build_report, write_report
+    from .analyze import _eps_list
+    from .common import parse_assignments, print_json
 
     def say(msg: str) -> None:
         if not getattr(args, "quiet", False):

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from ._cli_common import add_model_arguments, parse_assignments, print_json
-from .errors import HybavgError, ParameterError
-from .sweep import SweepResult, plot_sweep, sweep
+from ..errors import HybavgError, ParameterError
+from ..sweep import SweepResult, plot_sweep, sweep
+from .common import add_model_arguments, parse_assignments, print_json
 
 __all__ = ["add_parser", "parse_grid", "run"]
 
@@ -66,6 +66,28 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def _grid_values(item: str, spec: str) -> np.ndarray:
+    """The values of one ``--grid`` item: ``START:STOP:N`` (linspace) or ``V1,V2,...``."""
+    bad = (f"--grid {item!r}: expected NAME=START:STOP:N (N an integer) or NAME=V1,V2,... with numbers")
+    if ":" not in spec:
+        try:
+            return np.array([float(v) for v in spec.split(",") if v.strip()])
+        except ValueError:
+            raise ParameterError(bad) from None
+    parts = spec.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError(spec)
+        start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise ParameterError(bad) from None
+    if not (np.isfinite(start) and np.isfinite(stop)):
+        raise ParameterError(f"--grid {item!r}: the values must be finite numbers")
+    if n < 1:
+        raise ParameterError(f"--grid {item!r}: N must be at least 1, got {n}")
+    return np.linspace(start, stop, n)
+
+
 def parse_grid(items: list[str]) -> dict[str, np.ndarray]:
     """``NAME=START:STOP:N`` or ``NAME=V1,V2,...`` strings -> axes; ParameterError names the bad item."""
     axes: dict[str, np.ndarray] = {}
@@ -76,23 +98,7 @@ def parse_grid(items: list[str]) -> dict[str, np.ndarray]:
             raise ParameterError(f"--grid {item!r}: expected NAME=START:STOP:N or NAME=V1,V2,...")
         if name in axes:
             raise ParameterError(f"--grid {item!r}: {name} is given twice")
-        try:
-            if ":" in spec:
-                parts = spec.split(":")
-                if len(parts) != 3:
-                    raise ValueError
-                start, stop = float(parts[0]), float(parts[1])
-                n = int(parts[2])
-                if not (np.isfinite(start) and np.isfinite(stop)):
-                    raise ParameterError(f"--grid {item!r}: the values must be finite numbers")
-                if n < 1:
-                    raise ParameterError(f"--grid {item!r}: N must be at least 1, got {n}")
-                vals = np.linspace(start, stop, n)
-            else:
-                vals = np.array([float(v) for v in spec.split(",") if v.strip()])
-        except ValueError:
-            raise ParameterError(f"--grid {item!r}: expected NAME=START:STOP:N (N an integer) or "
-                                 "NAME=V1,V2,... with numbers") from None
+        vals = _grid_values(item, spec)
         if vals.size == 0 or not np.all(np.isfinite(vals)):
             raise ParameterError(f"--grid {item!r}: the values must be finite numbers")
         axes[name] = vals

@@ -11,114 +11,15 @@ import argparse
 import importlib
 import logging
 import sys
-import time
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from ._cli_common import add_model_arguments, join_assignment_lists, load_from_args, print_json
-from .errors import HybavgError
-from .model import HybridSystem
-from .model.expressions import to_text
-from .model.files import builtin_models
+from ..errors import HybavgError
+from .common import join_assignment_lists
 
 # Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
 # A module listed here that cannot be imported is an error, not a missing command.
-_COMMAND_MODULES = ("_cli_simulate", "_cli_returnmap", "_cli_analyze", "_cli_report", "_cli_continue",
-                    "_cli_derive", "_cli_sweep")
-
-
-# ---------------------------------------------------------------------------- models / show
-def _cmd_models(args: argparse.Namespace) -> int:
-    models = builtin_models()
-    if args.json:
-        print_json([{"name": k, "description": v} for k, v in models.items()])
-        return 0
-    width = max(len(k) for k in models)
-    for name, desc in models.items():
-        print(f"{name:<{width}}  {desc}")
-    return 0
-
-
-def describe(system: HybridSystem) -> dict[str, Any]:
-    """A JSON-safe description of a system (what `hybavg show --json` prints)."""
-    modes = []
-    for m in system.modes:
-        modes.append({
-            "name": m.name,
-            "flow": {s: to_text(e) for s, e in zip(system.states, m.flow, strict=True)},
-            "guards": [{
-                "name": g.name,
-                "expr": to_text(g.expr),
-                "direction": g.direction,
-                "where": [to_text(w) for w in g.where],
-                "reset": {s: to_text(e) for s, e in zip(system.states, g.reset, strict=True)},
-                "to": g.target,
-            } for g in m.guards],
-        })
-    out: dict[str, Any] = {
-        "name": system.name,
-        "description": system.description,
-        "source": system.source,
-        "states": list(system.states),
-        "parameters": dict(system.params),
-        "definitions": {k: to_text(v) for k, v in system.definitions.items()},
-        "modes": modes,
-        "averaging": None,
-    }
-    if system.averaging is not None:
-        a = system.averaging
-        out["averaging"] = {"phase": a.phase, "slow": list(a.slow), "eps": a.eps,
-                            "fixed_point": {k: to_text(v) for k, v in a.fixed_point.items()}}
-    return out
-
-
-def _cmd_show(args: argparse.Namespace) -> int:
-    system = load_from_args(args)
-    d = describe(system)
-    if args.json:
-        print_json(d)
-        return 0
-    print(f"model: {system.name}" + (f"  ({system.source})" if system.source else ""))
-    if system.description:
-        print(f"  {system.description}")
-    if system.averaging is not None:
-        a = system.averaging
-        print(f"states: {', '.join(system.states)}   (phase x1 = {a.phase}; slow x2 = {', '.join(a.slow)})")
-    else:
-        print(f"states: {', '.join(system.states)}")
-    print("parameters:")
-    for k, v in system.params.items():
-        print(f"  {k} = {v:.12g}")
-    if system.definitions:
-        print("definitions:")
-        for k, v in d["definitions"].items():
-            print(f"  {k} := {v}")
-    for m in d["modes"]:
-        title = "flow" if len(system.modes) == 1 else f"mode {m['name']}: flow"
-        print(f"{title}:")
-        for s, e in m["flow"].items():
-            print(f"  d{s}/dt = {e}")
-        for g in m["guards"]:
-            print(f"guard {g['name']}: {g['expr']} = 0, {g['direction']}"
-                  + (f", where {' and '.join(g['where'])}" if g["where"] else "")
-                  + (f", to mode {g['to']}" if len(system.modes) > 1 else ""))
-            for s, e in g["reset"].items():
-                print(f"  {s}+ = {e}")
-    if d["averaging"] is not None:
-        a = d["averaging"]
-        fp = ", ".join(f"{k} = {v}" for k, v in a["fixed_point"].items())
-        print(f"averaging: eps = {a['eps']}; fixed point x* = ({fp})")
-    return 0
-
-
-def _cmd_warmup(args: argparse.Namespace) -> int:
-    from ._engine.warmup import ensure_engine
-
-    t0 = time.perf_counter()
-    ensure_engine()
-    if not args.quiet:
-        print(f"hybavg: the engine is compiled and cached ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
-    return 0
+_COMMAND_MODULES = ("models", "simulate", "returnmap", "analyze", "report", "continuation", "derive", "sweep")
 
 
 class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
@@ -184,21 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="no progress messages on stderr (compiles, stages); errors are still printed")
     parser.add_argument("--version", action="version", version=f"hybavg {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("models", help="list the built-in models")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_cmd_models)
-    p = sub.add_parser("show", help="print a model's states, equations, parameters and averaging data")
-    add_model_arguments(p)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_cmd_show)
-    p = sub.add_parser("warmup", help="compile the engine now (it is compiled once per installation, on first use "
-                                      "otherwise)")
-    p.set_defaults(func=_cmd_warmup)
     for modname in _COMMAND_MODULES:
-        mod = importlib.import_module(f"hybavg.{modname}")
+        mod = importlib.import_module(f"hybavg.cli.{modname}")
         adder: Callable[[Any], Any] | None = getattr(mod, "add_parsers", None) or getattr(mod, "add_parser", None)
         if adder is None:
-            raise RuntimeError(f"hybavg.{modname} defines no add_parser(s)")
+            raise RuntimeError(f"hybavg.cli.{modname} defines no add_parser(s)")
         adder(sub)
     for sp_ in sub.choices.values():  # --quiet / --debug also after the subcommand
         have = {o for a in sp_._actions for o in a.option_strings}
@@ -212,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from . import __version__
+    from .. import __version__
 
     return __version__
 
