@@ -9,10 +9,6 @@ Closed forms used here (derived in the comments next to each test):
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,24 +40,6 @@ def hopper_multiplier(eps: float) -> float:
     at (pi, a*), so da+ = (1 - eps g beta^2/(k omega^3)) da^-.
     """
     return math.exp(-eps * BETA * math.pi / (2 * OMEGA)) * (1 - eps * G * BETA**2 / (K * OMEGA**3))
-
-
-# Numba compiles every model's kernels once (then loads them from the disk cache). While this file
-# compiles its models, a second process compiles the random families of test_return_map_random.py
-# on another core; that file waits for it before its own tests (see its `_wait_for_warm_up`).
-WARM_UP: subprocess.Popen[bytes] | None = None
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _start_warm_up(request):
-    global WARM_UP
-    wanted = any("test_return_map_random" in item.nodeid for item in request.session.items)
-    if WARM_UP is None and wanted and (os.cpu_count() or 1) > 1:
-        root = Path(__file__).resolve().parents[1]
-        WARM_UP = subprocess.Popen([sys.executable, "-c", "from tests.test_return_map_random import warm; warm()"],
-                                   cwd=root, env=dict(os.environ), stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
-    yield
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,6 @@ One model structure per n; the samples vary only parameter values, so each n com
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 
@@ -42,26 +40,6 @@ def family(n: int):
 
 
 COUNTEREXAMPLE = {"eps": 0.1, "L": 1.0, "B11": -1.0, "R11": 1.1}
-
-
-def warm() -> None:
-    """Compile the kernels these tests use (run in a second process by test_return_map.py)."""
-    for n in (1, 2, 3, 4):
-        return_map(family(n)).evaluate(np.zeros(n), jacobian=True)
-    return_map(family(1), params=COUNTEREXAMPLE).fixed_point(0.5)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _wait_for_warm_up():
-    """Let the warm-up process of test_return_map.py finish, so that no kernel is compiled twice."""
-    other = sys.modules.get("tests.test_return_map")
-    proc = getattr(other, "WARM_UP", None)
-    if proc is not None:
-        try:
-            proc.wait(timeout=1800)
-        except Exception:  # noqa: BLE001 - a stuck warm-up only costs time: the tests compile themselves
-            proc.kill()
-    yield
 
 
 def draw(n: int, rng: np.random.Generator) -> dict[str, float]:

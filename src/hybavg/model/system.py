@@ -80,7 +80,18 @@ class Guard:
 
 @dataclass(frozen=True)
 class Mode:
-    """One mode (domain) of a hybrid system: a flow and the guards that leave it."""
+    """One mode (domain) of a hybrid system: a flow and the guards that leave it.
+
+    Parameters
+    ----------
+    name : str
+        The mode's name (unique within the system).
+    flow : mapping state name -> expression
+        The vector field in this mode, one expression (text or SymPy) per state; stored by
+        :class:`HybridSystem` as a tuple in state order.
+    guards : sequence of Guard
+        The guards that can fire in this mode (each with its reset and target mode).
+    """
 
     name: str
     flow: Any
@@ -89,7 +100,20 @@ class Mode:
 
 @dataclass(frozen=True)
 class Averaging:
-    """Averaging data of Def. 1: phase x1, slow states x2, the eps parameter, the fixed point x*."""
+    """Averaging data of Def. 1: phase x1, slow states x2, the eps parameter, the fixed point x*.
+
+    Parameters
+    ----------
+    phase : str
+        The state that is the phase coordinate x1.
+    slow : tuple of str
+        The slow states x2, in the order of the section coordinates.
+    eps : str
+        The parameter that is the small parameter eps of Def. 1.
+    fixed_point : mapping state name -> SymPy expression
+        x* = (x1*, x2*) of Def. 1 (iii)/(v), over the parameters: x1* the phase period, x2* the
+        fixed point of the averaged system.
+    """
 
     phase: str
     slow: tuple[str, ...]
@@ -545,6 +569,29 @@ def hybrid_system(
     Give either ``flow`` and ``guards`` (one mode, whose guards return to it unless they name a
     ``target``) or ``modes`` (a list of :class:`Mode`, each with its own flow and guards).
     Expressions may be strings in the model-file syntax or SymPy expressions.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (used in messages; not part of the compiled code's key).
+    states : sequence of str
+        State names, in the order of the state vector.
+    params : mapping str -> float, optional
+        Parameter names and their default values.
+    flow : mapping state name -> expression, optional
+        The vector field of a single-mode system (one expression per state).
+    guards : sequence of Guard or mapping, optional
+        The guards of a single-mode system.
+    modes : sequence of Mode or mapping, optional
+        The modes of a multi-mode system (instead of ``flow`` and ``guards``).
+    definitions : mapping str -> expression, optional
+        Helper definitions usable in every expression (expanded where the numbers are needed).
+    averaging : Averaging or mapping, optional
+        Averaging data (``phase``, ``slow``, ``eps``, ``fixed_point``) for the analysis.
+    description : str
+        One line describing the model.
+    source : str or None
+        Where the model came from (a file name), shown in messages.
 
     Examples
     --------
