@@ -10,7 +10,6 @@ from __future__ import annotations
 import random
 import re
 import time
-from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -18,7 +17,7 @@ import pytest
 from hybavg import load_model
 from hybavg.errors import HybavgError
 from hybavg.model import HybridSystem
-from hybavg.model.files import builtin_models, loads
+from hybavg.model.files import builtin_models, builtin_text, loads
 
 N_MUTANTS = 1200
 PER_MUTANT_SECONDS = 2.0
@@ -40,8 +39,7 @@ VALUE_RE = re.compile(r"^(\s*[\w.\"]+\s*=\s*)(.+)$", re.M)
 
 
 def _shipped() -> dict[str, str]:
-    return {entry.name: entry.read_text(encoding="utf-8")
-            for entry in resources.files("hybavg.models").iterdir() if entry.name.endswith(".toml")}
+    return {f"{name}.toml": builtin_text(name) for name in builtin_models()}
 
 
 def mutate(text: str, rng: random.Random) -> str:

@@ -181,7 +181,7 @@ def test_file_size_limit_is_checked_before_reading(tmp_path: Path, monkeypatch: 
 
 
 def test_file_that_grows_is_read_only_up_to_the_limit(tmp_path: Path) -> None:
-    from hybavg import modelfile
+    from hybavg.model import files as modelfile
 
     f = tmp_path / "m.toml"
     f.write_text(_ball("-g"))
@@ -261,7 +261,7 @@ def test_parser_warnings_do_not_leak(recwarn: pytest.WarningsRecorder) -> None:
 
 
 def test_time_budget_gives_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    from hybavg import _expr
+    from hybavg.model import expressions as _expr
 
     monkeypatch.setattr(_expr, "TIME_BUDGET", -1.0)  # already spent
     with pytest.raises(ModelSyntaxError, match="takes longer than"):

@@ -130,3 +130,18 @@ def test_non_string_values() -> None:
         parse_expression(True, SYMS)
     with pytest.raises(ModelSyntaxError, match="list"):
         parse_expression([1], SYMS)
+
+
+@pytest.mark.parametrize(("text", "where"), [
+    ("x + foo(y)", (1, 5)),
+    ("   x + foo(y)", (1, 8)),
+    ("\n  (x +\n foo(y))", (3, 2)),
+    ("\n\n    foo(y) + x", (3, 5)),
+    ("  x + 'a'", (1, 7)),
+    ("  x ^ 2", (1, 5)),
+])
+def test_error_positions_count_leading_blanks(text: str, where: tuple[int, int]) -> None:
+    """Line and column (from 1) point into the text as written, leading blanks and newlines included."""
+    with pytest.raises(ModelSyntaxError) as info:
+        parse_expression(text, SYMS)
+    assert info.value.position == where

@@ -70,9 +70,8 @@ def _guard_spec(g: dict[str, Any], where: str, *, multi_mode: bool) -> dict[str,
     }
 
 
-def system_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> HybridSystem:
-    """Build a system from the (already parsed) contents of a model file."""
-    where = source or "model"
+def _header(data: Mapping[str, Any], where: str) -> tuple[str, str]:
+    """The top level's keys checked; (name, description)."""
     if not isinstance(data, Mapping):
         raise ModelFileError(f"{where}: expected a table at the top level")
     unknown = set(data) - _TOP_KEYS
@@ -85,8 +84,12 @@ def system_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> H
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ModelFileError(f"{where}: 'description' must be a string")
-    state = _table(data, "state", where, required=True)
-    averaging: dict[str, Any] | None = None
+    return name, description
+
+
+def _state_names(state: Mapping[str, Any], where: str) -> list[str]:
+    """[state]: either ``names``, or ``phase`` with ``slow`` (an averageable model)."""
+    extra_state = set(state) - {"names", "phase", "slow"}
     if "names" in state:
         if "phase" in state or "slow" in state:
             raise ModelFileError(f"{where}: [state] has either 'names' or 'phase'/'slow', not both")
@@ -100,44 +103,67 @@ def system_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> H
         states = [phase, *slow]
     else:
         raise ModelFileError(f"{where}: [state] needs 'names' or 'phase' (with 'slow')")
-    extra_state = set(state) - {"names", "phase", "slow"}
     if extra_state:
         raise ModelFileError(f"{where}: unknown key(s) {sorted(extra_state)} in [state]")
+    return states
+
+
+def _check_oscillator(data: Mapping[str, Any], where: str) -> None:
+    """[oscillator] (read by :func:`hybavg.derive.declared_oscillator`): only its layout here."""
     osc = _table(data, "oscillator", where)
     if set(osc) - OSCILLATOR_KEYS or (osc and "coordinate" not in osc):
         raise ModelFileError(f"{where}: [oscillator] needs 'coordinate' and may have {sorted(OSCILLATOR_KEYS)}; "
                              f"got {sorted(osc)}")
     if not all(isinstance(v, str) for v in osc.values()):
         raise ModelFileError(f"{where}: [oscillator] values must be strings")
+
+
+def _averaging(data: Mapping[str, Any], state: Mapping[str, Any], where: str) -> dict[str, Any] | None:
+    """[averaging] with the phase and slow states of [state], or None."""
     avg_table = _table(data, "averaging", where)
-    if avg_table:
-        if "phase" not in state:
-            raise ModelFileError(f"{where}: [averaging] needs [state] phase and slow")
-        extra = set(avg_table) - {"eps", "fixed_point"}
+    if not avg_table:
+        return None
+    if "phase" not in state:
+        raise ModelFileError(f"{where}: [averaging] needs [state] phase and slow")
+    extra = set(avg_table) - {"eps", "fixed_point"}
+    if extra:
+        raise ModelFileError(f"{where}: unknown key(s) {sorted(extra)} in [averaging]")
+    return {"phase": state["phase"], "slow": state.get("slow", []), "eps": avg_table.get("eps"),
+            "fixed_point": avg_table.get("fixed_point")}
+
+
+def _modes(data: Mapping[str, Any], where: str) -> list[dict[str, Any]]:
+    """[[modes]], each with its flow and guards."""
+    if "flow" in data or "guards" in data:
+        raise ModelFileError(f"{where}: a model has either [[modes]] or top-level [flow]/[[guards]], not both")
+    modes = []
+    for i, m in enumerate(_list_of_tables(data, "modes", where)):
+        mw = f"{where}: modes[{i}]"
+        extra = set(m) - {"name", "flow", "guards"}
         if extra:
-            raise ModelFileError(f"{where}: unknown key(s) {sorted(extra)} in [averaging]")
-        averaging = {"phase": state["phase"], "slow": state.get("slow", []), "eps": avg_table.get("eps"),
-                     "fixed_point": avg_table.get("fixed_point")}
-    params = _table(data, "parameters", where)
-    definitions = _table(data, "definitions", where)
+            raise ModelFileError(f"{mw}: unknown key(s) {sorted(extra)}")
+        guards = [_guard_spec(g, mw, multi_mode=True) for g in _list_of_tables(m, "guards", mw)]
+        modes.append({"name": m.get("name", ""), "flow": _table(m, "flow", mw, required=True), "guards": guards})
+    return modes
+
+
+def system_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> HybridSystem:
+    """Build a system from the (already parsed) contents of a model file (layout:
+    ``docs/model-files.md``)."""
+    where = source or "model"
+    name, description = _header(data, where)
+    state = _table(data, "state", where, required=True)
+    states = _state_names(state, where)
+    _check_oscillator(data, where)
+    common: dict[str, Any] = {
+        "name": name, "states": states, "params": _table(data, "parameters", where),
+        "definitions": _table(data, "definitions", where), "averaging": _averaging(data, state, where),
+        "description": description, "source": source,
+    }
     if "modes" in data:
-        if "flow" in data or "guards" in data:
-            raise ModelFileError(f"{where}: a model has either [[modes]] or top-level [flow]/[[guards]], not both")
-        modes = []
-        for i, m in enumerate(_list_of_tables(data, "modes", where)):
-            mw = f"{where}: modes[{i}]"
-            extra = set(m) - {"name", "flow", "guards"}
-            if extra:
-                raise ModelFileError(f"{mw}: unknown key(s) {sorted(extra)}")
-            guards = [_guard_spec(g, mw, multi_mode=True) for g in _list_of_tables(m, "guards", mw)]
-            modes.append({"name": m.get("name", ""), "flow": _table(m, "flow", mw, required=True),
-                          "guards": guards})
-        return hybrid_system(name=name, states=states, params=params, modes=modes, definitions=definitions,
-                             averaging=averaging, description=description, source=source)
+        return hybrid_system(modes=_modes(data, where), **common)
     guards = [_guard_spec(g, where, multi_mode=False) for g in _list_of_tables(data, "guards", where)]
-    return hybrid_system(name=name, states=states, params=params, flow=_table(data, "flow", where, required=True),
-                         guards=guards, definitions=definitions, averaging=averaging, description=description,
-                         source=source)
+    return hybrid_system(flow=_table(data, "flow", where, required=True), guards=guards, **common)
 
 
 def loads(text: str, *, source: str | None = None) -> HybridSystem:
