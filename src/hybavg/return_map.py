@@ -871,6 +871,7 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
     ReturnMapError
         When the section or coordinates do not fit the model.
     """
+    from ._codegen import compile_model
     from .model import HybridSystem
     from .model.files import load_model
 
@@ -879,99 +880,122 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
     system = model if isinstance(model, HybridSystem) else load_model(model)
     if params:
         system = system.with_params(**params)
-    from ._codegen import compile_model
-
     compiled = compile_model(system)
-    states = compiled.state_names
-    n = len(states)
-    guards = compiled.guard_names
-    if not guards:
+    if not compiled.guard_names:
         raise ReturnMapError(f"model {system.name!r} has no guards: it has no return map")
     if isinstance(coords, str):
         coords = [c.strip() for c in coords.split(",") if c.strip()]
-    if on is None:
-        on = "reset" if section is None else "guard"
+    on = ("reset" if section is None else "guard") if on is None else on
     if on not in ("reset", "guard"):
         raise ReturnMapError(f"on must be 'reset' or 'guard', got {on!r}")
-    if section is None:
-        section = guards[-1]
-    if section not in guards:
-        raise ReturnMapError(f"no guard {section!r} in {system.name!r} (guards: {', '.join(guards)})")
-    gs = compiled.guard_index(section)
+    section = compiled.guard_names[-1] if section is None else section
+    if section not in compiled.guard_names:
+        raise ReturnMapError(f"no guard {section!r} in {system.name!r} "
+                             f"(guards: {', '.join(compiled.guard_names)})")
     values = dict(system.params)
     p = compiled.params_array(**values)
-    avg = system.averaging
-    xstar = _averaging_point(system, values) if avg is not None else None
-    ref = np.zeros(n)
-    if xstar is not None:
-        ref[:] = [xstar[s] for s in states]
-    if reference:
-        for k, v in reference.items():
-            ref[compiled.state_index(k)] = float(v)
-    if coords is not None:
-        coords = tuple(coords)
-        for c in coords:
-            compiled.state_index(c)
-        if len(set(coords)) != len(coords):
-            raise ReturnMapError(f"coords {list(coords)} name a state twice")
-    mod = compiled.functions
+    xstar = _averaging_point(system, values) if system.averaging is not None else None
+    ref = _reference_point(compiled, xstar, reference)
+    coords = _checked_coords(compiled, coords)
     if on == "reset":
-        if avg is None:
-            raise ReturnMapError(f"model {system.name!r} has no averaging data, so its reset image has no "
-                                 "chart x1 = 0: name a guard (section=..., on='guard')")
-        phase = avg.phase
-        slow = tuple(avg.slow)
-        if coords is None:
-            coords = slow
-        elif sorted(coords) != sorted(slow):
-            raise ReturnMapError(f"on the reset image the coordinates are the slow states {list(slow)}; "
-                                 f"got {list(coords)}")
-        elim = phase
+        coords, elim = _reset_section_coords(system, coords)
     else:
-        if coords is None:
-            if avg is not None:
-                elim = avg.phase
-            else:
-                grad = np.zeros(n)
-                mod.guard_grad(gs, ref, p, grad)
-                if not np.all(np.isfinite(grad)) or not np.any(grad):
-                    raise ReturnMapError(f"guard {section!r} has a zero or non-finite gradient at the reference "
-                                         f"point {dict(zip(states, ref, strict=True))}: give coords")
-                elim = states[int(np.argmax(np.abs(grad)))]
-            coords = tuple(s for s in states if s != elim)
-        else:
-            left = [s for s in states if s not in coords]
-            if len(left) != 1:
-                raise ReturnMapError(f"on a guard section the coordinates are all states but one (solved from "
-                                     f"gamma = 0); got {list(coords)} of {list(states)}")
-            elim = left[0]
+        coords, elim = _guard_section_coords(system, compiled, section, coords, ref, p)
     if not (rtol > 0 and atol > 0):
         raise ReturnMapError(f"rtol and atol must be positive, got {rtol}, {atol}")
     if max_time is None:
-        if xstar is not None:
-            x = ref.copy()
-            out = np.zeros(n)
-            iphase = compiled.state_index(avg.phase)  # type: ignore[union-attr]
-            mod.flow(compiled.mode_index(system.guard_mode(section).name), x, p, out)
-            rate = float(out[iphase])
-            x1s = xstar[avg.phase]  # type: ignore[union-attr]
-            max_time = 100.0 * abs(x1s) / rate if rate > 0 and x1s != 0 else 1000.0
-        else:
-            max_time = 1000.0
+        max_time = _default_max_time(system, compiled, section, xstar, ref, p)
     if not (max_time > 0) or not (max_step > 0):
         raise ReturnMapError(f"max_time and max_step must be positive, got {max_time}, {max_step}")
     icfg = np.zeros(_I_SIZE + len(coords), dtype=np.int64)
-    icfg[0] = 0 if on == "reset" else 1
-    icfg[1] = gs
-    icfg[2] = compiled.state_index(elim)
-    icfg[3] = int(max_steps)
-    icfg[4] = int(max_events)
-    icfg[5] = len(coords)
-    icfg[_I_SIZE:] = [compiled.state_index(c) for c in coords]
-    fcfg = np.array([rtol, atol, float(max_time), 0.0, float(max_step)], dtype=np.float64)
+    icfg[_c.RM_I_KIND] = 0 if on == "reset" else 1
+    icfg[_c.RM_I_GUARD] = compiled.guard_index(section)
+    icfg[_c.RM_I_ELIM] = compiled.state_index(elim)
+    icfg[_c.RM_I_MAXSTEPS] = int(max_steps)
+    icfg[_c.RM_I_MAXEVENTS] = int(max_events)
+    icfg[_c.RM_I_NC] = len(coords)
+    icfg[_c.RM_I_COORDS:] = [compiled.state_index(c) for c in coords]
+    fcfg = np.zeros(_c.RM_F_MAXSTEP + 1, dtype=np.float64)
+    fcfg[_c.RM_F_RTOL], fcfg[_c.RM_F_ATOL], fcfg[_c.RM_F_MAXTIME] = rtol, atol, float(max_time)
+    fcfg[_c.RM_F_PHASE], fcfg[_c.RM_F_MAXSTEP] = 0.0, float(max_step)  # Def. 1(v)(a): x1 = 0 on the section
     return ReturnMap(system=system, section=section, on=on, coords=tuple(coords), eliminated=elim,
                      params=dict(values), reference=ref, rtol=float(rtol), atol=float(atol),
                      max_time=float(max_time), max_step=float(max_step), max_steps=int(max_steps),
                      max_events=int(max_events), _compiled=compiled, _icfg=icfg, _fcfg=fcfg, _p=p,
                      _pk=compiled.kernel_params(p),
                      _options=options)
+
+
+def _reference_point(compiled: CompiledModel, xstar: Mapping[str, float] | None,
+                     reference: Mapping[str, float] | None) -> np.ndarray:
+    """The full reference state: x* (or 0 without averaging data), overridden by ``reference``."""
+    ref = np.zeros(len(compiled.state_names))
+    if xstar is not None:
+        ref[:] = [xstar[s] for s in compiled.state_names]
+    for k, v in (reference or {}).items():
+        ref[compiled.state_index(k)] = float(v)
+    return ref
+
+
+def _checked_coords(compiled: CompiledModel, coords: Sequence[str] | None) -> tuple[str, ...] | None:
+    """Given coordinates: states, each once."""
+    if coords is None:
+        return None
+    coords = tuple(coords)
+    for c in coords:
+        compiled.state_index(c)
+    if len(set(coords)) != len(coords):
+        raise ReturnMapError(f"coords {list(coords)} name a state twice")
+    return coords
+
+
+def _reset_section_coords(system: HybridSystem, coords: tuple[str, ...] | None) -> tuple[tuple[str, ...], str]:
+    """(coordinates, eliminated state) on the reset image {x1 = 0}: the slow states, and the phase."""
+    avg = system.averaging
+    if avg is None:
+        raise ReturnMapError(f"model {system.name!r} has no averaging data, so its reset image has no "
+                             "chart x1 = 0: name a guard (section=..., on='guard')")
+    slow = tuple(avg.slow)
+    if coords is None:
+        return slow, avg.phase
+    if sorted(coords) != sorted(slow):
+        raise ReturnMapError(f"on the reset image the coordinates are the slow states {list(slow)}; "
+                             f"got {list(coords)}")
+    return coords, avg.phase
+
+
+def _guard_section_coords(system: HybridSystem, compiled: CompiledModel, section: str,
+                          coords: tuple[str, ...] | None, ref: np.ndarray,
+                          p: np.ndarray) -> tuple[tuple[str, ...], str]:
+    """(coordinates, eliminated state) on a guard section: all states but the one solved from
+    gamma = 0 (the phase, or the state of the largest |d gamma/dx_j| at the reference point)."""
+    states = compiled.state_names
+    if coords is not None:
+        left = [s for s in states if s not in coords]
+        if len(left) != 1:
+            raise ReturnMapError(f"on a guard section the coordinates are all states but one (solved from "
+                                 f"gamma = 0); got {list(coords)} of {list(states)}")
+        return coords, left[0]
+    if system.averaging is not None:
+        elim = system.averaging.phase
+    else:
+        grad = np.zeros(len(states))
+        compiled.functions.guard_grad(compiled.guard_index(section), ref, p, grad)
+        if not np.all(np.isfinite(grad)) or not np.any(grad):
+            raise ReturnMapError(f"guard {section!r} has a zero or non-finite gradient at the reference "
+                                 f"point {dict(zip(states, ref, strict=True))}: give coords")
+        elim = states[int(np.argmax(np.abs(grad)))]
+    return tuple(s for s in states if s != elim), elim
+
+
+def _default_max_time(system: HybridSystem, compiled: CompiledModel, section: str,
+                      xstar: Mapping[str, float] | None, ref: np.ndarray, p: np.ndarray) -> float:
+    """100 nominal cycle times x1*/F1(x*) for a model with averaging data, else 1000 time units."""
+    avg = system.averaging
+    if xstar is None or avg is None:
+        return 1000.0
+    out = np.zeros(len(compiled.state_names))
+    compiled.functions.flow(compiled.mode_index(system.guard_mode(section).name), ref.copy(), p, out)
+    rate = float(out[compiled.state_index(avg.phase)])
+    x1s = xstar[avg.phase]
+    return 100.0 * abs(x1s) / rate if rate > 0 and x1s != 0 else 1000.0
