@@ -12,7 +12,9 @@ succeeds or gives up quickly) so that the budget is rarely reached.
 from __future__ import annotations
 
 import ctypes
+import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -31,10 +33,61 @@ class _Cancelled(BaseException):
     ``except Exception`` clauses do not swallow it)."""
 
 
+# The asynchronous exception is raised at the thread's next bytecode, which may be inside a __del__
+# or a weakref callback that the garbage collector runs there: Python then reports it through
+# sys.unraisablehook ("Exception ignored in ...") and the work goes on. So a cancelled thread is
+# asked again every _REPOST_INTERVAL seconds (by a small watchdog thread) until it has stopped, and
+# hybavg's unraisable hook (installed at the first cancellation; it passes every other report to the
+# hook it found) drops those reports. Under _LOCK the watchdog posts only to a thread still in
+# _CANCELLED, and a finishing worker leaves _CANCELLED and clears any pending request.
+_REPOST_INTERVAL = 0.02
+_REPOST_LIMIT = 500
+_LOCK = threading.Lock()
+_CANCELLED: set[int] = set()
+_previous_hook: Callable[[Any], object] | None = None
+
+
+def _unraisable(unraisable: Any) -> None:
+    if isinstance(unraisable.exc_value, _Cancelled):
+        return
+    (_previous_hook or sys.__unraisablehook__)(unraisable)
+
+
+def _post(ident: int, exc: Any) -> None:
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(ident), exc)
+
+
+def _watchdog(ident: int) -> None:
+    for _ in range(_REPOST_LIMIT):
+        time.sleep(_REPOST_INTERVAL)
+        with _LOCK:
+            if ident not in _CANCELLED:
+                return
+            _post(ident, ctypes.py_object(_Cancelled))
+
+
 def _cancel(thread: threading.Thread) -> None:
+    global _previous_hook
     if thread.ident is None or not thread.is_alive():
         return
-    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(_Cancelled))
+    if sys.unraisablehook is not _unraisable:
+        _previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
+    with _LOCK:
+        _CANCELLED.add(thread.ident)
+        _post(thread.ident, ctypes.py_object(_Cancelled))
+    threading.Thread(target=_watchdog, args=(thread.ident,), name="hybavg-sympy-stop", daemon=True).start()
+
+
+def _leave(ident: int) -> None:
+    """The worker's last step: out of _CANCELLED, and any stop request still pending cleared."""
+    while True:
+        try:
+            with _LOCK:
+                _CANCELLED.discard(ident)
+                _post(ident, None)  # NULL: clear a pending asynchronous exception
+            return
+        except _Cancelled:  # a request that arrived just before the lock: once more
+            continue
 
 
 def run_with_budget(fn: Callable[[], T], seconds: float) -> tuple[bool, T | None]:
@@ -49,6 +102,8 @@ def run_with_budget(fn: Callable[[], T], seconds: float) -> tuple[bool, T | None
                 box["error"] = exc
         except _Cancelled:
             box["cancelled"] = True
+        finally:
+            _leave(threading.get_ident())
 
     thread = threading.Thread(target=target, name="hybavg-sympy", daemon=True)
     thread.start()

@@ -18,6 +18,8 @@ from hybavg.cli.common import check_output_path, json_safe, print_json
 from hybavg.cli.main import _join_negative_values
 from hybavg.errors import ParameterError
 
+from .._paths import SRC
+
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     try:
@@ -121,7 +123,7 @@ def test_internal_errors_are_one_line_too(capsys: pytest.CaptureFixture[str],
 
 
 def test_cli_runs_as_a_process_with_one_line() -> None:
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
     res = subprocess.run([sys.executable, "-m", "hybavg", "simulate", *BALL, "--atol", "-1e-12"],
                          capture_output=True, text=True, env=env, timeout=300, check=False)
     assert res.returncode == 2

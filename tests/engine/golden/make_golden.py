@@ -1,8 +1,8 @@
-"""Write tests/golden/golden.json: outputs of every built-in model through the public API.
+"""Write tests/engine/golden/golden.json: outputs of every built-in model through the public API.
 
 Run it only when a change of results is intended and explained (the commit that regenerates the
 file must say why a step sequence changed). Floats are stored as ``float.hex`` strings, so the
-comparison in tests/test_golden.py is bit for bit.
+comparison in tests/engine/test_golden.py is bit for bit.
 """
 
 from __future__ import annotations

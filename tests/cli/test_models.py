@@ -12,7 +12,8 @@ import pytest
 
 from hybavg.cli import main
 
-from .test_model import HOPPER_TOML
+from .._paths import SRC
+from ..model.test_model import HOPPER_TOML
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -82,7 +83,7 @@ def test_hostile_model_file_exits_nonzero_and_runs_nothing(tmp_path: Path) -> No
     path = tmp_path / "evil.toml"
     path.write_text(evil)
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.path.join(os.path.dirname(__file__), "..", "src") + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
     res = subprocess.run([sys.executable, "-m", "hybavg", "show", str(path)], capture_output=True, text=True,
                          env=env, cwd=tmp_path)
     assert res.returncode == 2

@@ -369,3 +369,55 @@ def test_guard_through_x_star_is_chosen_among_several() -> None:
         hybavg.Guard(name="near", expr="x1 - 1", direction="rising", reset={"x1": "0", "x2": "x2"})]))
     assert rep.guard == "near" and any("near" in n for n in rep.notes)
     assert rep.verdict == "stable"
+
+
+def test_cancelled_work_stops_even_when_the_cancellation_lands_in_a_finaliser() -> None:
+    """The asynchronous stop can arrive while the garbage collector runs a __del__ in the worker;
+    Python would report it as "Exception ignored" and let the work go on. It must neither be reported
+    nor leave the work running. Here the first stop request lands inside a finaliser for certain (the
+    finaliser waits for it), the work itself is ordinary Python."""
+    import sys
+    import threading
+    import time
+
+    inside, posted = threading.Event(), threading.Event()
+    progress: list[float] = []
+
+    class Finaliser:
+        def __del__(self) -> None:
+            if not inside.is_set():
+                inside.set()
+                while not posted.is_set():  # bytecodes: the stop request is delivered here
+                    pass
+                time.sleep(0.01)
+
+    def work() -> None:
+        try:
+            Finaliser()  # dropped at once: its __del__ runs in this thread
+            end = time.monotonic() + 20.0
+            while time.monotonic() < end:
+                total = 0
+                for i in range(2000):
+                    total += i
+                progress.append(time.monotonic())
+        except _symbolic._Cancelled:
+            pass
+        finally:
+            _symbolic._leave(threading.get_ident())
+
+    seen: list[object] = []
+    previous = sys.unraisablehook
+    sys.unraisablehook = seen.append
+    try:
+        worker = threading.Thread(target=work, daemon=True)
+        worker.start()
+        assert inside.wait(5.0)
+        _symbolic._cancel(worker)
+        posted.set()
+        worker.join(2.0)
+        assert not worker.is_alive(), "the cancelled work is still running"
+    finally:
+        sys.unraisablehook = previous
+        _symbolic._CANCELLED.discard(worker.ident)
+    assert not [u for u in seen if isinstance(getattr(u, "exc_value", None), _symbolic._Cancelled)]
+    assert progress, "the work ran after the finaliser"

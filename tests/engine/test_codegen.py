@@ -16,6 +16,8 @@ import sympy as sp
 from hybavg import Guard, HybridSystem, Mode, hybrid_system, load_model
 from hybavg._codegen import compile_model, generate_source
 
+from .._paths import SRC
+
 RNG = np.random.default_rng(20261213)
 
 
@@ -201,7 +203,7 @@ def test_second_process_loads_from_disk_cache(tmp_path) -> None:
         print(json.dumps({"path": c.path, "hits": hits, "out": out.tolist()}))
     """)
     env = dict(os.environ, HYBAVG_CACHE_DIR=str(tmp_path))
-    src = os.path.join(os.path.dirname(__file__), "..", "src")
+    src = str(SRC)
     env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
     first = json.loads(subprocess.run([sys.executable, "-c", script], env=env, check=True,
                                       capture_output=True, text=True).stdout)

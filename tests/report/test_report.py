@@ -1,7 +1,7 @@
 """`hybavg report` / `hybavg hopper`: the files, the numbers in report.json against the hopper's closed
 forms, the figures' artists (on the matplotlib objects, not pixels) and the self-contained HTML.
 
-Closed forms (derived in tests/test_averaged_system.py's docstring from the corrected stance equations):
+Closed forms (derived in tests/averaging/test_averaged_system.py's docstring from the corrected stance equations):
 a* = k/beta; true multiplier (1 - eps g beta^2/(k omega^3)) exp(-pi eps beta/(2 omega)); Thm. 1's
 prediction DR_bar (1 + eps pi Df_bar) = (1 - eps g beta^2/(k omega^3)) (1 - pi eps beta/(2 omega));
 W = S1 + pi Df_bar = -g beta^2/(k omega^3) - pi beta/(2 omega).

@@ -20,7 +20,9 @@ import hybavg
 from hybavg import _cache
 from hybavg._codegen import compile_model, generate_source
 
-SRC = str(Path(__file__).resolve().parents[1] / "src")
+from .._paths import SRC as SRC_DIR
+
+SRC = str(SRC_DIR)
 
 
 def _ball(**kw):

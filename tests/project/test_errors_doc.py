@@ -7,7 +7,6 @@ import importlib
 import inspect
 import math
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -18,7 +17,9 @@ from hybavg.model import hybrid_system
 from hybavg.model.files import loads
 from hybavg.model.system import FlowComponentError, ResetComponentError
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "errors.md"
+from .._paths import DOCS
+
+DOC = DOCS / "errors.md"
 simulate_module = importlib.import_module("hybavg.simulate")
 return_map_module = importlib.import_module("hybavg.return_map")
 

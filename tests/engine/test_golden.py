@@ -1,6 +1,6 @@
 """Golden outputs: every built-in model through the public API, bit for bit.
 
-tests/golden/golden.json was written by tests/golden/make_golden.py. A change of the engine that
+tests/engine/golden/golden.json was written by tests/engine/golden/make_golden.py. A change of the engine that
 changes a step sequence must say why in its commit and regenerate the file; anything else must
 leave these numbers identical to the last bit.
 """

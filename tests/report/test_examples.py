@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 import runpy
 import sys
-from pathlib import Path
 
 import pytest
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+from .._paths import EXAMPLES as EXAMPLES_DIR
+
+EXAMPLES = EXAMPLES_DIR
 
 
 def run(name: str, monkeypatch, tmp_path, capsys, *args: str) -> str:

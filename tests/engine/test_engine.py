@@ -1,6 +1,6 @@
 """Tests of the compiled engine (hybavg._engine) on hand-written model functions.
 
-Every model here is built by tests/_kernel_harness.py (C functions of the kernel contract, as the
+Every model here is built by tests/engine/_kernel_harness.py (C functions of the kernel contract, as the
 code generator writes them), compiled once and disk-cached.
 """
 

@@ -2,7 +2,7 @@
 
 Closed forms used here:
 
-* Hopper (Sec. IV, corrected stance equations, docs/paper-notes.md#1), derived in tests/test_return_map.py's
+* Hopper (Sec. IV, corrected stance equations, docs/paper-notes.md#1), derived in tests/simulation/test_return_map.py's
   ``hopper_multiplier``: a* = k/beta is a fixed point for every eps (on it a beta - k = 0, so a' = 0 and
   the reset gives back a*), with the multiplier m(eps) = (1 - eps c) exp(-eps d), c = g beta^2/(k omega^3),
   d = pi beta/(2 omega). It vanishes at eps0 = 1/c = k omega^3/(g beta^2) = 50000/981 and is negative
