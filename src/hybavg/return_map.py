@@ -482,6 +482,31 @@ class ReturnMap:
     Calling ``P(x2)`` evaluates the map; see also :meth:`evaluate`, :meth:`jacobian`,
     :meth:`fixed_point` and :meth:`batch`. The object is immutable; :meth:`with_params` gives a new
     map with other parameter values.
+
+    Attributes
+    ----------
+    system : HybridSystem
+        The system (with the map's parameter values).
+    section : str
+        The section guard.
+    on : {'reset', 'guard'}
+        Where the section lies: the reset image of ``section`` (x1 = 0, Def. 1(v)(a)) or the guard
+        surface itself (see :func:`return_map`).
+    coords : tuple of str
+        The section coordinates, in the order of the map's argument and value.
+    eliminated : str
+        The state that is not a coordinate: the phase on a reset section, the state solved from
+        gamma = 0 on a guard section.
+    params : mapping str -> float
+        The parameter values.
+    reference : ndarray (N,)
+        Values of the non-coordinate states (and Newton's start for the solved state).
+    rtol, atol : float
+        Integration tolerances.
+    max_time, max_step : float
+        Longest cycle and largest integration step.
+    max_steps, max_events : int
+        Step and reset budgets of one cycle.
     """
 
     system: HybridSystem
