@@ -43,16 +43,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import sympy as sp
 
-from . import _symbolic as sym
-from . import stability
-from .errors import (
+from .. import _symbolic as sym
+from .. import stability
+from ..errors import (
     AnalysisError,
     GuardNotReachedError,
     NoAveragingDataError,
     ParameterError,
     UnsupportedModelError,
 )
-from .model import HybridSystem
+from ..model import HybridSystem
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -251,18 +251,18 @@ class AveragingReport:
 
     def __str__(self) -> str:
         """The text ``hybavg analyze`` prints."""
-        from .formatting import format_report
+        from ..formatting import format_report
 
         return format_report(self)
 
     def _repr_markdown_(self) -> str:
-        from .formatting import report_markdown
+        from ..formatting import report_markdown
 
         return report_markdown(self)
 
     def to_latex(self) -> str:
         """The closed forms f_bar, Df_bar, DR_bar, S0, S1, W (and their values) as a LaTeX align* block."""
-        from .formatting import report_latex
+        from ..formatting import report_latex
 
         return report_latex(self)
 
@@ -617,7 +617,7 @@ def _nominal_time(core: _Core, num: _Num, shift: float) -> float:
 # ====================================================================== public numeric helpers
 def _prepare(model: HybridSystem | str, eps: float | None) -> HybridSystem:
     if isinstance(model, str):
-        from .modelfile import load_model
+        from ..modelfile import load_model
 
         model = load_model(model)
     if not isinstance(model, HybridSystem):
@@ -1313,7 +1313,7 @@ def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarr
         own = g0.synthetic or _guard_sym(core, g0)["shift"] != 0
     if not own:
         try:
-            from .return_map import return_map as _rm
+            from ..return_map import return_map as _rm
         except ImportError:  # pragma: no cover - return_map ships with hybavg
             _rm = None  # type: ignore[assignment]
         if _rm is not None:
@@ -1377,18 +1377,18 @@ class Comparison:
 
     def __str__(self) -> str:
         """The table ``hybavg compare`` prints."""
-        from .formatting import format_comparison
+        from ..formatting import format_comparison
 
         return format_comparison(self)
 
     def _repr_markdown_(self) -> str:
-        from .formatting import comparison_markdown
+        from ..formatting import comparison_markdown
 
         return comparison_markdown(self)
 
     def to_latex(self) -> str:
         """The comparison as a LaTeX tabular (eps, true and predicted eigenvalues, error)."""
-        from .formatting import comparison_latex
+        from ..formatting import comparison_latex
 
         return comparison_latex(self)
 
@@ -1573,7 +1573,7 @@ def _analyze_cycle(system: HybridSystem, *, true_map: bool | TrueMap = False) ->
     L_i = x1*_i - c_i, whose eps-expansion is S0 + eps A1 with S0 = S0_N ... S0_1 and
     A1 = sum_j (S0_N..S0_{j+1}) (S1_j + L_j S0_j Df_bar_j) (S0_{j-1}..S0_1); W = S0^T A1.
     """
-    from .model import Guard, hybrid_system
+    from ..model import Guard, hybrid_system
 
     avg = system.averaging
     assert avg is not None
