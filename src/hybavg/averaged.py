@@ -37,7 +37,7 @@ from .errors import AnalysisError, ParameterError, UnsupportedModelError
 from .model import HybridSystem
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .averaging import AveragingReport
+    from .averaging.results import AveragingReport
 
 __all__ = ["AveragedSystem", "AveragedTrajectory", "averaged_system"]
 
@@ -297,7 +297,7 @@ class AveragedSystem:
     def R(self, x2: Any) -> np.ndarray:
         """R_bar(x2) of eq. (vftRst): the model's own flow (at this eps) from (x1*, x2) to the guard, then
         pi_2 of the reset (:func:`hybavg.reduced_reset`)."""
-        from .averaging import reduced_reset
+        from .averaging.numerics import reduced_reset
 
         x = _as_vector(x2, len(self.slow), self.slow)
         return np.asarray(reduced_reset(self.system, x.tolist(), guard=self.report.guard), dtype=float)
@@ -409,7 +409,8 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
     >>> float(avg.fixed_point()[0])
     0.04
     """
-    from .averaging import _prepare, analyze
+    from .averaging.analysis import analyze
+    from .averaging.numerics import _prepare
 
     system = _prepare(model, None)
     avgd = system.averaging
@@ -464,7 +465,7 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
             return J
         Dfbar = Dfbar_numeric
         method = "quadrature (central differences for Df_bar)"
-    from .averaging import _x2_star
+    from .averaging.numerics import _x2_star
 
     return AveragedSystem(system=system, report=rep, eps=eps_val, slow=slow, x2_star=_x2_star(system),
                           phase_period=float(af.phase_period), phase_rate=omega, _fbar=fbar, _Dfbar=Dfbar,
