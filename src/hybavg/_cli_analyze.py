@@ -1,6 +1,8 @@
 """``hybavg analyze`` and ``hybavg compare``: the averaging analysis on the command line.
 
-A thin layer over :func:`hybavg.averaging.analyze` and :func:`hybavg.averaging.compare`. With
+A thin layer over :func:`hybavg.averaging.analyze` and :func:`hybavg.averaging.compare`. Both
+honour ``--oscillator MODE:EXPR`` and the model file's ``[oscillator]`` table (the model is derived
+first, :func:`hybavg.derive`; a numeric fold is analysed with its numeric reset). With
 ``--json`` only the result's ``to_dict()`` is printed on stdout. Errors are hybavg exceptions; the
 main CLI prints them as one line on stderr with exit code 2.
 """
@@ -12,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from ._cli_common import check_output_path, load_from_args, print_json
-from .averaging import analyze, compare
+from ._cli_common import check_output_path, print_json
+from .averaging import NumericallyFoldedModel, analyze, compare
 from .errors import ParameterError
 from .formatting import format_comparison, format_report
 
@@ -53,6 +55,7 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="save the log-log error plot (with a slope-2 guide)")
     p.add_argument("--fit-max-eps", type=float, default=None, metavar="E",
                    help="fit the slope only over the eps values <= E (default: all)")
+    add_oscillator_argument(p, required=False)
     p.set_defaults(func=run_compare)
 
 
@@ -61,12 +64,16 @@ def run_analyze(args: argparse.Namespace) -> int:
     from ._cli_derive import derived_from_args
 
     system = derived_from_args(args)
+    if getattr(args, "validity", False) and isinstance(system, NumericallyFoldedModel):
+        raise ParameterError("--validity continues a single-mode model with a symbolic reset; this model's "
+                             "other modes were folded numerically (run `hybavg continue` on the derived "
+                             "model file from `hybavg derive --out` instead)")
     rep = analyze(system, true_map=bool(getattr(args, "true_map", False)))
     validity = None
     if getattr(args, "validity", False):
         from .continuation import validity_range
 
-        validity = validity_range(system)
+        validity = validity_range(system)  # type: ignore[arg-type]
     if args.json:
         print_json(rep.to_dict() if validity is None else {**rep.to_dict(), "validity": validity.to_dict()})
     else:
@@ -103,7 +110,9 @@ def run_compare(args: argparse.Namespace) -> int:
         raise ParameterError(f"--fit-max-eps {fit_max}: must be positive and finite")
     if getattr(args, "plot", None):
         check_output_path(args.plot, "--plot", plot=True)
-    cmp = compare(load_from_args(args), eps, fit_max_eps=fit_max)
+    from ._cli_derive import derived_from_args
+
+    cmp = compare(derived_from_args(args), eps, fit_max_eps=fit_max)
     if getattr(args, "plot", None):
         import matplotlib
 

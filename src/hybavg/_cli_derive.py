@@ -12,6 +12,7 @@ from typing import Any
 
 from ._cli_common import add_model_arguments, load_from_args, print_json
 from ._expr import to_text
+from .averaging.folded import NumericallyFoldedModel
 from .derive import Derivation, EquivalenceCheck, declared_oscillator, derive, parse_oscillator_spec
 from .model import HybridSystem
 from .modelwriter import dump
@@ -57,13 +58,14 @@ def _derive(system: HybridSystem, args: argparse.Namespace) -> Derivation:
                   else None)
 
 
-def derived_from_args(args: argparse.Namespace) -> HybridSystem:
+def derived_from_args(args: argparse.Namespace) -> HybridSystem | NumericallyFoldedModel:
     """The model of ``args`` with ``--oscillator`` (or the file's ``[oscillator]`` table) applied; the
-    model itself when neither is given."""
+    model itself when neither is given. A numeric fold gives the :class:`NumericallyFoldedModel`
+    (what ``analyze`` and ``compare`` take)."""
     system = load_from_args(args)
     if not getattr(args, "oscillator", None) and declared_oscillator(system) is None:
         return system
-    return _derive(system, args).system
+    return _derive(system, args).averageable
 
 
 def format_derivation(der: Derivation) -> str:

@@ -45,9 +45,12 @@ same chart (the other modes' flows pushed forward by the same X, their guards an
 with X and T), and the resulting model, exact and symbolic in its pieces, is handed to the compiled
 engine, which integrates the flight to its event with the variational equations and the saltation
 correction, so the folded reset's Jacobian is exact to the integration tolerance. That model is a
-multi-mode system: :func:`hybavg.return_map` and :func:`hybavg.simulate` accept it, but
-:func:`hybavg.analyze` needs a single-mode model with a symbolic reset and does not (see
-:class:`Derivation`).
+multi-mode system (``Derivation.system``) that :func:`hybavg.return_map` and :func:`hybavg.simulate`
+accept. For the analysis, ``Derivation.folded`` is the averaged mode alone with the reset given
+numerically (:func:`folded_reset`, a :class:`hybavg.averaging.NumericReset`): a
+:class:`hybavg.averaging.NumericallyFoldedModel`, which :func:`hybavg.analyze` and
+:func:`hybavg.compare` accept (S0 and S1 by differences in eps, :mod:`hybavg.averaging.numeric_reset`),
+with the engine on the chart model as its true map.
 
 **Equivalence** (:meth:`Derivation.check`): the true return map of the derived model on its section
 and that of the original model on the guard that re-enters the averaged mode are conjugate by the
@@ -59,7 +62,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -67,6 +70,7 @@ import sympy as sp
 
 from . import errors as hybavg_errors
 from ._expr import parse_expression, to_text
+from .averaging.folded import NumericallyFoldedModel, NumericReset
 from .errors import DerivationError
 from .model import Guard, HybridSystem, Mode, hybrid_system
 
@@ -283,25 +287,8 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
     from .modelfile import load_model
 
     system = model if isinstance(model, HybridSystem) else load_model(model)
-    if convention not in CONVENTIONS:
-        raise DerivationError(f"convention must be 'sin' or 'cos', got {convention!r}")
-    if mode is None:
-        if len(system.modes) != 1:
-            raise DerivationError(f"{system.name!r} has modes {list(system.mode_names)}: name the oscillator mode")
-        mode = system.modes[0].name
+    mode, eps = _check_arguments(system, mode, coordinate, eps, convention, phase, amplitude)
     m = system.mode(mode)
-    if coordinate is None:
-        raise DerivationError("give the oscillator coordinate y as an expression in the states")
-    if eps is None:
-        eps = system.averaging.eps if system.averaging is not None else "eps"
-    if eps not in system.params:
-        raise DerivationError(f"eps parameter {eps!r} is not a parameter of {system.name!r} "
-                              f"(parameters: {', '.join(system.params)})")
-    for new in (phase, amplitude):
-        if new in system.params:
-            raise DerivationError(f"new coordinate name {new!r} is already a parameter")
-    if phase == amplitude:
-        raise DerivationError(f"phase and amplitude need different names, got {phase!r} twice")
     X = system.state_symbols
     F = [system.expand(f) for f in m.flow]
     y = system.expand(_parse(system, coordinate, "coordinate"))
@@ -310,38 +297,8 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
     yd = sp.expand(_lie(y, X, F))
     ydd = sp.expand(_lie(yd, X, F))
     e = system.symbol(eps)
-
-    # omega: omega^2 y = -(y'')|_{eps=0}, read off or checked
-    ydd0 = _simp(ydd.subs(e, 0))
-    if omega is None:
-        w2 = _simp(-ydd0 / y)
-        if w2.free_symbols & set(X):
-            raise DerivationError(f"mode {mode!r} is not y'' + omega^2 y = O(eps) for y = {to_text(y)}: at eps = 0, "
-                                  f"y'' = {to_text(ydd0)}")
-        base, expo = w2.as_base_exp()
-        w = base if expo == 2 else sp.sqrt(w2)
-    else:
-        w = _parse(system, omega, "omega")
-        if w.free_symbols & set(X):
-            raise DerivationError(f"omega = {to_text(w)} depends on the states")
-    wval = float(w.xreplace(_values(system)))
-    if not (wval > 0 and math.isfinite(wval)):
-        raise DerivationError(f"omega = {to_text(w)} = {wval} at the model's parameters; it must be positive")
-    if not _is_zero(ydd0 + w**2 * y):
-        raise DerivationError(f"mode {mode!r} is not y'' + omega^2 y = O(eps) with y = {to_text(y)}, omega = "
-                              f"{to_text(w)}: at eps = 0, y'' + omega^2 y = {to_text(_simp(ydd0 + w**2 * y))}")
-
-    # the two states that (y, y') determine; the rest are carried along
-    involved = [s for s in X if s in (y.free_symbols | yd.free_symbols)]
-    if len(involved) != 2:
-        raise DerivationError(f"y = {to_text(y)} and y' = {to_text(yd)} involve the states "
-                              f"{[s.name for s in involved]}; exactly two are needed to solve for")
-    Ys, Yds = sp.Dummy("y", real=True), sp.Dummy("yd", real=True)
-    sols = sp.solve([y - Ys, yd - Yds], involved, dict=True)
-    if len(sols) != 1 or set(sols[0]) != set(involved):
-        raise DerivationError(f"cannot solve y = {to_text(y)}, y' = {to_text(yd)} uniquely for "
-                              f"{[s.name for s in involved]} (solutions: {sols})")
-    sol = sols[0]
+    w = _frequency(system, mode, y, ydd, e, omega)
+    involved, sol = _solved_states(X, y, yd)
 
     # the new symbols: a > 0 (the chart's domain), everything else real
     others = [s.name for s in X if s not in involved]
@@ -360,6 +317,7 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
         y_u, yd_u = a * sp.cos(psi), -a * w * sp.sin(psi)
         inverse = (sp.atan2(-yd / w, y), sp.sqrt(y**2 + (yd / w) ** 2))
     rename = {system.symbol(n): syms[n] for n in others}
+    Ys, Yds = sol["placeholders"]
     chart: dict[str, sp.Basic] = {}
     for s in X:
         if s in involved:
@@ -383,14 +341,84 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
     g = _simp(((ydd + w**2 * y) / e).xreplace(subs))
     object.__setattr__(form, "flow", flow)
     object.__setattr__(form, "g", g)
-    # the proof of the derivation: the pushed-forward flow is the phase-amplitude identity
-    for got, want, name in zip(flow[:2], form.expected_flow(), (phase, amplitude), strict=True):
+    _prove_flow(form, e)
+    return form
+
+
+def _check_arguments(system: HybridSystem, mode: str | None, coordinate: Any, eps: str | None, convention: str,
+                     phase: str, amplitude: str) -> tuple[str, str]:
+    """The mode and the eps parameter of :func:`oscillator_form`, after checking the arguments."""
+    if convention not in CONVENTIONS:
+        raise DerivationError(f"convention must be 'sin' or 'cos', got {convention!r}")
+    if mode is None:
+        if len(system.modes) != 1:
+            raise DerivationError(f"{system.name!r} has modes {list(system.mode_names)}: name the oscillator mode")
+        mode = system.modes[0].name
+    system.mode(mode)
+    if coordinate is None:
+        raise DerivationError("give the oscillator coordinate y as an expression in the states")
+    if eps is None:
+        eps = system.averaging.eps if system.averaging is not None else "eps"
+    if eps not in system.params:
+        raise DerivationError(f"eps parameter {eps!r} is not a parameter of {system.name!r} "
+                              f"(parameters: {', '.join(system.params)})")
+    for new in (phase, amplitude):
+        if new in system.params:
+            raise DerivationError(f"new coordinate name {new!r} is already a parameter")
+    if phase == amplitude:
+        raise DerivationError(f"phase and amplitude need different names, got {phase!r} twice")
+    return mode, eps
+
+
+def _frequency(system: HybridSystem, mode: str, y: sp.Basic, ydd: sp.Basic, e: sp.Symbol, omega: Any) -> sp.Basic:
+    """omega: omega^2 y = -(y'')|_{eps=0}, read off the flow or checked against it."""
+    X = system.state_symbols
+    ydd0 = _simp(ydd.subs(e, 0))
+    if omega is None:
+        w2 = _simp(-ydd0 / y)
+        if w2.free_symbols & set(X):
+            raise DerivationError(f"mode {mode!r} is not y'' + omega^2 y = O(eps) for y = {to_text(y)}: at eps = 0, "
+                                  f"y'' = {to_text(ydd0)}")
+        base, expo = w2.as_base_exp()
+        w = base if expo == 2 else sp.sqrt(w2)
+    else:
+        w = _parse(system, omega, "omega")
+        if w.free_symbols & set(X):
+            raise DerivationError(f"omega = {to_text(w)} depends on the states")
+    wval = float(w.xreplace(_values(system)))
+    if not (wval > 0 and math.isfinite(wval)):
+        raise DerivationError(f"omega = {to_text(w)} = {wval} at the model's parameters; it must be positive")
+    if not _is_zero(ydd0 + w**2 * y):
+        raise DerivationError(f"mode {mode!r} is not y'' + omega^2 y = O(eps) with y = {to_text(y)}, omega = "
+                              f"{to_text(w)}: at eps = 0, y'' + omega^2 y = {to_text(_simp(ydd0 + w**2 * y))}")
+    return w
+
+
+def _solved_states(X: Sequence[sp.Symbol], y: sp.Basic, yd: sp.Basic) -> tuple[list[sp.Symbol], dict[Any, Any]]:
+    """The two states that (y, y') determine, and their solution in placeholders (Y, Y') (key
+    ``'placeholders'``); the rest are carried along."""
+    involved = [s for s in X if s in (y.free_symbols | yd.free_symbols)]
+    if len(involved) != 2:
+        raise DerivationError(f"y = {to_text(y)} and y' = {to_text(yd)} involve the states "
+                              f"{[s.name for s in involved]}; exactly two are needed to solve for")
+    Ys, Yds = sp.Dummy("y", real=True), sp.Dummy("yd", real=True)
+    sols = sp.solve([y - Ys, yd - Yds], involved, dict=True)
+    if len(sols) != 1 or set(sols[0]) != set(involved):
+        raise DerivationError(f"cannot solve y = {to_text(y)}, y' = {to_text(yd)} uniquely for "
+                              f"{[s.name for s in involved]} (solutions: {sols})")
+    return involved, {**sols[0], "placeholders": (Ys, Yds)}
+
+
+def _prove_flow(form: OscillatorForm, e: sp.Symbol) -> None:
+    """The proof of the derivation: the pushed-forward flow is the phase-amplitude identity, and
+    (omega, 0) at eps = 0."""
+    flow = form.flow
+    for got, want, name in zip(flow[:2], form.expected_flow(), (form.phase, form.amplitude), strict=True):
         if not _is_zero(got - want):
             raise DerivationError(f"internal check failed: {name}' = {to_text(got)} differs from the "
                                   f"phase-amplitude identity {to_text(want)}")
-    if not _is_zero(flow[0].subs(e, 0) - w) or not _is_zero(flow[1].subs(e, 0)):
+    if not _is_zero(flow[0].subs(e, 0) - form.omega) or not _is_zero(flow[1].subs(e, 0)):
         raise DerivationError("at eps = 0 the phase-amplitude flow is not (omega, 0)")
-    return form
 
 
 # ====================================================================== folding
@@ -415,8 +443,12 @@ class Derivation:
     system : HybridSystem
         The derived model: single-mode with averaging data when every other mode folded
         symbolically (``method='symbolic'``) or when there was none (``'none'``); for
-        ``method='numeric'`` the cycle in the (psi, a) chart with every mode kept (no averaging
-        data: :func:`hybavg.analyze` needs a symbolic reset).
+        ``method='numeric'`` the cycle in the (psi, a) chart with every mode kept (what
+        :func:`hybavg.return_map`, :func:`hybavg.simulate` and the model file take).
+    folded : NumericallyFoldedModel or None
+        For ``method='numeric'``: the single-mode model of the averaged mode whose reset is the
+        numeric flow-to-event map (:func:`folded_reset`), which :func:`hybavg.analyze` and
+        :func:`hybavg.compare` accept; its true map is the compiled engine on ``system``.
     method : {'symbolic', 'numeric', 'none'}
     steps : tuple of FoldStep
     exit_guard, entry_guard : str or None
@@ -432,6 +464,13 @@ class Derivation:
     exit_guard: str | None = None
     entry_guard: str | None = None
     notes: tuple[str, ...] = ()
+    folded: NumericallyFoldedModel | None = None
+
+    @property
+    def averageable(self) -> HybridSystem | NumericallyFoldedModel:
+        """What :func:`hybavg.analyze` and :func:`hybavg.compare` take: ``folded`` for a numeric
+        fold, else ``system``."""
+        return self.folded if self.folded is not None else self.system
 
     def equations(self) -> list[str]:
         """The derived model's equations as text lines."""
@@ -733,7 +772,9 @@ def fold_modes(form: OscillatorForm, *, fixed_point: Mapping[str, Any] | None = 
             _check_root(steps[-1], hdot.xreplace(entry), gd, x, form, fp_vals, notes)
             x = _apply_reset(src, gd, x)
     if want_numeric:
-        return _numeric_chart_model(form, cycle, notes, name, desc)
+        der = _numeric_chart_model(form, cycle, notes, name, desc)
+        folded = _numerically_folded(der, gexpr, where, x1s, x2s, shift)
+        return replace(der, folded=folded)
 
     # back to the new coordinates: u+ = T(x)
     psub = {src.symbol(p): form.symbols[p] for p in src.params}
@@ -838,6 +879,60 @@ def _numeric_chart_model(form: OscillatorForm, cycle: Sequence[Guard], notes: li
                  "variational equations and the saltation correction (exact Jacobian)")
     return Derivation(form=form, system=system, method="numeric", exit_guard=cycle[0].name,
                       entry_guard=cycle[-1].name, notes=tuple(notes))
+
+
+def _numerically_folded(der: Derivation, gexpr: sp.Basic, where: Sequence[sp.Basic], x1s: sp.Basic,
+                        x2s: Mapping[str, sp.Basic], shift: sp.Basic) -> NumericallyFoldedModel:
+    """The averaged mode alone, its exit guard's reset being :func:`folded_reset` (a numeric reset
+    landing on the phase ``shift``), and the engine on the chart model as its true map."""
+    form = der.form
+    plan = _fold_plan(form)
+    names = list(form.source.params)
+
+    def evaluate(x: np.ndarray, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        out, J, _ = plan.evaluate([float(v) for v in x], [float(params[p]) for p in names],
+                                  rtol=FOLD_RTOL, atol=FOLD_ATOL, t_max=100.0)
+        return out, J
+
+    exit_g = form.source.guard(str(der.exit_guard))
+    placeholder = {form.phase: shift, **{s: form.symbols[s] for s in form.states[1:]}}
+    system = hybrid_system(
+        name=der.system.name, description=der.system.description.replace(
+            "other modes kept in the same chart (numeric fold)", "other modes folded numerically into the reset"),
+        states=form.states, params=dict(form.source.params), flow=dict(zip(form.states, form.flow, strict=True)),
+        guards=[Guard(name=exit_g.name, expr=gexpr, direction=exit_g.direction, where=tuple(where),
+                      reset=placeholder)],
+        averaging={"phase": form.phase, "slow": list(form.states[1:]), "eps": form.eps,
+                   "fixed_point": {form.phase: x1s, **x2s}})
+    steps = " -> ".join(m.name for m in plan.modes)
+    reset = NumericReset(evaluate=evaluate, phase=shift, accuracy=10 * FOLD_RTOL,
+                         description=f"the flow-to-event map of mode(s) {steps} (SciPy DOP853, rtol {FOLD_RTOL:g}, "
+                                     "variational equations and saltation)")
+    return NumericallyFoldedModel(system=system, reset=reset, true_map=_chart_true_map(der, shift),
+                                  true_map_method=f"hybavg.return_map on the chart model (section {der.entry_guard})")
+
+
+FOLD_RTOL = 1e-12      # integration tolerances of the numeric folded reset
+FOLD_ATOL = 1e-14
+
+
+def _chart_true_map(der: Derivation, shift: sp.Basic) -> Any:
+    """The true return map of the folded model: the compiled engine on the chart model, section the
+    entry guard (conjugate to the folded map on {psi = c} by that guard's reset, psi -> psi - 2 pi)."""
+    form = der.form
+    chart = der.system
+    slow = list(form.states[1:])
+
+    def true_map(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        from .return_map import return_map
+
+        at = chart.with_params(**dict(system.params))
+        ref = {form.phase: _num(shift, {form.symbols[p]: v for p, v in at.params.items()}) + 2 * math.pi,
+               **{s: float(v) for s, v in zip(slow, np.atleast_1d(guess), strict=True)}}
+        rm = return_map(at, section=der.entry_guard, coords=slow, on="guard", reference=ref)
+        fp = rm.fixed_point([ref[c] for c in rm.coords])
+        return np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float))
+    return true_map
 
 
 # ====================================================================== one call
@@ -1030,76 +1125,129 @@ def folded_reset(der: Derivation, u: Mapping[str, float], *, params: Mapping[str
     DerivationError
         When a folded mode's guard is not reached within ``t_max`` or is reached tangentially.
     """
-    from scipy.integrate import solve_ivp
-
     form = der.form
-    src = form.source if not params else form.source.with_params(**params)
     if der.exit_guard is None:
         raise DerivationError("the model has no other modes to fold")
-    cycle = _mode_cycle(src, form.mode)
-    X = list(src.state_symbols)
-    P = list(src.param_symbols)
-    pv = [src.params[p] for p in src.params]
-    n = len(X)
-    U = [form.symbols[k] for k in form.states]
+    plan = _fold_plan(form)
+    pv = [float(params[p]) if params and p in params else float(form.source.params[p]) for p in form.source.params]
     uv = [float(u[k]) for k in form.states]
-    upv = [form.source.params[p] if not params or p not in params else float(params[p]) for p in src.params]
-    Xu = sp.Matrix([form.chart[s] for s in src.states])
-    x = np.array(sp.lambdify([U, [form.symbols[p] for p in src.params]], Xu, "numpy")(uv, upv), float).ravel()
-    J = np.array(sp.lambdify([U, [form.symbols[p] for p in src.params]], Xu.jacobian(U), "numpy")(uv, upv), float)
-
-    def lam(expr: Any) -> Any:
-        return sp.lambdify([X, P], expr, "numpy")
-
-    def apply(g: Guard, x: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        R = sp.Matrix([src.expand(r) for r in g.reset])
-        xr = np.array(lam(R)(list(x), pv), float).ravel()
-        return xr, np.array(lam(R.jacobian(X))(list(x), pv), float) @ J
-
-    x, J = apply(cycle[0], x, J)
-    times = []
-    for gd in cycle[1:]:
-        m = src.guard_mode(gd.name)
-        F = sp.Matrix([src.expand(f) for f in m.flow])
-        f_num, df_num = lam(F), lam(F.jacobian(X))
-        h = src.expand(gd.expr)
-        h_num, dh_num = lam(h), lam(sp.Matrix([h]).jacobian(X))
-        region = [lam(w.lhs - w.rhs) for w in (src.expand(w) for w in gd.where)]
-        signs = [1.0 if isinstance(w, sp.StrictGreaterThan) else -1.0 for w in gd.where]
-
-        def rhs(t: float, y: np.ndarray, f_num: Any = f_num, df_num: Any = df_num) -> np.ndarray:
-            xs, Phi = y[:n], y[n:].reshape(n, n)
-            return np.concatenate([np.array(f_num(list(xs), pv), float).ravel(),
-                                   (np.array(df_num(list(xs), pv), float) @ Phi).ravel()])
-
-        def event(t: float, y: np.ndarray, h_num: Any = h_num) -> float:
-            return float(h_num(list(y[:n]), pv))
-
-        event.terminal = False  # type: ignore[attr-defined]
-        event.direction = {"rising": 1.0, "falling": -1.0, "either": 0.0}[gd.direction]  # type: ignore[attr-defined]
-        sol = solve_ivp(rhs, (0.0, t_max), np.concatenate([x, np.eye(n).ravel()]), method="DOP853",
-                        rtol=rtol, atol=atol, events=event, dense_output=False)
-        hit = None
-        for te, ye in zip(sol.t_events[0], sol.y_events[0], strict=True):
-            if te > 0 and all(s * float(r(list(ye[:n]), pv)) > 0 for r, s in zip(region, signs, strict=True)):
-                hit = (float(te), ye)
-                break
-        if hit is None:
-            raise DerivationError(f"guard {gd.name!r} of mode {m.name!r} not reached within t = {t_max}")
-        te, ye = hit
-        xe, Phi = ye[:n], ye[n:].reshape(n, n)
-        Fe = np.array(f_num(list(xe), pv), float).ravel()
-        Dh = np.array(dh_num(list(xe), pv), float).ravel()
-        rate = float(Dh @ Fe)
-        if rate == 0 or not math.isfinite(rate):
-            raise DerivationError(f"guard {gd.name!r} reached tangentially (Dh . F = {rate})")
-        saltation = np.eye(n) - np.outer(Fe, Dh) / rate
-        x, J = apply(gd, xe, saltation @ Phi @ J)
-        times.append(te)
-    # back to the new coordinates: T and DT
-    T = sp.Matrix([*form.inverse, *[src.symbol(s) for s in form.states[2:]]])
-    out = np.array(lam(T)(list(x), pv), float).ravel()
-    J = np.array(lam(T.jacobian(X))(list(x), pv), float) @ J
+    out, J, times = plan.evaluate(uv, pv, rtol=rtol, atol=atol, t_max=t_max)
     return FoldedResetValue(u=dict(zip(form.states, uv, strict=True)),
                             value=dict(zip(form.states, map(float, out), strict=True)), jacobian=J,
                             flight_times=tuple(times))
+
+
+@dataclass(frozen=True)
+class _FoldedMode:
+    """One folded mode, lambdified over (states, parameters): flow, its Jacobian, the guard, its region."""
+
+    name: str
+    guard: str
+    f: Any
+    df: Any
+    h: Any
+    dh: Any
+    region: tuple[Any, ...]
+    signs: tuple[float, ...]
+    direction: float
+    reset: Any
+    dreset: Any
+
+
+class _FoldPlan:
+    """The pieces of :func:`folded_reset`, lambdified once for a form (parameter values come per call)."""
+
+    def __init__(self, form: OscillatorForm) -> None:
+        src = form.source
+        cycle = _mode_cycle(src, form.mode)
+        X = list(src.state_symbols)
+        P = list(src.param_symbols)
+        self.n = len(X)
+        U = [form.symbols[k] for k in form.states]
+        Pu = [form.symbols[p] for p in src.params]
+        Xu = sp.Matrix([form.chart[s] for s in src.states])
+        self.chart = sp.lambdify([U, Pu], Xu, "numpy")
+        self.dchart = sp.lambdify([U, Pu], Xu.jacobian(U), "numpy")
+
+        def lam(expr: Any) -> Any:
+            return sp.lambdify([X, P], expr, "numpy")
+
+        def reset_of(g: Guard) -> tuple[Any, Any]:
+            R = sp.Matrix([src.expand(r) for r in g.reset])
+            return lam(R), lam(R.jacobian(X))
+
+        self.first = reset_of(cycle[0])
+        self.modes = []
+        for gd in cycle[1:]:
+            m = src.guard_mode(gd.name)
+            F = sp.Matrix([src.expand(f) for f in m.flow])
+            h = src.expand(gd.expr)
+            self.modes.append(_FoldedMode(
+                name=m.name, guard=gd.name, f=lam(F), df=lam(F.jacobian(X)), h=lam(h),
+                dh=lam(sp.Matrix([h]).jacobian(X)), region=tuple(lam(w.lhs - w.rhs) for w in
+                                                                 (src.expand(w) for w in gd.where)),
+                signs=tuple(1.0 if isinstance(w, sp.StrictGreaterThan) else -1.0 for w in gd.where),
+                direction={"rising": 1.0, "falling": -1.0, "either": 0.0}[gd.direction], reset=reset_of(gd)[0],
+                dreset=reset_of(gd)[1]))
+        T = sp.Matrix([*form.inverse, *[src.symbol(s) for s in form.states[2:]]])
+        self.T, self.DT = lam(T), lam(T.jacobian(X))
+
+    def evaluate(self, uv: Sequence[float], pv: Sequence[float], *, rtol: float, atol: float, t_max: float
+                 ) -> tuple[np.ndarray, np.ndarray, list[float]]:
+        """(R(u), DR(u), flight times) at the chart point ``uv`` and parameter values ``pv``."""
+        x = np.array(self.chart(list(uv), list(pv)), float).ravel()
+        J = np.array(self.dchart(list(uv), list(pv)), float)
+        J = np.array(self.first[1](list(x), list(pv)), float) @ J
+        x = np.array(self.first[0](list(x), list(pv)), float).ravel()
+        times = []
+        for m in self.modes:
+            xe, Phi, te = self._flow_to_event(m, x, pv, rtol, atol, t_max)
+            Fe = np.array(m.f(list(xe), list(pv)), float).ravel()
+            Dh = np.array(m.dh(list(xe), list(pv)), float).ravel()
+            rate = float(Dh @ Fe)
+            if rate == 0 or not math.isfinite(rate):
+                raise DerivationError(f"guard {m.guard!r} reached tangentially (Dh . F = {rate})")
+            saltation = np.eye(self.n) - np.outer(Fe, Dh) / rate
+            J = np.array(m.dreset(list(xe), list(pv)), float) @ saltation @ Phi @ J
+            x = np.array(m.reset(list(xe), list(pv)), float).ravel()
+            times.append(te)
+        out = np.array(self.T(list(x), list(pv)), float).ravel()
+        J = np.array(self.DT(list(x), list(pv)), float) @ J
+        return out, J, times
+
+    def _flow_to_event(self, m: _FoldedMode, x: np.ndarray, pv: Sequence[float], rtol: float, atol: float,
+                       t_max: float) -> tuple[np.ndarray, np.ndarray, float]:
+        from scipy.integrate import solve_ivp
+
+        n = self.n
+        p = list(pv)
+
+        def rhs(t: float, y: np.ndarray) -> np.ndarray:
+            xs, Phi = y[:n], y[n:].reshape(n, n)
+            return np.concatenate([np.array(m.f(list(xs), p), float).ravel(),
+                                   (np.array(m.df(list(xs), p), float) @ Phi).ravel()])
+
+        def event(t: float, y: np.ndarray) -> float:
+            return float(m.h(list(y[:n]), p))
+
+        event.terminal = False  # type: ignore[attr-defined]
+        event.direction = m.direction  # type: ignore[attr-defined]
+        sol = solve_ivp(rhs, (0.0, t_max), np.concatenate([x, np.eye(n).ravel()]), method="DOP853",
+                        rtol=rtol, atol=atol, events=event, dense_output=False)
+        for te, ye in zip(sol.t_events[0], sol.y_events[0], strict=True):
+            if te > 0 and all(s * float(r(list(ye[:n]), p)) > 0 for r, s in zip(m.region, m.signs, strict=True)):
+                return ye[:n], ye[n:].reshape(n, n), float(te)
+        raise DerivationError(f"guard {m.guard!r} of mode {m.name!r} not reached within t = {t_max}")
+
+
+_PLANS: dict[int, tuple[OscillatorForm, _FoldPlan]] = {}
+
+
+def _fold_plan(form: OscillatorForm) -> _FoldPlan:
+    hit = _PLANS.get(id(form))
+    if hit is None or hit[0] is not form:
+        if len(_PLANS) >= 16:
+            _PLANS.pop(next(iter(_PLANS)))
+        hit = (form, _FoldPlan(form))
+        _PLANS[id(form)] = hit
+    return hit[1]

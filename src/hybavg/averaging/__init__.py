@@ -13,6 +13,8 @@ The package, in the order data flows through it:
 * :mod:`~hybavg.averaging.single` and :mod:`~hybavg.averaging.cycle`: the single-mode and the cycle
   analysis, sharing :mod:`~hybavg.averaging.verdict` (verdict and true-map step);
 * :mod:`~hybavg.averaging.truemap`: the true return map (reference);
+* :mod:`~hybavg.averaging.folded` and :mod:`~hybavg.averaging.numeric_reset`: a reset given
+  numerically (R and DR as a callable), S0 and S1 from it by differences in eps;
 * :mod:`~hybavg.averaging.results`: the report objects; :mod:`~hybavg.averaging.compare`.
 
 Conventions (each derived again here, not copied from the paper's printed formulas):
@@ -54,6 +56,8 @@ from .conditions import RTOL as RTOL
 from .core import _CORE_CACHE as _CORE_CACHE
 from .core import _core as _core
 from .core import _guard_sym as _guard_sym
+from .folded import NumericallyFoldedModel as NumericallyFoldedModel
+from .folded import NumericReset as NumericReset
 from .numerics import COMPLEX_STEP as COMPLEX_STEP
 from .numerics import ODE_ATOL as ODE_ATOL
 from .numerics import ODE_RTOL as ODE_RTOL
@@ -83,6 +87,8 @@ __all__ = [
     "Comparison",
     "Condition",
     "ConditionStatus",
+    "NumericReset",
+    "NumericallyFoldedModel",
     "OrthogonalReset",
     "Stability",
     "analyze",

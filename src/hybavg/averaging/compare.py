@@ -9,7 +9,8 @@ import numpy as np
 
 from ..errors import AnalysisError, ParameterError
 from ..model import HybridSystem
-from .analysis import analyze
+from .analysis import analyze, folded_true_map
+from .folded import NumericallyFoldedModel
 from .numerics import _prepare, _x2_star
 from .results import Comparison
 from .truemap import TrueMap, _eig_distance, _true_fixed_point
@@ -18,20 +19,21 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
 
-def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
+def compare(model: HybridSystem | str | NumericallyFoldedModel, eps_values: Sequence[float], *,
             true_map: TrueMap | None = None, fit_max_eps: float | None = None) -> Comparison:
     """Thm. 1's predicted eigenvalues against the true return map's, at each eps.
 
     Parameters
     ----------
-    model : HybridSystem or str
-        An averageable model.
+    model : HybridSystem, str or NumericallyFoldedModel
+        An averageable model (a numerically folded one: :class:`~hybavg.averaging.NumericallyFoldedModel`).
     eps_values : sequence of float
         Values of the eps parameter (positive).
     true_map : callable, optional
         ``true_map(system, x2_guess) -> (x2_fixed_point, jacobian)``; default: the fixed point of
         ``hybavg.return_map(system)`` where its reset-image section applies, else hybavg's own SciPy
-        reference.
+        reference (for a numerically folded model: its own ``true_map``, else the SciPy reference
+        with the numeric reset).
     fit_max_eps : float, optional
         Fit the slope only over the points with eps <= fit_max_eps (default: all points).
 
@@ -42,17 +44,23 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
         log(error) against log(eps) fitted over the points with error > 0 (and eps <= fit_max_eps);
         theory (Thm. 1): 2.
     """
-    from scipy.stats import linregress
-
-    system = _prepare(model, None)
+    folded: NumericallyFoldedModel | None = None
+    base: HybridSystem | str
+    if isinstance(model, NumericallyFoldedModel):
+        folded, base = model, model.system
+    else:
+        base = model
+    system = _prepare(base, None)
     eps_arr = np.asarray([float(e) for e in eps_values], dtype=float)
     if eps_arr.size == 0 or not np.all(np.isfinite(eps_arr)) or np.any(eps_arr <= 0):
         raise ParameterError(f"eps values must be positive and finite, got {list(eps_values)}")
+    method = "user-supplied true map" if true_map is not None else ""
+    if true_map is None and folded is not None:
+        true_map, method = folded_true_map(folded)
     trues, preds, fps, errs = [], [], [], []
     reports = []
-    method = "user-supplied true map" if true_map is not None else ""
     for e in eps_arr:
-        rep = analyze(system, eps=float(e))
+        rep = analyze(system if folded is None else folded, eps=float(e))
         reports.append(rep)
         if rep.predicted_eigenvalues is None:
             raise AnalysisError(f"no prediction for {system.name!r}: {rep.reason}")
@@ -68,16 +76,23 @@ def compare(model: HybridSystem | str, eps_values: Sequence[float], *,
         fps.append(np.asarray(x2f, dtype=float))
         errs.append(_eig_distance(t, rep.predicted_eigenvalues))
     err = np.array(errs)
+    first = reports[int(np.argmin(eps_arr))]
+    return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
+                      predicted_eigenvalues=tuple(preds), error=err, slope=_slope(eps_arr, err, fit_max_eps),
+                      true_fixed_points=tuple(fps), method=method, averageable=first.averageable,
+                      verdict=first.verdict)
+
+
+def _slope(eps_arr: np.ndarray, err: np.ndarray, fit_max_eps: float | None) -> float | None:
+    """Slope of log(error) against log(eps) over the points with error > 0 (and eps <= fit_max_eps)."""
+    from scipy.stats import linregress
+
     good = (err > 0) & np.isfinite(err)
     if fit_max_eps is not None:
         good &= eps_arr <= float(fit_max_eps)
-    slope = None
-    if np.unique(eps_arr[good]).size >= 2:  # a line needs two distinct eps (repeated values are allowed)
-        slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
-    first = reports[int(np.argmin(eps_arr))]
-    return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
-                      predicted_eigenvalues=tuple(preds), error=err, slope=slope, true_fixed_points=tuple(fps),
-                      method=method, averageable=first.averageable, verdict=first.verdict)
+    if np.unique(eps_arr[good]).size < 2:  # a line needs two distinct eps (repeated values are allowed)
+        return None
+    return float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
 
 
 def plot_comparison(result: Comparison, *, ax: Axes | None = None, **line_kw: Any) -> Axes:

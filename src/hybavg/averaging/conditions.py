@@ -279,6 +279,7 @@ class Taylor:
     S0_expr: sp.Matrix | None = None
     S1_expr: sp.Matrix | None = None
     S0_constant: tuple[bool, str, float] | None = None   # footnote to DRtaylor, when decided already
+    S1_error: float | None = None                        # error estimate of S1 (numeric reset only)
 
     @property
     def finite(self) -> bool:

@@ -85,6 +85,7 @@ class _GuardSym:
     where: tuple[sp.Basic, ...]
     synthetic: bool
     pieces: GuardPieces | None = None
+    numeric_pieces: dict[str, GuardPieces] = field(default_factory=dict)   # by srepr of the numeric phase
 
 
 @dataclass(eq=False)
@@ -133,7 +134,9 @@ def _core(system: HybridSystem) -> _Core:
     if avg is None:
         raise NoAveragingDataError(
             f"model {system.name!r} has no averaging data: give [state] phase/slow and [averaging] eps and "
-            "fixed_point (Def. 1 needs the phase x1, the slow states x2, eps and x*)")
+            "fixed_point (Def. 1 needs the phase x1, the slow states x2, eps and x*); for a physical model, "
+            "derive the averageable form first (hybavg.derive(model).averageable, or `hybavg analyze|compare "
+            "MODEL --oscillator MODE:EXPR`, which also read the model file's [oscillator] table)")
     if len(system.modes) != 1:  # pragma: no cover - analyze() splits cycles into single modes first
         raise UnsupportedModelError(f"model {system.name!r} has {len(system.modes)} modes")
     # Parameters with positive (negative) values become positive (negative) symbols, so that SymPy can
@@ -185,19 +188,20 @@ def _guard_sym(core: _Core, g: _GuardSym, *, numeric_shift: sp.Expr | None = Non
     With ``numeric_shift`` the guard's reset is not used (it is given numerically, with the constant
     phase ``numeric_shift``): only the guard's own pieces and f_bar are derived.
     """
-    if g.pieces is not None:
-        return g.pieces
     if numeric_shift is not None:
-        pieces = GuardPieces(gamma0=g.expr.subs(core.eps, 0), gamma_at_xs=sym.simplify(g.expr.xreplace(core.xs_subs)),
-                             shift=numeric_shift, reset=None, fbar=_averaged_field_sym(core, numeric_shift))
-    else:
+        key = sp.srepr(numeric_shift)
+        if key not in g.numeric_pieces:
+            g.numeric_pieces[key] = GuardPieces(
+                gamma0=g.expr.subs(core.eps, 0), gamma_at_xs=sym.simplify(g.expr.xreplace(core.xs_subs)),
+                shift=numeric_shift, reset=None, fbar=_averaged_field_sym(core, numeric_shift))
+        return g.numeric_pieces[key]
+    if g.pieces is None:
         reset, gamma_at_xs = _reset_sym(core, g)
         shift = sp.Integer(0) if reset.R1_state_dependent else reset.R1
         # eq. (AveragedSystem), in phase time (docs/paper-notes.md#2)
-        pieces = GuardPieces(gamma0=g.expr.subs(core.eps, 0), gamma_at_xs=gamma_at_xs, shift=shift, reset=reset,
-                             fbar=_averaged_field_sym(core, shift))
-    g.pieces = pieces
-    return pieces
+        g.pieces = GuardPieces(gamma0=g.expr.subs(core.eps, 0), gamma_at_xs=gamma_at_xs, shift=shift,
+                               reset=reset, fbar=_averaged_field_sym(core, shift))
+    return g.pieces
 
 
 def _reset_sym(core: _Core, g: _GuardSym) -> tuple[ResetSym, sp.Expr]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
@@ -18,6 +18,9 @@ from ..errors import AnalysisError, GuardNotReachedError, UnsupportedModelError
 from ..model import HybridSystem
 from .core import GuardPieces, _Core, _core, _guard_sym, _GuardSym
 from .results import _fmt
+
+if TYPE_CHECKING:
+    from .folded import NumericReset
 
 ODE_RTOL = 1e-12       # solve_ivp tolerances for tau, R_bar and the reference true map
 ODE_ATOL = 1e-14
@@ -34,8 +37,11 @@ def _lam(args: Sequence[sp.Symbol], expr: Any) -> Callable[..., Any]:
 class _Num:
     """Numeric form of the core at one parameter vector (parameters substituted, states free)."""
 
-    def __init__(self, core: _Core, params: Mapping[str, float], g: _GuardSym) -> None:
+    def __init__(self, core: _Core, params: Mapping[str, float], g: _GuardSym,
+                 reset: NumericReset | None = None) -> None:
         self.core = core
+        self.params = dict(params)
+        self.numeric_reset = reset
         self.p = {core.psyms[k]: sp.Float(v, 17) for k, v in params.items()}
         X = core.X
         self.n1 = len(X)
@@ -46,9 +52,10 @@ class _Num:
         self._DF = _lam([X], F.jacobian(Xm))
         self._g = _lam([X], g.expr.xreplace(sub))
         self._Dg = _lam([X], sp.Matrix([g.expr]).jacobian(Xm).xreplace(sub))
-        R = sp.Matrix(g.reset).xreplace(sub)
-        self._R = _lam([X], R)
-        self._DR = _lam([X], R.jacobian(Xm))
+        if reset is None:
+            R = sp.Matrix(g.reset).xreplace(sub)
+            self._R = _lam([X], R)
+            self._DR = _lam([X], R.jacobian(Xm))
         margins = []
         for w in g.where:
             if isinstance(w, sp.StrictGreaterThan | sp.GreaterThan):
@@ -81,9 +88,15 @@ class _Num:
         return np.asarray(self._Dg(x), dtype=float).reshape(-1)
 
     def R(self, x: np.ndarray) -> np.ndarray:
+        if self.numeric_reset is not None:
+            return np.asarray(self.numeric_reset.evaluate(np.asarray(x, dtype=float), self.params)[0],
+                              dtype=float).reshape(-1)
         return np.asarray(self._R(x), dtype=float).reshape(-1)
 
     def DR(self, x: np.ndarray) -> np.ndarray:
+        if self.numeric_reset is not None:
+            return np.asarray(self.numeric_reset.evaluate(np.asarray(x, dtype=float), self.params)[1],
+                              dtype=float).reshape(self.n1, self.n1)
         return np.asarray(self._DR(x), dtype=float).reshape(self.n1, self.n1)
 
     def in_region(self, x: np.ndarray) -> bool:
@@ -171,8 +184,11 @@ def _choose_guard(core: _Core, num_for: Callable[[_GuardSym], _Num], xs: np.ndar
 _NUM_CACHE: dict[tuple[Any, ...], tuple[_Core, _Num]] = {}
 
 
-def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = None
-           ) -> tuple[HybridSystem, _Core, _GuardSym, _Num, str]:
+def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = None,
+           reset: NumericReset | None = None) -> tuple[HybridSystem, _Core, _GuardSym, _Num, str]:
+    """The prepared model, its core, the guard through x*, its numeric form and a note on the choice.
+
+    With ``reset`` the guard's reset is that numeric one (:class:`~.folded.NumericReset`)."""
     system = _prepare(model, eps)
     core = _core(system)
     params = dict(system.params)
@@ -182,12 +198,12 @@ def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = Non
         if g.name not in nums:
             # the numeric form (lambdified F, gamma, R and their Jacobians) depends only on the core,
             # the guard and the parameter values: reuse it across calls (reduced_reset per point)
-            key = (id(core), g.name, tuple(sorted(params.items())))
+            key = (id(core), g.name, tuple(sorted(params.items())), id(reset))
             hit = _NUM_CACHE.get(key)
-            if hit is None or hit[0] is not core:
+            if hit is None or hit[0] is not core or hit[1].numeric_reset is not reset:
                 if len(_NUM_CACHE) >= 64:
                     _NUM_CACHE.pop(next(iter(_NUM_CACHE)))
-                hit = (core, _Num(core, params, g))
+                hit = (core, _Num(core, params, g, reset))
                 _NUM_CACHE[key] = hit
             nums[g.name] = hit[1]
         return nums[g.name]

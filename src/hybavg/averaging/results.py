@@ -201,6 +201,7 @@ class AveragingReport:
     notes: tuple[str, ...] = ()
     true_eigenvalues: np.ndarray | None = None
     gap: float | None = None
+    S1_error: float | None = None         # error estimate of S1 when it is computed by differences
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "verdict", Stability(self.verdict))
@@ -214,7 +215,7 @@ class AveragingReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe dict (``true_eigenvalues`` and ``gap`` only when the
-        true map was evaluated, ``analyze(..., true_map=True)``)."""
+        true map was evaluated, ``analyze(..., true_map=True)``; ``S1_error`` only for a numeric reset)."""
         out = {
             "model": self.model,
             "params": {k: float(v) for k, v in self.params.items()},
@@ -234,6 +235,8 @@ class AveragingReport:
         if self.true_eigenvalues is not None:
             out["true_eigenvalues"] = _cplx(self.true_eigenvalues)
             out["gap"] = _jsonable(self.gap)
+        if self.S1_error is not None:
+            out["S1_error"] = self.S1_error
         return _jsonable(out)
 
     def __str__(self) -> str:

@@ -8,6 +8,7 @@ verdict / true-map step it shares with the cycle analysis (:mod:`hybavg.averagin
 from __future__ import annotations
 
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from .conditions import (
     not_finite_vi,
 )
 from .core import GuardPieces, _Core, _guard_sym
+from .numeric_reset import numeric_taylor
 from .numerics import COMPLEX_STEP, _complex_step, _mat_value, _Num, _S0_constancy, _setup
 from .results import (
     AveragedField,
@@ -41,13 +43,16 @@ from .results import (
     _fmt,
 )
 from .truemap import TrueMap
+
+if TYPE_CHECKING:
+    from .folded import NumericReset
 from .verdict import certificate, def1_failure, true_eigenvalues
 
 
 def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None,
-                 true_map: bool | TrueMap) -> AveragingReport:
-    system, core, g, num, note = _setup(model, eps, guard)
-    gs = _guard_sym(core, g)
+                 true_map: bool | TrueMap, reset: NumericReset | None = None) -> AveragingReport:
+    system, core, g, num, note = _setup(model, eps, guard, reset)
+    gs = _guard_sym(core, g, numeric_shift=None if reset is None else reset.phase)
     notes: list[str] = [note] if note else []
     if g.synthetic:
         notes.append("no guard: classical case, phase on the circle [0, x1*]/(0 ~ x1*), R_bar = id "
@@ -59,9 +64,15 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
     fv = condition_iii(core, num, gs.fbar, nom, nf_ok)
     notes += fv.notes
     c_iv = condition_iv(core, num, g, gs, nom)
-    c_va = condition_v_a(core, gs, nom)
-    c_vb = condition_v_b(core, num, gs, nom)
-    taylor = reset_taylor(core, gs, num)
+    if reset is None:
+        c_va = condition_v_a(core, gs, nom)
+        c_vb = condition_v_b(core, num, gs, nom)
+        taylor = reset_taylor(core, gs, num)
+    else:
+        c_vb = condition_v_b(core, num, gs, nom)
+        taylor, c_va = numeric_taylor(core, g, gs, system, reset, nom)
+        notes.append(f"the reset is numeric ({reset.description}): DR_bar by eq. (npDRgeneral) with its "
+                     f"Jacobian, S1 by central differences in eps (estimated error {taylor.S1_error:.1e})")
     Df = finite_or_none(fv.Df)
     vi = (conditions_vi(taylor, Df, nom.period, _s0_constancy(core, gs, num, nom, taylor))
           if taylor.finite else not_finite_vi(taylor))
@@ -81,7 +92,8 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
         DRbar=taylor.DRbar, S0=taylor.S0, S1=taylor.S1, DPbar=DPbar, predicted_eigenvalues=pred,
         orthogonal_reset=orth, verdict=verdict, reason=reason, DRbar_expr=core.to_model(taylor.DRbar_expr),
         S0_expr=core.to_model(taylor.S0_expr), S1_expr=core.to_model(taylor.S1_expr),
-        taylor_method=taylor.method, notes=tuple(notes), true_eigenvalues=true_eig, gap=gap)
+        taylor_method=taylor.method, notes=tuple(notes), true_eigenvalues=true_eig, gap=gap,
+        S1_error=taylor.S1_error)
 
 
 def reset_taylor(core: _Core, gs: GuardPieces, num: _Num) -> Taylor:

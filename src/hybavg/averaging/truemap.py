@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +17,9 @@ from ..errors import GuardNotReachedError
 from ..model import HybridSystem
 from .core import _Core, _core, _guard_sym, _mode_cycle
 from .numerics import ODE_ATOL, ODE_RTOL, _nominal_time, _Num, _setup
+
+if TYPE_CHECKING:
+    from .folded import NumericReset
 
 #: ``true_map(system, x2_guess) -> (x2_fixed_point, jacobian)`` of the true return map.
 TrueMap = Callable[[HybridSystem, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -80,16 +84,18 @@ def _section_map(num: _Num, core: _Core, shift: float, x2: np.ndarray, t_max: fl
     return P, J
 
 
-def _scipy_true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _scipy_true_fixed_point(system: HybridSystem, guess: np.ndarray, reset: NumericReset | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
     """Fixed point of the true return map on the section x1 = c by Newton's method, and its Jacobian.
 
     This is hybavg's own SciPy reference of the true map (used by :func:`compare` where
     :mod:`hybavg.return_map`'s sections do not apply): DOP853 with rtol 1e-12, atol 1e-14, the Jacobian from
-    the variational equation and the event-time correction.
+    the variational equation and the event-time correction. With ``reset`` the guard's reset is that
+    numeric one (R and DR from its callable).
     """
     core = _core(system)
-    _, _, g, num, _ = _setup(system, None)
-    gs = _guard_sym(core, g)
+    _, _, g, num, _ = _setup(system, None, None, reset)
+    gs = _guard_sym(core, g, numeric_shift=None if reset is None else reset.phase)
     shift = num.value(gs.shift)  # 0 when pi_1 R depends on the state
     t_max = 10.0 * _nominal_time(core, num, shift)
     x2 = np.array(guess, dtype=float)
