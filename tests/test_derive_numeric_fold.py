@@ -88,6 +88,17 @@ def test_scipy_reference_with_the_numeric_reset_gives_the_same_true_map(numeric)
     assert r.gap == pytest.approx(abs(true_multiplier(0.5) - r.predicted_eigenvalues[0]), abs=1e-12)
 
 
+def test_reduced_reset_and_time_to_event_with_the_numeric_reset(symbolic, numeric):
+    # R_bar(x2) and tau(x1*, x2) off the fixed point (eqs. vftRst, TTI): the numeric reset against the
+    # closed-form one, at a = 0.05 (x2* = 0.04)
+    for eps in (0.5, 2.0):
+        got = hybavg.reduced_reset(numeric.averageable, [0.05], eps=eps)
+        want = hybavg.reduced_reset(symbolic.system, [0.05], eps=eps)
+        assert abs(got[0] - want[0]) <= 1e-10 and abs(got[0] - 0.05) > 1e-5   # R_bar is not the identity
+        tau = hybavg.time_to_event(numeric.averageable, [0.05], eps=eps)
+        assert tau == pytest.approx(hybavg.time_to_event(symbolic.system, [0.05], eps=eps), abs=1e-12)
+
+
 def test_quadratic_drag_in_eps_keeps_s1_and_the_prediction_is_second_order(drag2):
     assert drag2.method == "numeric" and any("does not terminate" in n for n in drag2.notes)
     rep = analyze(drag2.averageable, eps=0.1)

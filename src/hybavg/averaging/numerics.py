@@ -20,7 +20,7 @@ from .core import GuardPieces, _Core, _core, _guard_sym, _GuardSym
 from .results import _fmt
 
 if TYPE_CHECKING:
-    from .folded import NumericReset
+    from .folded import NumericallyFoldedModel, NumericReset
 
 ODE_RTOL = 1e-12       # solve_ivp tolerances for tau, R_bar and the reference true map
 ODE_ATOL = 1e-14
@@ -135,6 +135,12 @@ def _flow_to_guard_near(num: _Num, x0: np.ndarray, t_max: float) -> tuple[float,
                                f"{[float(v) for v in x0]}")
 
 
+def _shift(core: _Core, g: _GuardSym, num: _Num) -> sp.Expr:
+    """c = pi_1 R (the numeric reset's phase when the reset is numeric)."""
+    reset = num.numeric_reset
+    return _guard_sym(core, g, numeric_shift=None if reset is None else reset.phase).shift
+
+
 def _nominal_time(core: _Core, num: _Num, shift: float) -> float:
     om = abs(num.value(core.omega)) if core.omega != 0 else 1.0
     return abs(num.value(core.x1s) - shift) / max(om, 1e-300)
@@ -184,6 +190,15 @@ def _choose_guard(core: _Core, num_for: Callable[[_GuardSym], _Num], xs: np.ndar
 _NUM_CACHE: dict[tuple[Any, ...], tuple[_Core, _Num]] = {}
 
 
+def _unwrap(model: HybridSystem | str | NumericallyFoldedModel) -> tuple[HybridSystem | str, NumericReset | None]:
+    """(the model, its numeric reset or None)."""
+    from .folded import NumericallyFoldedModel
+
+    if isinstance(model, NumericallyFoldedModel):
+        return model.system, model.reset
+    return model, None
+
+
 def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = None,
            reset: NumericReset | None = None) -> tuple[HybridSystem, _Core, _GuardSym, _Num, str]:
     """The prepared model, its core, the guard through x*, its numeric form and a note on the choice.
@@ -220,14 +235,15 @@ def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = Non
     return system, core, g, num_for(g), note
 
 
-def time_to_event(model: HybridSystem | str, x2: Sequence[float], *, eps: float | None = None,
+def time_to_event(model: HybridSystem | str | NumericallyFoldedModel, x2: Sequence[float], *, eps: float | None = None,
                   guard: str | None = None) -> float:
     """tau(x1*, x2) of eq. (TTI): the flow time from (x1*, x2) to the guard (negative: backward flow).
 
     Parameters
     ----------
-    model : HybridSystem or str
-        An averageable model (or a built-in name / model-file path).
+    model : HybridSystem, str or NumericallyFoldedModel
+        An averageable model (or a built-in name / model-file path, or a model whose reset is
+        numeric).
     x2 : sequence of float
         Slow coordinates, in the model's ``averaging.slow`` order.
     eps : float, optional
@@ -245,20 +261,21 @@ def time_to_event(model: HybridSystem | str, x2: Sequence[float], *, eps: float 
     GuardNotReachedError
         When no crossing is found within a quarter of the nominal period.
     """
-    system, core, g, num, _ = _setup(model, eps, guard)
+    base, reset = _unwrap(model)
+    system, core, g, num, _ = _setup(base, eps, guard, reset)
     x0 = num.point(num.value(core.x1s), x2)
-    t_max = 0.25 * _nominal_time(core, num, num.value(_guard_sym(core, g).shift))
+    t_max = 0.25 * _nominal_time(core, num, num.value(_shift(core, g, num)))
     return _flow_to_guard_near(num, x0, t_max)[0]
 
 
-def reduced_reset(model: HybridSystem | str, x2: Sequence[float], *, eps: float | None = None,
+def reduced_reset(model: HybridSystem | str | NumericallyFoldedModel, x2: Sequence[float], *, eps: float | None = None,
                   guard: str | None = None) -> np.ndarray:
     """R_bar(x2) = pi_2 R(Phi(tau(x1*, x2), (x1*, x2))), eq. (vftRst), by root finding on eq. (TTI).
 
     Parameters
     ----------
-    model : HybridSystem or str
-        An averageable model.
+    model : HybridSystem, str or NumericallyFoldedModel
+        An averageable model (a numerically folded one: R from its numeric reset).
     x2 : sequence of float
         Slow coordinates, in ``averaging.slow`` order.
     eps : float, optional
@@ -276,9 +293,10 @@ def reduced_reset(model: HybridSystem | str, x2: Sequence[float], *, eps: float 
     The flow runs backward when tau < 0 (the guard is crossed before the phase reaches x1*,
     docs/paper-notes.md#4). Tolerances: ``solve_ivp(method='DOP853', rtol=1e-12, atol=1e-14)``.
     """
-    system, core, g, num, _ = _setup(model, eps, guard)
+    base, reset = _unwrap(model)
+    system, core, g, num, _ = _setup(base, eps, guard, reset)
     x0 = num.point(num.value(core.x1s), x2)
-    t_max = 0.25 * _nominal_time(core, num, num.value(_guard_sym(core, g).shift))
+    t_max = 0.25 * _nominal_time(core, num, num.value(_shift(core, g, num)))
     _, y = _flow_to_guard_near(num, x0, t_max)
     return num.R(y)[list(core.islow)]
 
