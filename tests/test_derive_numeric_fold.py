@@ -99,6 +99,16 @@ def test_reduced_reset_and_time_to_event_with_the_numeric_reset(symbolic, numeri
         assert tau == pytest.approx(hybavg.time_to_event(symbolic.system, [0.05], eps=eps), abs=1e-12)
 
 
+def test_averaged_system_of_the_numeric_fold(symbolic, numeric):
+    # P_bar = R_bar o Q_bar with R_bar from the numeric reset, against the closed-form fold's
+    eps = 0.5
+    num, sym = hybavg.averaged_system(numeric.averageable, eps=eps), hybavg.averaged_system(symbolic.system, eps=eps)
+    assert num.folded is not None and sym.folded is None
+    assert num.multipliers()[0] == pytest.approx(true_multiplier(eps), abs=1e-10)
+    assert abs(num.P([0.05])[0] - sym.P([0.05])[0]) <= 1e-10
+    assert abs(num.DP([0.05])[0, 0] - sym.DP([0.05])[0, 0]) <= 1e-6      # central differences of R_bar
+
+
 def test_quadratic_drag_in_eps_keeps_s1_and_the_prediction_is_second_order(drag2):
     assert drag2.method == "numeric" and any("does not terminate" in n for n in drag2.notes)
     rep = analyze(drag2.averageable, eps=0.1)

@@ -37,6 +37,7 @@ from .errors import AnalysisError, ParameterError, UnsupportedModelError
 from .model import HybridSystem
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .averaging.folded import NumericallyFoldedModel
     from .averaging.results import AveragingReport
 
 __all__ = ["AveragedSystem", "AveragedTrajectory", "averaged_system"]
@@ -64,7 +65,7 @@ def _as_vector(x2: Any, n: int, names: Sequence[str], what: str = "x2") -> np.nd
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AveragedTrajectory:
     """A trajectory of the averaged flow x2' = eps f_bar(x2) in phase time (:meth:`AveragedSystem.simulate`).
 
@@ -167,7 +168,7 @@ class AveragedTrajectory:
                 "cycle_x2": [[float(v) for v in row] for row in self.cycle_x2]}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AveragedSystem:
     r"""The averaged system of an averageable model at one eps (see :func:`averaged_system`).
 
@@ -185,6 +186,8 @@ class AveragedSystem:
         L = x1* - c.
     phase_rate : float
         omega (the flow was divided by it: phase time).
+    folded : NumericallyFoldedModel or None
+        The model at this eps when its reset is numeric (R_bar is then taken from that reset).
     """
 
     system: HybridSystem
@@ -197,6 +200,7 @@ class AveragedSystem:
     _fbar: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False)
     _Dfbar: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False)
     method: str = ""
+    folded: NumericallyFoldedModel | None = field(default=None, repr=False)
 
     # ------------------------------------------------------------------ the averaged field
     def f_bar(self, x2: Any) -> np.ndarray:
@@ -300,7 +304,8 @@ class AveragedSystem:
         from .averaging.numerics import reduced_reset
 
         x = _as_vector(x2, len(self.slow), self.slow)
-        return np.asarray(reduced_reset(self.system, x.tolist(), guard=self.report.guard), dtype=float)
+        model = self.system if self.folded is None else self.folded
+        return np.asarray(reduced_reset(model, x.tolist(), guard=self.report.guard), dtype=float)
 
     def DR(self, x2: Any) -> np.ndarray:
         """DR_bar(x2): eq. (npDRgeneral) (exact) at x2*, central differences of R_bar elsewhere."""
@@ -375,14 +380,15 @@ def _quadrature_fbar(system: HybridSystem, phase: str, slow: Sequence[str], eps_
     return fbar
 
 
-def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
+def averaged_system(model: HybridSystem | str | NumericallyFoldedModel, eps: float | None = None, *,
                     report: AveragingReport | None = None) -> AveragedSystem:
     """The averaged system of an averageable single-mode model: flow, trajectories, P_bar and DP_bar.
 
     Parameters
     ----------
-    model : HybridSystem or str
-        A model with averaging data (or a built-in name / model-file path).
+    model : HybridSystem, str or NumericallyFoldedModel
+        A model with averaging data (or a built-in name / model-file path), or one whose reset is
+        numeric (:class:`hybavg.averaging.NumericallyFoldedModel`; R_bar then comes from that reset).
     eps : float, optional
         Value of the eps parameter (default: the model's own). Def. 1 needs eps >= 0.
     report : AveragingReport, optional
@@ -410,9 +416,11 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
     0.04
     """
     from .averaging.analysis import analyze
+    from .averaging.folded import NumericallyFoldedModel
     from .averaging.numerics import _prepare
 
-    system = _prepare(model, None)
+    folded = model if isinstance(model, NumericallyFoldedModel) else None
+    system = _prepare(model.system if isinstance(model, NumericallyFoldedModel) else model, None)
     avgd = system.averaging
     assert avgd is not None
     if eps is not None:
@@ -426,7 +434,9 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
         raise UnsupportedModelError(
             f"model {system.name!r} has {len(system.modes)} modes; the averaged system is built for a single "
             "mode (fold the other modes into the reset, as the built-in 'hopper' does for the flight)")
-    rep = report if report is not None else analyze(system)
+    if folded is not None:
+        folded = folded.with_params(**{avgd.eps: eps_val})
+    rep = report if report is not None else analyze(system if folded is None else folded)
     af = rep.averaged_field
     if af.phase_rate is None:
         raise AnalysisError(f"f_bar of {system.name!r} is not available: {rep.reason}")
@@ -469,4 +479,4 @@ def averaged_system(model: HybridSystem | str, eps: float | None = None, *,
 
     return AveragedSystem(system=system, report=rep, eps=eps_val, slow=slow, x2_star=_x2_star(system),
                           phase_period=float(af.phase_period), phase_rate=omega, _fbar=fbar, _Dfbar=Dfbar,
-                          method=method)
+                          method=method, folded=folded)

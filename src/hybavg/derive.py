@@ -494,7 +494,7 @@ class Derivation:
         return _check(self, eps=eps, rtol=rtol, atol=atol)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class EquivalenceCheck:
     """Fixed points and multipliers of the derived and the original model's true return maps.
 
@@ -1088,7 +1088,7 @@ def _inverse_with(form: OscillatorForm, src: HybridSystem, x: Mapping[str, float
 
 
 # ====================================================================== numeric folded reset
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FoldedResetValue:
     """R(u) and its Jacobian DR(u) in the new coordinates, from :func:`folded_reset`."""
 
