@@ -43,10 +43,10 @@ from .results import (
     _fmt,
 )
 from .truemap import TrueMap
+from .verdict import certificate, def1_failure, true_eigenvalues
 
 if TYPE_CHECKING:
     from .folded import NumericReset
-from .verdict import certificate, def1_failure, true_eigenvalues
 
 
 def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None,
