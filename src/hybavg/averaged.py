@@ -186,6 +186,8 @@ class AveragedSystem:
         L = x1* - c.
     phase_rate : float
         omega (the flow was divided by it: phase time).
+    method : str
+        How f_bar and its Jacobian were obtained (closed form or quadrature), as in the report.
     folded : NumericallyFoldedModel or None
         The model at this eps when its reset is numeric (R_bar is then taken from that reset).
     """

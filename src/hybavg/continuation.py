@@ -117,7 +117,7 @@ class _CorrectorFailure(Exception):
 
 
 # ====================================================================== results
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BranchPoint:
     """One point of a branch.
 
@@ -311,6 +311,11 @@ class Branch:
     stop_reason : str
     validity : ValidityRange or None
         None for a model without averaging data.
+    eig_atol, eig_rtol : float
+        The tolerance of the validity range: |lambda_true - lambda_pred| <= eig_atol + eig_rtol
+        max|lambda_true|.
+    fd_step : float
+        Relative step of the central differences in the parameter (the branch's tangent).
     notes : tuple of str
     """
 
@@ -642,7 +647,7 @@ class _PhaseRate:
 
 
 # ====================================================================== the continuation engine
-@dataclass
+@dataclass(eq=False)
 class _State:
     y: np.ndarray            # (x, p)
     P: np.ndarray            # P(x; p)
@@ -1189,7 +1194,26 @@ def validity_range(model: Any, stop: float | None = None, *, start: float | None
                    eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL, **kwargs: Any) -> ValidityRange:
     """The validity range of Thm. 1's prediction in eps: :func:`continuation` in eps, its ``validity``.
 
-    Default interval: from 1e-3 times the model's eps to the model's eps.
+    Parameters
+    ----------
+    model : HybridSystem or str
+        A system with averaging data, a built-in name or a model-file path.
+    stop : float, optional
+        The largest eps (default: the model's eps).
+    start : float, optional
+        The smallest eps (default: 1e-3 times the model's eps).
+    eig_atol, eig_rtol : float
+        The tolerance: the prediction holds while |lambda_true - lambda_pred| <= eig_atol +
+        eig_rtol max|lambda_true|.
+    **kwargs
+        Passed to :func:`continuation` (step sizes, tolerances, section).
+
+    Raises
+    ------
+    ParameterError
+        For a model without averaging data.
+    AnalysisError
+        When the model has no averaged prediction on its section.
     """
     system = model if isinstance(model, HybridSystem) else None
     if system is None:

@@ -970,10 +970,32 @@ def derive(model: HybridSystem | str, mode: str | None = None, coordinate: Any =
            omega: Any = None, eps: str | None = None, convention: str | None = None, phase: str | None = None,
            amplitude: str | None = None, fixed_point: Mapping[str, Any] | None = None,
            numeric: bool | None = None) -> Derivation:
-    """:func:`oscillator_form` followed by :func:`fold_modes`; see both for the parameters.
+    """:func:`oscillator_form` followed by :func:`fold_modes`: the physical model to the averageable one.
 
     Without ``coordinate`` the model file's ``[oscillator]`` table (:func:`declared_oscillator`) gives
     the mode, the coordinate and the options not passed here.
+
+    Parameters
+    ----------
+    model : HybridSystem or str
+        The physical model (a system, a built-in name or a model-file path).
+    mode : str, optional
+        The mode whose flow is a weakly perturbed oscillator y'' + omega^2 y = eps g (not needed for
+        a single-mode model).
+    coordinate : str or SymPy expression, optional
+        The oscillator coordinate y as an expression in the states (the hopper's z0 - z).
+    omega, eps : optional
+        The nominal frequency (an expression) and the small parameter's name; found from the flow
+        when not given (see :func:`oscillator_form`).
+    convention : {'sin', 'cos'}, optional
+        The phase convention: y = a sin(psi) (the paper's hopper) or y = a cos(psi).
+    phase, amplitude : str, optional
+        Names of the new states (default ``psi`` and ``a``).
+    fixed_point : mapping, optional
+        The averaging fixed point x* of the folded model, when it is not found by itself.
+    numeric : bool, optional
+        Fold the other modes numerically (a compiled flow-to-event map) instead of symbolically;
+        default: symbolically when SymPy solves the flight in closed form, else numerically.
     """
     if coordinate is None:
         decl = declared_oscillator(model)

@@ -71,7 +71,7 @@ class Claim:
                 "note": self.note}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HopperRun:
     """One run of the Fig. 3 experiment from a0 (see the module docstring)."""
 
@@ -104,7 +104,7 @@ class HopperExperiment:
     hops: int
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ModelReport:
     """Everything ``hybavg report`` writes (:func:`build_report`)."""
 

@@ -180,7 +180,7 @@ def _fmt(v: np.ndarray) -> str:
     return np.array2string(np.asarray(v), precision=12, separator=", ")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ReturnMapResult:
     """One evaluation of a return map (see :meth:`ReturnMap.evaluate`).
 
@@ -222,7 +222,7 @@ class ReturnMapResult:
         return self.status.message
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FixedPoint:
     """A fixed point of a return map, with its linearisation.
 
@@ -252,6 +252,12 @@ class FixedPoint:
         Parameter values used.
     model : str
         The model's name.
+    on : {'reset', 'guard'}
+        Where the section lies (see :func:`return_map`).
+    steps, events : int
+        Integration steps and resets of the final cycle.
+    status : Status
+        The return map's status at the fixed point (OK when it was found).
     """
 
     x2: np.ndarray
@@ -323,7 +329,7 @@ class FixedPoint:
                 f"flow_time={self.flow_time!r}, residual={self.residual:.3g}, iterations={self.iterations})")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BatchResult:
     """Many evaluations of one return map (see :meth:`ReturnMap.batch`).
 
@@ -365,7 +371,7 @@ class BatchResult:
         return int(self.points.shape[0])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FixedPointBatch:
     """Fixed points from many guesses and/or parameter sets (see :meth:`ReturnMap.fixed_point_batch`).
 

@@ -111,9 +111,23 @@ def _finite_or_none(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Event:
-    """One reset: guard ``guard`` of mode ``mode_from`` fired at ``t``; ``x_plus = R(x_minus)``."""
+    """One reset: guard ``guard`` of mode ``mode_from`` fired at ``t``; ``x_plus = R(x_minus)``.
+
+    Attributes
+    ----------
+    t : float
+        The event time (located on the dense output to the integration tolerance).
+    guard : str
+        The guard that fired.
+    guard_index : int
+        Its index in the system's global guard order (:attr:`HybridSystem.guards`).
+    mode_from, mode_to : str
+        The mode before and after the reset.
+    x_minus, x_plus : ndarray (N,)
+        The state just before the reset (on the guard) and its image under the reset.
+    """
 
     t: float
     guard: str
@@ -132,7 +146,7 @@ class Event:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Segment:
     """Samples of one flow segment: ``t`` (k,), ``x`` (k, n) in mode ``mode``."""
 
@@ -142,22 +156,42 @@ class Segment:
     x: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HybridTrajectory:
     """Result of :func:`simulate`.
 
     Attributes
     ----------
+    model : str
+        The model's name.
+    state_names, mode_names : tuple of str
+        The system's states (the columns of ``x``) and modes.
     status : Status
+        Why the run stopped (``success`` tells whether that was a requested reason).
     message : str
-    success : bool (property)
-    t_final, x_final, mode_final : where the run stopped (for ZENO the last event, for GRAZING
-        the touching point)
+        The same in words.
+    success : bool
+        Property: True for T_MAX, MAX_EVENTS and GUARD_REACHED.
+    t0 : float
+        The start time.
+    t_final, x_final, mode_final : float, ndarray (N,), str
+        Where the run stopped (for ZENO the last event, for GRAZING the touching point).
     events : tuple of Event
-    segments : tuple of Segment (samples of each flow, in order; a segment ends at an event)
-    zeno_time : float or None, the estimated accumulation time when status is ZENO
-    grazing_guard : str or None, the guard touched when status is GRAZING
-    n_steps, n_rejected, n_fev : solver statistics
+        Every reset applied, in order.
+    segments : tuple of Segment
+        Samples of each flow, in order; a segment ends at an event.
+    zeno_time : float or None
+        The estimated accumulation time when status is ZENO.
+    grazing_guard : str or None
+        The guard touched when status is GRAZING.
+    n_steps, n_rejected, n_fev : int
+        Solver statistics: accepted steps, rejected steps, flow evaluations.
+    params : mapping str -> float
+        The parameter values used.
+    method : str
+        The integrator ('DOP853' or 'RK45').
+    rtol, atol : float
+        The integration tolerances.
     """
 
     model: str

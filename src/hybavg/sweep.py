@@ -56,7 +56,7 @@ RTOL = 1e-9
 
 
 # ====================================================================== result
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SweepResult:
     r"""What :func:`sweep` computed, one entry per point (flattened grid, C order).
 
@@ -998,9 +998,20 @@ def _predict(system: HybridSystem, P: ReturnMap, PP: np.ndarray, *, progress: bo
 # ====================================================================== plot
 @dataclass(frozen=True)
 class SweepPlot:
-    """What :func:`plot_sweep` drew: the figure, the two Axes, the heat map's image and the contour sets
-    of the true (``true_boundary``) and predicted (``predicted_boundary``) stability boundaries
-    (None where the level 1 is not crossed)."""
+    """What :func:`plot_sweep` drew (for tests and for restyling).
+
+    Attributes
+    ----------
+    figure : matplotlib.figure.Figure
+        The figure.
+    axes : tuple of two Axes
+        The heat map of the true spectral radius and the panel of the prediction error.
+    image, error_image : matplotlib.image.AxesImage
+        The two heat maps.
+    true_boundary, predicted_boundary : matplotlib.contour.QuadContourSet or None
+        The contours of the true and the predicted stability boundary (spectral radius 1); None
+        where the level 1 is not crossed.
+    """
 
     figure: Figure
     axes: tuple[Axes, Axes]

@@ -171,12 +171,45 @@ class AveragingReport:
 
     Attributes
     ----------
+    model : str
+        The model's name.
+    params : mapping str -> float
+        The parameter values analysed.
+    eps : float
+        The model's eps (the value of its eps parameter).
+    guard : str
+        The guard whose reset is averaged (the section of the return map).
+    conditions : tuple of Condition
+        Def. 1's conditions (i) ... (vi)(c), each with its status, evidence and tolerance
+        (:meth:`condition` looks one up by id).
+    averageable : bool
+        Whether every condition of Def. 1 holds (none fails or is unknown).
+    averaged_field : AveragedField
+        f_bar (eq. (2)), its Jacobian at x2* and how they were computed.
+    DRbar, S0, S1 : ndarray
+        DR_bar(x2*) = S0 + eps S1 + O(eps^2) (eq. (4) (npDRgeneral), with the flow-time correction).
+    DPbar : ndarray or None
+        Thm. 1's DP_bar = DR_bar (I + eps x1* Df_bar) at the model's eps.
+    predicted_eigenvalues : ndarray or None
+        Eigenvalues of DP_bar at the model's own eps (Thm. 1's prediction there).
+    orthogonal_reset : OrthogonalReset
+        Cor. 1: whether S0 is orthogonal, W = S0^T S1 + x1* Df_bar and whether W + W^T < 0.
     verdict : {'stable', 'unstable', 'inconclusive'}
         Leading-order verdict for eps small enough (see :func:`hybavg.stability.leading_order_verdict`).
     reason : str
         Which rule decided, in words.
-    predicted_eigenvalues : ndarray
-        Eigenvalues of DP_bar at the model's own eps (Thm. 1's prediction there).
+    DRbar_expr, S0_expr, S1_expr : sympy.Matrix or None
+        The closed forms, where SymPy could compute them.
+    taylor_method : str
+        How S1 was obtained (symbolic Taylor coefficient, or numeric differences).
+    notes : tuple of str
+        Remarks on the analysis (fallbacks, conventions applied).
+    true_eigenvalues : ndarray or None
+        Eigenvalues of the true return map's Jacobian (``analyze(..., true_map=True)`` only).
+    gap : float or None
+        Distance between the true and the predicted eigenvalues (with ``true_map=True``).
+    S1_error : float or None
+        Error estimate of S1 when it is computed by differences (a numerically folded reset).
     """
 
     model: str
@@ -258,7 +291,29 @@ class AveragingReport:
 
 @dataclass(frozen=True, eq=False)
 class Comparison:
-    """Thm. 1's prediction against the true return map at several eps (result of :func:`compare`)."""
+    """Thm. 1's prediction against the true return map at several eps (result of :func:`compare`).
+
+    Attributes
+    ----------
+    model : str
+        The model's name.
+    eps : ndarray
+        The eps values compared.
+    true_eigenvalues, predicted_eigenvalues : tuple of ndarray
+        Per eps: the true return map's multipliers and Thm. 1's eigenvalues of DP_bar, paired.
+    error : ndarray
+        Per eps: the largest distance between paired true and predicted eigenvalues.
+    slope : float or None
+        The fitted log-log slope of ``error`` against eps (theory: 2), or None with too few points.
+    true_fixed_points : tuple of ndarray
+        Per eps: the true fixed point in section coordinates.
+    method : str
+        How the predictions were computed (closed forms or numeric analysis per eps).
+    averageable : bool
+        Whether Def. 1 holds (at the smallest eps); if not, Thm. 1 does not apply.
+    verdict : str
+        :func:`analyze`'s leading-order verdict (at the smallest eps).
+    """
 
     model: str
     eps: np.ndarray
