@@ -195,8 +195,21 @@ x2 = "x2"
 """
 
 
-def test_branch_ends_where_the_phase_rate_reaches_zero() -> None:
+def test_branch_stops_where_the_guard_stops_being_transversal() -> None:
+    # Def. 1(iv) needs D gamma . F != 0 at x*: here D gamma . F = 1 - eps x1* = 1 - eps, which the analysis
+    # calls zero once it is <= RTOL max(1, |D gamma| max(1, |x*|)) = 1e-9, i.e. from eps = 1 - 1e-9 on;
+    # located by bisection in eps to 1e-10 (relative), before the phase rate reaches zero at eps = 1
     br = continuation(loads(STALL, source="<stall test model>"), "eps", 0.01, 2.0)
+    assert br.stop_reason.startswith("Def. 1(iv) fails at eps = 0.99999999")
+    ch = br.special("condition_change")
+    assert [c.condition["id"] for c in ch] == ["iv"] and ch[0].condition["to"] == "fail"
+    a, b = ch[0].condition["bracket"]
+    assert a <= 1 - 1e-9 + 1e-15 and 1 - 1e-9 - 1e-15 <= b and b - a <= 1e-10
+    assert br.points[-1].value == b and br.special_points[-1].kind == "end"
+
+
+def test_branch_ends_where_the_phase_rate_reaches_zero() -> None:
+    br = continuation(loads(STALL, source="<stall test model>"), "eps", 0.01, 2.0, stop_on_def1=False)
     assert "the phase rate became <= 0" in br.stop_reason
     for q in br.points:
         e = q.value
@@ -207,7 +220,9 @@ def test_branch_ends_where_the_phase_rate_reaches_zero() -> None:
         # the event time's error is the position error (~1e-12) over the crossing speed x1' = 1 - eps
         assert abs(q.flow_time + math.log1p(-e) / e) <= 1e-9 * q.flow_time + 1e-12 / (1 - e)
     assert 1 - br.values[-1] <= 1e-6             # the branch gets to the end
-    assert [s.kind for s in br.special_points] == ["validity_limit", "phase_rate_zero", "end"]
+    # (the change of Def. 1(iv) at eps = 1 - 1e-9, above, is reported only if the branch's last point is past it)
+    assert [s.kind for s in br.special_points if s.kind != "condition_change"] == ["validity_limit",
+                                                                                  "phase_rate_zero", "end"]
     val = br.validity
     assert val is not None and abs(val.phase_rate_zero - 1.0) <= 1e-8
 
@@ -271,12 +286,19 @@ def test_branch_stops_where_the_rank_condition_fails() -> None:
         assert abs(q.def1_checks["vi_c"] - (g - 1)) <= 1e-12
     assert all(q.verdict == "unstable" for q in br.points[:-1])   # W = q - 1 > 0 (Cor. 1, S0 = 1)
     # on the way down the prediction turns stable first (q = 10/9), the truth only at 10 (e^0.1 - 1)
-    assert [s.kind for s in br.special_points] == ["verdict_mismatch", "end"]
+    assert [s.kind for s in br.special_points] == ["verdict_mismatch", "condition_change", "end"]
     assert abs(br.special_points[0].value - 10 / 9) <= 1e-8
-    # without the stop the branch goes on through q = 1 (the true map does not notice) to the end
+    ch = br.special_points[1]
+    assert ch.point is br.points[-1] and ch.condition["id"] == "vi_c" and ch.condition["to"] == "fail"
+    # the analysis' evidence at the root: sigma_min(A1) = |q - 1| below its tolerance 1e-9 max(1, |S1|, ...)
+    assert ch.condition["after"]["values"]["sigma_min"] <= ch.condition["after"]["tolerance"]
+    # without the stop the branch goes on through q = 1 (the true map does not notice) to the end; the
+    # condition fails at q = 1 only (det A1 = q - 1 changes sign there), reported at the root
     full = continuation(model, "q", 2.0, 0.0, stop_on_def1=False)
     assert full.stop_reason == "reached stop = 0 (q = 0)"
-    assert [s.kind for s in full.special_points] == ["verdict_mismatch", "end"]
+    assert [s.kind for s in full.special_points] == ["verdict_mismatch", "condition_change", "end"]
+    assert abs(full.special_points[1].value - 1.0) <= 1e-12
+    assert "the determinant changes sign here" in full.special_points[1].message
     assert all(q.verdict == "stable" for q in full.points if q.value < 1)
 
 

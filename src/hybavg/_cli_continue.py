@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ._cli_common import parse_assignments, print_json
-from .continuation import EIG_ATOL, EIG_RTOL, Branch, continuation
+from .continuation import DEF1_STRIDE, EIG_ATOL, EIG_RTOL, Branch, continuation
 from .errors import ParameterError
 from .modelfile import load_model
 
@@ -43,6 +43,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--coords", metavar="NAMES", help="comma-separated section coordinates")
     p.add_argument("--max-points", type=int, default=400, metavar="N", help="most points on the branch (default 400)")
     p.add_argument("--step", type=float, metavar="DS", help="first arclength step (default |STOP - START|/100)")
+    p.add_argument("--def1-stride", type=int, default=DEF1_STRIDE, metavar="N",
+                   help=f"re-check every Def. 1 condition with the analysis at every N-th point and the last; a change "
+                        f"is located by bisection (default {DEF1_STRIDE}; 1: every point)")
     p.add_argument("--plot", metavar="FILE.png", help="save the fixed point, spectral radius and multipliers along "
                                                       "the branch, true and predicted, special points marked")
     p.add_argument("--json", action="store_true", help="print the branch as JSON (only that, on stdout)")
@@ -141,8 +144,11 @@ def run_continue(args: argparse.Namespace) -> int:
     guess = parse_assignments(args.guess, "--guess") or None
     if args.max_points < 2:
         raise ParameterError(f"--max-points must be at least 2, got {args.max_points}")
+    if args.def1_stride < 1:
+        raise ParameterError(f"--def1-stride must be at least 1, got {args.def1_stride}")
     br = continuation(system, name, start, stop, guess=guess, step=args.step, max_points=args.max_points,
                       eig_atol=atol, eig_rtol=rtol, section=args.section, coords=args.coords,
+                      def1_stride=args.def1_stride,
                       progress=bool(sys.stderr.isatty()) and not args.json and not getattr(args, "quiet", False))
     if args.plot:
         import matplotlib

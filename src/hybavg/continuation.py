@@ -57,14 +57,22 @@ G = 0, t_i . (y - y_i) = sigma, so the located point lies on the branch.
   stability that Thm. 1's eigenvalues at this parameter imply first disagrees with the true map's.
 * ``phase_rate_zero`` (first only): phi = min of the phase rate F1 over the nominal orbit {(x1, x2(p)) :
   x1 in [c, x1*]} through the branch's fixed point (Def. 1(i), docs/paper-notes.md item 6).
+* ``condition_change``: the status of a Def. 1 condition in :func:`hybavg.analyze` at the branch's
+  parameter values changes (every condition the analysis evaluates: (i)-(vi)(c)). The analysis runs at the
+  start, every ``def1_stride``-th point and the last; a change between two checks is found by bisection
+  over the points in between, then located by bisection in the parameter alone (the conditions are about
+  the averaging data at the parameters, not the true fixed point) to ``def1_xtol``; the special point
+  carries ``condition`` with the condition's id, the two statuses, the bracket and the analysis' evidence
+  (detail, values, tolerance) either side.
 * ``end``: the last point of the branch, with ``stop_reason``.
 
 Ends of a branch: the parameter leaves [start, stop] (the last point is solved at the end value), or
 ``max_points``, or no step can be taken (the map fails: guard not reached, phase rate not positive,
 grazing, domain left; a phase rate that reaches zero just past the last point is then located with the
-fixed point frozen there), or (``stop_on_def1``) the sign change of det S0 (Def. 1(vi)(a)) or of
-det(S1 + x1* S0 Df_bar) (Def. 1(vi)(c)) where that condition held at the start, located like the special
-points.
+fixed point frozen there), or (``stop_on_def1``) a condition that held at the start fails: a located
+``condition_change`` to 'fail' (the points beyond are dropped), or the sign change of det S0 (Def.
+1(vi)(a)) or of det(S1 + x1* S0 Df_bar) (Def. 1(vi)(c)), followed at every point with the closed-form
+prediction and located like the special points.
 """
 
 from __future__ import annotations
@@ -103,9 +111,13 @@ FD_REL_STEP = 1e-4
 MAX_TURN = 0.25
 #: Corrector: Newton iterations allowed per step.
 MAX_CORRECTOR_ITER = 12
+#: Default stride of the Def. 1 re-check: the analysis runs at every DEF1_STRIDE-th point (and the last).
+DEF1_STRIDE = 4
+#: Default bisection tolerance of a Def. 1 change: |b - a| <= DEF1_XTOL max(1, |a|, |b|) in the parameter.
+DEF1_XTOL = 1e-10
 
 KINDS = ("fold", "period_doubling", "neimark_sacker", "multiplier_zero", "validity_limit",
-         "verdict_mismatch", "phase_rate_zero", "end")
+         "verdict_mismatch", "phase_rate_zero", "condition_change", "end")
 
 
 class _MapFailure(Exception):
@@ -214,19 +226,25 @@ class SpecialPoint:
     ----------
     kind : str
         One of ``fold, period_doubling, neimark_sacker, multiplier_zero, validity_limit,
-        verdict_mismatch, phase_rate_zero, end``.
+        verdict_mismatch, phase_rate_zero, condition_change, end``.
     point : BranchPoint
         The point on the branch.
     message : str
         What happens there, in words.
     segment : int
         Index i of the branch segment (points i and i+1) it lies in.
+    condition : mapping or None
+        For ``condition_change``: ``id`` (``i, ii, iii, iv, v_a, v_b, vi_a, vi_b, vi_c``), ``label``
+        (e.g. ``(v)(b)``), ``from`` and ``to`` (statuses), ``bracket`` [a, b] (the parameter values
+        either side of the change; the point is at b) and the evidence ``before`` / ``after``
+        ({``status``, ``detail``, ``values``, ``tolerance``} of the analysis at a and at b).
     """
 
     kind: str
     point: BranchPoint
     message: str
     segment: int
+    condition: Mapping[str, Any] | None = None
 
     @property
     def value(self) -> float:
@@ -239,7 +257,8 @@ class SpecialPoint:
         return _json({"kind": self.kind, "params": d["params"], "fixed_point": d["fixed_point"],
                       "eigenvalues": d["eigenvalues"], "message": self.message,
                       **({"predicted_eigenvalues": d["predicted_eigenvalues"]} if "predicted_eigenvalues" in d
-                         else {})})
+                         else {}),
+                      **({"condition": dict(self.condition)} if self.condition is not None else {})})
 
 
 @dataclass(frozen=True)
@@ -380,6 +399,11 @@ class Branch:
     def plot(self, fig: Figure | None = None) -> BranchPlot:
         """:func:`plot_branch` of this branch."""
         return plot_branch(self, fig=fig)
+
+    def _repr_html_(self) -> str:
+        from ._html import branch_html
+
+        return branch_html(self)
 
 
 # ====================================================================== small helpers
@@ -641,6 +665,101 @@ class _PhaseRate:
         return best
 
 
+def _label(cid: str) -> str:
+    """'v_b' -> '(v)(b)'."""
+    return "(" + cid.replace("_", ")(") + ")"
+
+
+class _Def1Monitor:
+    """Def. 1 re-checked at any value of the continuation parameter: the condition table of
+    :func:`hybavg.analyze` there (every condition it evaluates, with its own tests and tolerances).
+
+    The conditions are statements about the averaging data (x*, f_bar, R, S0, S1) at the parameter values,
+    not about the true fixed point, so a change is located by bisection in the parameter alone (no map
+    evaluation), to |b - a| <= xtol max(1, |a|, |b|).
+    """
+
+    def __init__(self, system: HybridSystem, report: Any, param: str, stride: int, xtol: float) -> None:
+        self.system = system
+        self.guard = report.guard if len(system.modes) == 1 else None
+        self.param = param
+        self.stride = stride
+        self.xtol = xtol
+        self.ids = tuple(c.id for c in report.conditions)
+        self.start = {c.id: c.status for c in report.conditions}
+        self._cache: dict[float, tuple[Any, ...]] = {float(system.params[param]): tuple(report.conditions)}
+        self.calls = 0
+
+    def conditions(self, p: float) -> tuple[Any, ...]:
+        """The analysis' Condition objects at ``param = p`` (all 'unknown' where the analysis fails)."""
+        from .averaging import Condition, analyze
+
+        p = float(p)
+        hit = self._cache.get(p)
+        if hit is None:
+            self.calls += 1
+            try:
+                rep = analyze(self.system.with_params(**{self.param: p}), guard=self.guard)
+                by_id = {c.id: c for c in rep.conditions}
+                hit = tuple(by_id.get(cid) or Condition(cid, "unknown", "not evaluated") for cid in self.ids)
+            except (HybavgError, ArithmeticError, ValueError, TypeError) as exc:
+                hit = tuple(Condition(cid, "unknown", f"the analysis failed at {self.param} = {p:.12g}: {exc}")
+                            for cid in self.ids)
+            if len(self._cache) > 4096:
+                self._cache.clear()
+            self._cache[p] = hit
+        return hit
+
+    def status(self, p: float) -> tuple[str, ...]:
+        return tuple(c.status for c in self.conditions(p))
+
+    def changes(self, a: float, b: float) -> list[tuple[float, float]]:
+        """Brackets (lo, hi) of the status changes met going from ``a`` to ``b``, in that order: the status
+        at lo is that before the change, at hi the one after."""
+        out: list[tuple[float, float]] = []
+        target = self.status(b)
+        lo = a
+        for _ in range(len(self.ids) + 1):
+            s_lo = self.status(lo)
+            if s_lo == target:
+                break
+            hi = b
+            while abs(hi - lo) > self.xtol * max(1.0, abs(lo), abs(hi)):
+                mid = 0.5 * (lo + hi)
+                if mid in (lo, hi):
+                    break
+                if self.status(mid) == s_lo:
+                    lo = mid
+                else:
+                    hi = mid
+            out.append((lo, hi))
+            lo = hi
+        return out
+
+    def evidence(self, a: float, b: float) -> list[dict[str, Any]]:
+        """One record per condition whose status differs between a and b."""
+        out = []
+        for ca, cb in zip(self.conditions(a), self.conditions(b), strict=True):
+            if ca.status == cb.status:
+                continue
+            out.append({"id": ca.id, "label": _label(ca.id), "from": ca.status, "to": cb.status,
+                        "held_at_start": self.start.get(ca.id) == "pass", "bracket": [float(a), float(b)],
+                        "before": _json({"status": ca.status, "detail": ca.detail, "values": dict(ca.values),
+                                         "tolerance": ca.tolerance}),
+                        "after": _json({"status": cb.status, "detail": cb.detail, "values": dict(cb.values),
+                                        "tolerance": cb.tolerance})})
+        return out
+
+
+def _condition_message(ev: Mapping[str, Any], param: str) -> str:
+    a, b = ev["bracket"]
+    what = (f"Def. 1{ev['label']} {ev['from']} -> {ev['to']} between {param} = {a:.12g} and {b:.12g}: before: "
+            f"{ev['before']['detail']}; after: {ev['after']['detail']}")
+    if ev["to"] == "fail":
+        what += "; Thm. 1 does not apply beyond"
+    return what
+
+
 # ====================================================================== the continuation engine
 @dataclass
 class _State:
@@ -781,7 +900,8 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                  tol: float = 1e-12, eig_atol: float = EIG_ATOL, eig_rtol: float = EIG_RTOL,
                  section: str | None = None, coords: Sequence[str] | str | None = None, on: str | None = None,
                  rtol: float = 1e-12, atol: float = 1e-14, max_time: float | None = None,
-                 stop_on_def1: bool = True, progress: bool = True) -> Branch:
+                 stop_on_def1: bool = True, def1_stride: int = DEF1_STRIDE, def1_xtol: float = DEF1_XTOL,
+                 progress: bool = True) -> Branch:
     r"""Pseudo-arclength continuation of a fixed point of the true return map in one parameter.
 
     Parameters
@@ -817,9 +937,19 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         Passed to :func:`hybavg.return_map`.
     stop_on_def1 : bool
         End the branch where a Def. 1 condition that holds at the start fails: (vi)(a) det S0 = 0 or
-        (vi)(c) det(S1 + x1* S0 Df_bar) = 0, located like the special points (with the closed-form
-        prediction; with the analysis at every point this check is not made). The map failing (guard
-        not reached, phase rate not positive, grazing: Def. 1(i), (iv)) always ends the branch.
+        (vi)(c) det(S1 + x1* S0 Df_bar) = 0 at every point (signed test functions of the closed-form
+        prediction, located like the special points), and any condition the analysis reports as
+        failing at a re-check (see ``def1_stride``). The map failing (guard not reached, phase rate not
+        positive, grazing: Def. 1(i), (iv)) always ends the branch.
+    def1_stride : int
+        Def. 1 re-check: :func:`hybavg.analyze` (every condition it evaluates at a parameter point) runs at
+        the start, at every ``def1_stride``-th point and at the last; a change of any condition's status
+        between two checks is located by bisection in the parameter (to ``def1_xtol``) and reported as a
+        ``condition_change`` special point with the evidence either side. A condition that fails and
+        holds again between two checks is not seen: ``def1_stride=1`` checks every point (each check
+        costs one analysis, about a second for a small model).
+    def1_xtol : float
+        Bisection tolerance of a Def. 1 change: |b - a| <= def1_xtol max(1, |a|, |b|).
     progress : bool
         Show a tqdm progress counter over the points on stderr, when stderr is a terminal (never in
         a pipe, a log file or a notebook without one).
@@ -868,6 +998,10 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         raise ParameterError(f"eig_rtol must be >= 0 and finite, got {eig_rtol!r}")
     if int(max_points) < 2:
         raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
+    if isinstance(def1_stride, bool) or not isinstance(def1_stride, int | np.integer) or def1_stride < 1:
+        raise ParameterError(f"def1_stride must be an integer >= 1, got {def1_stride!r}")
+    if not (def1_xtol > 0 and math.isfinite(def1_xtol)):
+        raise ParameterError(f"def1_xtol must be positive and finite, got {def1_xtol!r}")
     span = abs(stop - start)
     ds = float(step) if step is not None else span / 100
     ds_max = float(max_step) if max_step is not None else max(span / 50, ds)
@@ -882,6 +1016,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     eng = _Engine(fam, tol)
     pred: _Prediction | None = None
     rate: _PhaseRate | None = None
+    report0 = None          # the analysis at the start (Def. 1's table), also without a prediction
     if avg is not None and rm.on != "reset":
         notes.append("no averaged prediction: Thm. 1 is about the reset-image section x1 = 0, not a guard section")
     if avg is not None and rm.on == "reset":
@@ -890,6 +1025,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         except HybavgError as exc:
             notes.append(f"no averaged prediction: {exc}")
         if pred is not None:
+            report0 = pred.report
             if not pred.available:
                 notes.append(f"no averaged prediction: {pred.report.reason}")
                 pred = None
@@ -898,6 +1034,9 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                 if not pred.averageable:
                     notes.append("Def. 1 fails at the start (see hybavg analyze): Thm. 1's prediction is "
                                  "shown but carries no guarantee")
+    monitor = (_Def1Monitor(system, report0, param, int(def1_stride), float(def1_xtol))
+               if report0 is not None else None)
+    if avg is not None and rm.on == "reset":
         if len(system.modes) == 1:
             try:
                 rate = _PhaseRate(system, rm.section)
@@ -921,8 +1060,7 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
 
     def tests(q: BranchPoint) -> dict[str, float]:
         out = _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
-        if stop_on_def1:
-            out.update({f"def1_{k}": v for k, v in q.def1_checks.items()})
+        out.update({f"def1_{k}": v for k, v in q.def1_checks.items()})
         return out
 
     # ---- first point: Newton at p = start
@@ -966,6 +1104,65 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         bar.update(1)
 
     def1_hit: list[Any] = []     # [point, message] where a Def. 1 condition that held at the start fails
+    checked = [0]                # the last point the Def. 1 re-check has seen
+    cut: list[Any] = []          # [segment, state, point, tangent, message]: a re-check stops the branch there
+
+    def point_at(i: int, p: float) -> tuple[_State | None, BranchPoint, np.ndarray | None, str]:
+        """The branch point at parameter value p in segment i (a corrector solve at fixed p)."""
+        ya, yb = states[i].y, states[i + 1].y
+        frac = (p - ya[-1]) / (yb[-1] - ya[-1]) if yb[-1] != ya[-1] else 0.5
+        try:
+            st, _ = eng.correct(ya + frac * (yb - ya), None, None, 0.0, fixed_p=p)
+            t = eng.tangent(st, tangents[i])
+            return st, make_point(st, points[i].arclength + float(np.linalg.norm(st.y - ya)), t), t, ""
+        except (_MapFailure, _CorrectorFailure) as exc:
+            k = i if abs(p - ya[-1]) <= abs(p - yb[-1]) else i + 1
+            return None, points[k], None, (f" (shown at the nearest branch point: no fixed point solved at "
+                                          f"{param} = {p:.12g}: {exc})")
+
+    def recheck(k: int) -> None:
+        """Def. 1 re-checked from the last checked point to point k; each change located and reported."""
+        assert monitor is not None
+        while checked[0] < k and not cut:
+            j = checked[0]
+            s_j = monitor.status(points[j].value)
+            if monitor.status(points[k].value) == s_j:
+                checked[0] = k
+                return
+            a, b = j, k                          # the first segment with a change, by bisection on the index
+            while b - a > 1:
+                m = (a + b) // 2
+                a, b = (m, b) if monitor.status(points[m].value) == s_j else (a, m)
+            last_seg = def1_hit and a == len(points) - 2
+            for pa, pb in monitor.changes(points[a].value, points[a + 1].value):
+                st, q, t, how = point_at(a, pb)
+                for ev in monitor.evidence(pa, pb):
+                    if last_seg and f"def1_{ev['id']}" in _DEF1_KINDS and ev["to"] == "fail":
+                        st, q, how = None, points[-1], ""   # the sign change of the test function, located
+                    msg = _condition_message(ev, param) + how
+                    specials.append(SpecialPoint(kind="condition_change", point=q, message=msg, segment=a,
+                                                 condition=MappingProxyType(ev)))
+                    if (stop_on_def1 and not cut and ev["to"] == "fail" and ev["held_at_start"]
+                            and not (last_seg and st is None and q is points[-1])):
+                        cut[:] = [a, st, q, t, f"Def. 1{ev['label']} fails at {param} = {q.value:.12g}: "
+                                                f"{ev['after']['detail']}; Thm. 1 does not apply beyond (the "
+                                                f"branch stops, stop_on_def1=True)"]
+                if cut:
+                    return
+            checked[0] = a + 1
+
+    def apply_cut() -> str:
+        """Drop the branch beyond the point where a re-check found a condition failing; its stop reason."""
+        seg, st_c, q_c, t_c, msg = cut
+        keep = seg + 1 if st_c is not None or q_c is points[seg] else seg + 2
+        del points[keep:], states[keep:], tangents[keep:]
+        if st_c is not None:
+            points.append(q_c)
+            states.append(st_c)
+            tangents.append(t_c)
+        specials[:] = [s for s in specials if s.segment < seg or (s.segment == seg
+                                                                  and s.point.arclength <= q_c.arclength)]
+        return str(msg)
 
     def on_segment(i: int, sigma: float) -> tuple[_State, BranchPoint]:
         y_i, t_i = states[i].y, tangents[i]
@@ -1007,8 +1204,18 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
                              f"not located: {exc}")
                 continue
             if kind in _DEF1_KINDS:
-                if not def1_hit or q.arclength < def1_hit[0].arclength:
-                    def1_hit[:] = [q, _DEF1_KINDS[kind].format(at=f"{param} = {q.value:.12g}")]
+                if stop_on_def1:
+                    if not def1_hit or q.arclength < def1_hit[0].arclength:
+                        def1_hit[:] = [q, _DEF1_KINDS[kind].format(at=f"{param} = {q.value:.12g}")]
+                elif monitor is not None:
+                    # a root of det S0 or det A1 without a stop: the condition fails at this point (the
+                    # determinant changes sign through it), which a re-check at a stride would not see
+                    for ev in monitor.evidence(points[i].value, q.value):
+                        if ev["id"] == kind[len("def1_"):]:
+                            specials.append(SpecialPoint(
+                                kind="condition_change", point=q, segment=i, condition=MappingProxyType(ev),
+                                message=_condition_message(ev, param) + " (the determinant changes sign here: "
+                                        "the condition fails at this point)"))
                 continue
             if def1_hit and q.arclength > def1_hit[0].arclength:
                 continue            # beyond the point where the branch stops
@@ -1058,6 +1265,10 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
             locate(i)
             if def1_hit:
                 break
+            if monitor is not None and (len(points) - 1) % monitor.stride == 0:
+                recheck(len(points) - 1)
+                if cut:
+                    break
             if iters <= 3:
                 ds = min(ds * 1.6, ds_max)
             elif iters >= 6:
@@ -1080,6 +1291,10 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     finally:
         if bar is not None:
             bar.close()
+    if monitor is not None:
+        recheck(len(points) - 1)
+        if cut:
+            stop_reason = apply_cut()
     specials.sort(key=lambda s: (s.segment, s.point.arclength))
     specials.append(SpecialPoint(kind="end", point=points[-1], message=stop_reason, segment=len(points) - 2))
     validity = None
