@@ -5,7 +5,7 @@ Closed forms, derived here from the corrected stance equations (docs/paper-notes
 f_bar(a) = (k - a beta)/(2 omega). The averaged ODE a' = eps f_bar(a) is linear:
 a(s) = a* + (a0 - a*) exp(-eps beta s/(2 omega)), a* = k/beta. Over one phase period pi:
 Q_bar contracts deviations by exp(-pi eps beta/(2 omega)); DR_bar(a*) = 1 - eps g beta^2/(k omega^3)
-(eq. vhResetFFT, exact in eps because x* lies on the guard for every eps), so
+(eq. (32) (vhResetFFT), exact in eps because x* lies on the guard for every eps), so
 DP_bar(a*) = (1 - eps g beta^2/(k omega^3)) exp(-pi eps beta/(2 omega)).
 """
 

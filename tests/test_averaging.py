@@ -37,7 +37,7 @@ def _syms(system, *names):
 
 
 def test_hopper_averaged_field_closed_form(hopper, hopper_report) -> None:
-    # Corrected eq. (vertHopVF): a' = -eps v cos(psi)/omega, v = omega (a beta - k) cos(psi). In phase
+    # Corrected eq. (25) (vertHopVF): a' = -eps v cos(psi)/omega, v = omega (a beta - k) cos(psi). In phase
     # time (divide by omega): da/dpsi = -eps (a beta - k) cos^2(psi)/omega; the average over [0, pi]
     # of cos^2 is 1/2, so f_bar(a) = (k - a beta)/(2 omega) and Df_bar = -beta/(2 omega).
     a, k, beta, omega = _syms(hopper, "a", "k", "beta", "omega")
@@ -52,7 +52,7 @@ def test_hopper_averaged_field_closed_form(hopper, hopper_report) -> None:
 
 
 def test_hopper_DRbar_S0_S1_W(hopper, hopper_report) -> None:
-    # eq. (npDRgeneral) at x* = (pi, k/beta): D gamma = (omega, eps beta^2/k), F = (omega, 0),
+    # eq. (4) (npDRgeneral) at x* = (pi, k/beta): D gamma = (omega, eps beta^2/k), F = (omega, 0),
     # D_2 R = 1, D_1 R = g/omega^2, so DR_bar = 1 - (g/omega)(eps beta^2/k)/omega^2 exactly in eps.
     k, beta, omega, g, eps = _syms(hopper, "k", "beta", "omega", "g", "eps")
     rep = hopper_report
@@ -313,7 +313,7 @@ def test_analyze_accepts_names_and_overrides_eps(hopper) -> None:
 
 def test_S0_varying_with_x2_fails_vi_a() -> None:
     # R_2 = x2 + 0.1 x2^2 with constant flow time: DR_bar(x2) = 1 + 0.2 x2 at eps = 0, so S0 depends on
-    # x2 (against the footnote to eq. DRtaylor), although S0(x2* = 0) = 1.
+    # x2 (against the footnote to eq. (7) (DRtaylor)), although S0(x2* = 0) = 1.
     rep = analyze(_simple(flow={"x1": "1", "x2": "-eps*x2"},
                           guards=[hybavg.Guard(name="g", expr="x1 - 1", direction="rising",
                                                reset={"x1": "0", "x2": "x2 + 0.1*x2**2"})],

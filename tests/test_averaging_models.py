@@ -1,5 +1,5 @@
 """The averaging analysis on test-only models: variable flow time (the tau correction of eq.
-(npDRgeneral)), and two slow states with a non-identity orthogonal S0 (Cor. 1's W with S0^T).
+(4) (npDRgeneral)), and two slow states with a non-identity orthogonal S0 (Cor. 1's W with S0^T).
 
 Expected values are derived by hand in the comments.
 """
@@ -21,7 +21,7 @@ from hybavg.averaging import _scipy_true_fixed_point, analyze, compare, reduced_
 # ---------------------------------------------------------------------------- variable flow time
 TILTED = """
 # Test model: phase th, slow (y1, y2); the guard is tilted in y and the reset depends on th, so the
-# time-to-event correction of eq. (npDRgeneral) matters.
+# time-to-event correction of eq. (4) (npDRgeneral) matters.
 name = "tilted"
 [state]
 phase = "th"
@@ -54,7 +54,7 @@ def tilted() -> hybavg.HybridSystem:
 def _tilted_DRbar(eps: float) -> np.ndarray:
     # At x* = (1, 1, 0.5): D_2 R = I, D_1 R_2 = (0.4 y2, 0.3 cos 0) = (0.2, 0.3), F(x*) = (1, 0, 0.2 eps),
     # so DR.F = (0.2, 0.3 + 0.2 eps); D_2 gamma = -eps (0.3, -0.25), D gamma.F = 1 + 0.05 eps^2.
-    # eq. (npDRgeneral): DR_bar = I - (DR.F)(D_2 gamma)/(D gamma.F).
+    # eq. (4) (npDRgeneral): DR_bar = I - (DR.F)(D_2 gamma)/(D gamma.F).
     drf = np.array([0.2, 0.3 + 0.2 * eps])
     d2g = -eps * np.array([0.3, -0.25])
     return np.eye(2) - np.outer(drf, d2g) / (1 + 0.05 * eps**2)
@@ -92,7 +92,7 @@ def test_tilted_DRbar_against_finite_differences(tilted) -> None:
 
 
 def test_hopper_DRbar_against_finite_differences() -> None:
-    # The tan guard at eps = 2: DR_bar = 1 - eps g beta^2/(k omega^3) = 0.96076 (eq. npDRgeneral)
+    # The tan guard at eps = 2: DR_bar = 1 - eps g beta^2/(k omega^3) = 0.96076 (eq. (4) (npDRgeneral))
     hopper = hybavg.load_model("hopper")
     a = 0.04
     h = 1e-6

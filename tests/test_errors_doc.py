@@ -83,7 +83,7 @@ TRIGGERS: dict[str, tuple[Callable[[], Any], str]] = {
 
 
 def _guard_never_reached() -> Any:
-    """eq. (TTI) for a guard gamma = -1 - psi**2 < 0 that no flow ever reaches."""
+    """eq. (1) (TTI) for a guard gamma = -1 - psi**2 < 0 that no flow ever reaches."""
     system = hybrid_system(name="never", states=["psi", "a"], params={"eps": 0.1},
                            flow={"psi": "1", "a": "-eps*a"},
                            guards=[{"name": "g", "expr": "-1 - psi**2", "direction": "rising",

@@ -37,7 +37,7 @@ def test_model_file(monkeypatch, tmp_path, capsys) -> None:
     # the lines docs/tutorial.md quotes: f_bar = u - x (the pulse averages to 1), DR_bar = 1 - eps k,
     # S1 = -k, W = S1 + x1* Df_bar = -k - 2 pi
     for line in ("f_bar(x2) = u - x   [symbolic", "Df_bar(x2*) = -1", "x1* = 6.2831853",
-                 "DR_bar(x2*) = -eps*k + 1 = 0.95   (eq. npDRgeneral)", "S1 = -k = -0.5   [symbolic",
+                 "DR_bar(x2*) = -eps*k + 1 = 0.95   (eq. (4) (npDRgeneral))", "S1 = -k = -0.5   [symbolic",
                  "DP_bar = DR_bar (I + eps x1* Df_bar) = 0.3530974 at eps = 0.1",
                  "W = S0^T S1 + x1* Df_bar = -k - 2*pi = -6.7831853",
                  "W + W^T negative definite (Cor. 1): yes"):

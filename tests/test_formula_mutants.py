@@ -30,7 +30,7 @@ return_map_module = importlib.import_module("hybavg.return_map")
 def _shifted(c: str = "1") -> hybavg.HybridSystem:
     """x1' = 1, x2' = eps (x1 - x2); the guard x1 = 2 resets x1 to c = 1 (Def. 1(v)(a) up to a shift).
 
-    The phase runs over [c, x1*] = [1, 2], L = x1* - c = 1, and eq. (AveragedSystem) gives
+    The phase runs over [c, x1*] = [1, 2], L = x1* - c = 1, and eq. (6) (AveragedSystem) gives
     f_bar(x2) = (1/L) int_1^2 (x1 - x2) dx1 = 3/2 - x2 (dividing by x1* = 2 instead: 3/4 - x2/2).
     x2* = 3/2, Df_bar = -1, DR_bar = 1, DP_bar = 1 + eps L Df_bar = 1 - eps.
     """

@@ -261,7 +261,7 @@ def test_bad_arguments(hopper):
 def test_physical_hopper_two_modes_same_multiplier(eps):
     """The stance/flight model in (z, zdot) on the touchdown guard: a cycle of two modes, two guards
     (identity resets, different flows, so the saltation matters at both). At touchdown psi = 0 and
-    zdot = -omega a (eq. (vhEPcoords)), a linear conjugacy to the phase-energy map: the same
+    zdot = -omega a (eq. (23) (vhEPcoords)), a linear conjugacy to the phase-energy map: the same
     multiplier, the fixed point zdot* = -omega k/beta, the period pi/omega + 2 omega a*/g."""
     P = return_map("hopper-physical", section="touchdown", params={"eps": eps})
     assert P.coords == ("zdot",) and P.eliminated == "z"

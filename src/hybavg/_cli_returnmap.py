@@ -28,8 +28,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``returnmap`` subcommand to an argparse subparsers object (sets ``func=run``)."""
     p = subparsers.add_parser(
         "returnmap", help="fixed point and multipliers of the true (flow-and-reset) return map",
-        description="Newton's method on the true return map P (eq. (equiv)) with its exact Jacobian "
-                    "(variational equations and the saltation correction of eq. (gradTTI)); prints the "
+        description="Newton's method on the true return map P (eq. (10) (equiv)) with its exact Jacobian "
+                    "(variational equations and the saltation correction of eq. (3) (gradTTI)); prints the "
                     "fixed point, DP, its eigenvalues and the period.")
     p.add_argument("model", metavar="MODEL", help="built-in model name (see `hybavg models`) or a .toml path")
     p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",

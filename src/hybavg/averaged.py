@@ -2,18 +2,18 @@ r"""The averaged system as an object: the averaged flow in phase time and the av
 
 :func:`averaged_system` turns an averageable single-mode model into an :class:`AveragedSystem`:
 
-* the **averaged flow** x2' = eps f_bar(x2) in phase time s (eq. (AveragedSystem); f_bar is the
+* the **averaged flow** x2' = eps f_bar(x2) in phase time s (eq. (6) (AveragedSystem); f_bar is the
   average per unit phase, the model's field divided by its constant nominal phase rate omega,
   docs/paper-notes.md#2), with :meth:`AveragedSystem.simulate` for a trajectory over a number of cycles;
 * the **averaged return map** P_bar = R_bar o Q_bar (Sec. III-B), Q_bar the flow of eps f_bar for
   one phase period L = x1* - c (c = pi_1 R, 0 unless the reset shifts the phase), R_bar the reduced
-  reset of eq. (vftRst) (:func:`hybavg.reduced_reset`), and its Jacobian
+  reset of eq. (2) (vftRst) (:func:`hybavg.reduced_reset`), and its Jacobian
   DP_bar = DR_bar(Q_bar(x2)) DQ_bar(x2).
 
 Derivation of DQ_bar (not copied from the paper): Q_bar(x2) = y(L) with y' = eps f_bar(y),
 y(0) = x2, so DQ_bar = Y(L) with Y' = eps Df_bar(y) Y, Y(0) = I. At an equilibrium x2* of f_bar the
 coefficient is constant and DQ_bar(x2*) = expm(eps L Df_bar(x2*)) = I + eps L Df_bar + O(eps^2),
-the first-order form Thm. 1 uses (eq. (retMapJac1): DP_bar = DR_bar (I + eps x1* Df_bar)). Since
+the first-order form Thm. 1 uses (eq. (19) (retMapJac1): DP_bar = DR_bar (I + eps x1* Df_bar)). Since
 f_bar(x2*) = 0 (Def. 1(iii)) and R_bar(x2*) = pi_2 R(x*) = x2* (the flow time tau(x*) = 0 because x*
 lies on the guard, Def. 1(iv), (v)(b)), x2* is a fixed point of P_bar for every eps.
 
@@ -200,7 +200,7 @@ class AveragedSystem:
 
     # ------------------------------------------------------------------ the averaged field
     def f_bar(self, x2: Any) -> np.ndarray:
-        """f_bar(x2), the average per unit phase of eq. (AveragedSystem)."""
+        """f_bar(x2), the average per unit phase of eq. (6) (AveragedSystem)."""
         return self._fbar(_as_vector(x2, len(self.slow), self.slow))
 
     def Df_bar(self, x2: Any) -> np.ndarray:
@@ -295,7 +295,7 @@ class AveragedSystem:
         return np.asarray(y[n:], dtype=float).reshape(n, n)
 
     def R(self, x2: Any) -> np.ndarray:
-        """R_bar(x2) of eq. (vftRst): the model's own flow (at this eps) from (x1*, x2) to the guard, then
+        """R_bar(x2) of eq. (2) (vftRst): the model's own flow (at this eps) from (x1*, x2) to the guard, then
         pi_2 of the reset (:func:`hybavg.reduced_reset`)."""
         from .averaging import reduced_reset
 
@@ -303,7 +303,7 @@ class AveragedSystem:
         return np.asarray(reduced_reset(self.system, x.tolist(), guard=self.report.guard), dtype=float)
 
     def DR(self, x2: Any) -> np.ndarray:
-        """DR_bar(x2): eq. (npDRgeneral) (exact) at x2*, central differences of R_bar elsewhere."""
+        """DR_bar(x2): eq. (4) (npDRgeneral) (exact) at x2*, central differences of R_bar elsewhere."""
         x = _as_vector(x2, len(self.slow), self.slow)
         n = len(x)
         if np.allclose(x, self.x2_star, rtol=1e-13, atol=1e-15):

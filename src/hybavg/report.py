@@ -6,7 +6,7 @@ the averaged system and, for the hopper of Sec. IV, the Fig. 3 experiment and th
 Sec. IV-C) and returns a :class:`ModelReport`; :func:`write_report` writes the files.
 
 The hopper experiment (Sec. IV-C, Fig. 3). Two runs, from touchdown (psi = 0, z = z0,
-zdot = -a0 omega by eq. (vhEPcoords)) with a0 below and above a* = k/beta:
+zdot = -a0 omega by eq. (23) (vhEPcoords)) with a0 below and above a* = k/beta:
 
 * the physical hopper (built-in ``hopper-physical``: stance and flight in (z, zdot)) gives z(t) and
   the wall clock with flight included;
@@ -15,7 +15,7 @@ zdot = -a0 omega by eq. (vhEPcoords)) with a0 below and above a* = k/beta:
 * the averaged ODE a' = eps f_bar(a) (:func:`hybavg.averaged_system`) in phase time.
 
 The energy coordinate a along the physical trajectory is a = sqrt((z0 - z)^2 + (zdot/omega)^2) in
-stance (eq. (vhEPcoords)); in flight it is the value the touchdown reset will give,
+stance (eq. (23) (vhEPcoords)); in flight it is the value the touchdown reset will give,
 a = sqrt(zdot^2 + 2 g (z - z0))/omega (flight conserves zdot^2/2 + g z; at touchdown z = z0 and
 a = |zdot|/omega), constant during the flight. The averaged ODE is held during flight (the flight
 is folded into the reset; the averaged flow runs in phase time only).
@@ -189,7 +189,7 @@ def is_paper_hopper(system: HybridSystem) -> bool:
 
 def _physical_a(z: np.ndarray, zdot: np.ndarray, flight: np.ndarray, z0: float, omega: float, g: float
                 ) -> np.ndarray:
-    stance_a = np.sqrt((z0 - z) ** 2 + (zdot / omega) ** 2)                    # eq. (vhEPcoords)
+    stance_a = np.sqrt((z0 - z) ** 2 + (zdot / omega) ** 2)                    # eq. (23) (vhEPcoords)
     flight_a = np.sqrt(np.maximum(zdot**2 + 2 * g * (z - z0), 0.0)) / omega    # touchdown value
     return np.where(flight, flight_a, stance_a)
 
@@ -333,16 +333,16 @@ def hopper_claims(system: HybridSystem, rep: AveragingReport, exp: HopperExperim
     a_s = system.symbol("a")
     want_f = (system.symbol("k") - a_s * system.symbol("beta")) / (2 * system.symbol("omega"))
     same_f = fb is not None and sp.simplify(sp.sympify(fb[0]) - want_f) == 0
-    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (vertHopAvgVF)",
+    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (28) (vertHopAvgVF)",
                      f"f_bar = {sp.sstr(fb[0]) if fb else 'n/a'} ({rep.averaged_field.method})", _agree(same_f),
                      "with the corrected a-equation; with the printed one (no 1/omega) the average would be "
                      "omega times larger"))
     dr_want = 1 - eps * g * beta**2 / (k * omega**3)
     dr = float(np.atleast_2d(rep.DRbar)[0, 0])
-    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (vhResetFFT)",
+    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (32) (vhResetFFT)",
                      f"DR_bar(x2*) = {sp.sstr(rep.DRbar_expr[0, 0]) if rep.DRbar_expr is not None else ''} = "
                      f"{dr:.10g} (formula: {dr_want:.10g})", _agree(abs(dr - dr_want) <= 1e-9),
-                     "eq. (npDRgeneral) with the variable flow time; exact in eps at x*"))
+                     "eq. (4) (npDRgeneral) with the variable flow time; exact in eps at x*"))
     s0 = float(np.atleast_2d(rep.S0)[0, 0])
     out.append(Claim("S0 orthogonal", "S0 = 1 satisfies the orthogonality condition", f"S0 = {s0:.12g}",
                      _agree(abs(s0 - 1) <= 1e-12 and rep.orthogonal_reset.applies), "Def. 'orthogonal reset'"))
@@ -622,7 +622,7 @@ def to_markdown(rep: ModelReport, figures: Sequence[str] = ()) -> str:
            "Equations as hybavg read them (definitions substituted):", "", "```", *_equations(s), "```", ""]
     if is_paper_hopper(s):
         md += ["Corrections of the printed paper that apply here (docs/paper-notes.md): the a-equation of "
-               "eq. (vertHopVF) carries the factor 1/omega the print lacks (item 1); the flow is divided by "
+               "eq. (25) (vertHopVF) carries the factor 1/omega the print lacks (item 1); the flow is divided by "
                "omega to reach phase time (item 2); the guard has poles and a false root branch, so liftoff is "
                "its rising root with psi in (pi/2, 3pi/2) (item 5).", ""]
     def1 = [("(" + c.id.replace("_", ")(") + ")", c.status, c.detail) for c in a.conditions]

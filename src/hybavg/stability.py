@@ -1,11 +1,11 @@
 """Linear-algebra tests of Def. 1(vi), Cor. 1's certificate and the leading-order stability verdict.
 
-Everything here works on numbers (NumPy arrays): ``S0``, ``S1`` (Def. 1(vi), eq. DRtaylor),
-``Df_bar`` (the Jacobian of eq. AveragedSystem at x2*) and the phase period ``x1*``. Rank questions are
+Everything here works on numbers (NumPy arrays): ``S0``, ``S1`` (Def. 1(vi), eq. (7) (DRtaylor)),
+``Df_bar`` (the Jacobian of eq. (6) (AveragedSystem) at x2*) and the phase period ``x1*``. Rank questions are
 answered with singular values against a stated tolerance, never with ``det == 0``.
 
 Notation: DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)) (Thm. 1) = S0 + eps A1 + O(eps^2) with
-A1 = S1 + x1* S0 Df_bar (eq. retMapJac1). When S0 is orthogonal, DP_bar = S0 (I + eps W) + O(eps^2)
+A1 = S1 + x1* S0 Df_bar (eq. (19) (retMapJac1)). When S0 is orthogonal, DP_bar = S0 (I + eps W) + O(eps^2)
 with W = S0^T S1 + x1* Df_bar, because S0^{-1} = S0^T (proof of Cor. 1). Def. "orthogonal reset"
 prints W = S0 S1 + x1* Df_bar, which is the same only when S0^2 = I; we use S0^T (docs/paper-notes.md#3).
 """

@@ -12,8 +12,8 @@ At each grid point p:
   last grid axis. Its status, fixed point, multipliers and spectral radius.
 * **Prediction** (Thm. 1). DP_bar(p) = DR_bar(x2*) (I + eps x1* Df_bar(x2*)) and its eigenvalues, and the
   leading-order verdict (:func:`hybavg.stability.leading_order_verdict`). :func:`hybavg.analyze` runs
-  once, at the sweep's base parameters; when it gives closed forms for DR_bar (eq. npDRgeneral), S0, S1
-  (eq. DRtaylor) and Df_bar (eq. AveragedSystem), they are turned into NumPy functions of the parameters
+  once, at the sweep's base parameters; when it gives closed forms for DR_bar (eq. (4) (npDRgeneral)), S0, S1
+  (eq. (7) (DRtaylor)) and Df_bar (eq. (6) (AveragedSystem)), they are turned into NumPy functions of the parameters
   once and evaluated at every point, and the parameter-dependent parts of Def. 1 are checked again per
   point with numbers: (i) x1* - c > 0, (iii), (iv), (v)(b), (vi)(a)-(c) (:class:`_ClosedForm`); (ii)
   and (v)(a) concern the form of F and R and are taken from the analysis. SymPy's closed forms hold
