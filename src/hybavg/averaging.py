@@ -260,6 +260,10 @@ class AveragingReport:
 
         return report_markdown(self)
 
+    def _repr_html_(self) -> str:
+        from ._html import report_html
+        return report_html(self)
+
     def to_latex(self) -> str:
         """The closed forms f_bar, Df_bar, DR_bar, S0, S1, W (and their values) as a LaTeX align* block."""
         from .formatting import report_latex
@@ -1063,7 +1067,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
 
     # ---- (vi) DR_bar, S0, S1
     DRbar = _mat_value(num, gs["DRbar"])
-    taylor_method = "symbolic (eps-series of eq. npDRgeneral)"
+    taylor_method = "symbolic (eps-series of eq. (4) (npDRgeneral))"
     if gs["S0"] is not None:
         S0 = _mat_value(num, gs["S0"])
         S1 = _mat_value(num, gs["S1"])
@@ -1075,7 +1079,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
         Df = None
     if not finite:
         why = (f"DR_bar(x2*) = {_fmt_mat(DRbar)}, S0 = {_fmt_mat(S0)}, S1 = {_fmt_mat(S1)} are not all finite "
-               "(eq. npDRgeneral needs D gamma . F != 0 and a reset that is differentiable at x*)")
+               "(eq. (4) (npDRgeneral) needs D gamma . F != 0 and a reset that is differentiable at x*)")
         for cid in ("vi_a", "vi_b", "vi_c"):
             conds[cid] = Condition(cid, "unknown", why)
     else:
@@ -1207,7 +1211,7 @@ def _S0_constancy(core: _Core, gs: dict[str, Any], num: _Num, x1s: float, x2s: n
         return False, f"could not check that S0 is constant ({exc})", math.nan
     ok = worst <= 1e-6
     return ok, ("S0 does not depend on x2 (sampled: |dS0/dx2| <= " + _fmt(worst) + ")" if ok else
-                f"S0 varies with x2 (|dS0/dx2| ~ {_fmt(worst)}), against the footnote to eq. (DRtaylor)"), worst
+                f"S0 varies with x2 (|dS0/dx2| ~ {_fmt(worst)}), against the footnote to eq. (7) (DRtaylor)"), worst
 
 
 # ====================================================================== true return map (reference)
@@ -1385,6 +1389,10 @@ class Comparison:
         from .formatting import comparison_markdown
 
         return comparison_markdown(self)
+
+    def _repr_html_(self) -> str:
+        from ._html import comparison_html
+        return comparison_html(self)
 
     def to_latex(self) -> str:
         """The comparison as a LaTeX tabular (eps, true and predicted eigenvalues, error)."""

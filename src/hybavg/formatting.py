@@ -13,7 +13,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .averaging import AveragingReport, Comparison
 
 __all__ = ["comparison_latex", "comparison_markdown", "eig_text", "fixed_point_markdown", "format_comparison",
-           "format_report", "report_latex", "report_markdown"]
+           "format_report", "paired_eigenvalues", "report_latex", "report_markdown"]
 
 
 def _expr_text(m: Any) -> str:
@@ -46,6 +46,31 @@ def eig_text(v: Any) -> str:
         z = complex(z)
         parts.append(f"{z.real:.8g}" if abs(z.imag) < 1e-14 else f"{z.real:.8g}{z.imag:+.8g}j")
     return ", ".join(parts)
+
+
+def paired_eigenvalues(true: Any, pred: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """The true eigenvalues in a fixed order (modulus, then imaginary part, descending) and the predicted
+    ones in the order of the best matching (the one the error uses), so that row by row the i-th true and
+    the i-th predicted eigenvalue are the pair compared."""
+    from scipy.optimize import linear_sum_assignment
+
+    t = np.asarray(true, dtype=complex).reshape(-1)
+    t = t[np.lexsort((-t.imag, -np.round(np.abs(t), 12)))]
+    if pred is None:
+        return t, None
+    p = np.asarray(pred, dtype=complex).reshape(-1)
+    if p.shape != t.shape:
+        return t, p
+    _, cols = linear_sum_assignment(np.abs(t[:, None] - p[None, :]))
+    return t, p[cols]
+
+
+def _comparison_rows(cmp: Comparison) -> list[tuple[float, str, str, float]]:
+    rows = []
+    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
+        ts, ps = paired_eigenvalues(t, p)
+        rows.append((float(e), eig_text(ts), eig_text(ps), float(err)))
+    return rows
 
 
 def _closed_and_value(m: Any, value: np.ndarray | None) -> str:
@@ -81,7 +106,7 @@ def format_report(rep: AveragingReport) -> str:
     lines.append(f"Df_bar(x2*) = {_closed_and_value(af.jacobian_expr, af.jacobian_at_fixed_point)}")
     lines.append(f"x1* = {af.phase_period:.8g}" + (f" (after a phase shift by {af.phase_shift:g})"
                                                     if af.phase_shift else ""))
-    lines.append(f"DR_bar(x2*) = {_closed_and_value(rep.DRbar_expr, rep.DRbar)}   (eq. npDRgeneral)")
+    lines.append(f"DR_bar(x2*) = {_closed_and_value(rep.DRbar_expr, rep.DRbar)}   (eq. (4) (npDRgeneral))")
     lines.append(f"S0 = {_closed_and_value(rep.S0_expr, rep.S0)}")
     lines.append(f"S1 = {_closed_and_value(rep.S1_expr, rep.S1)}   [{rep.taylor_method}]")
     multi = bool(af.modes)
@@ -111,14 +136,14 @@ def format_report(rep: AveragingReport) -> str:
 
 def format_comparison(cmp: Comparison) -> str:
     """The readable form of a comparison: one row per eps (columns sized to the longest entry, so
-    complex eigenvalues stay aligned) and the fitted slope."""
-    true_txt = [eig_text(t) for t in cmp.true_eigenvalues]
-    pred_txt = [eig_text(p) for p in cmp.predicted_eigenvalues]
-    wt = max([len("true eigenvalues"), *map(len, true_txt)])
-    wp = max([len("predicted (Thm. 1)"), *map(len, pred_txt)])
+    complex eigenvalues stay aligned; the predicted eigenvalues in the order of the true ones they are
+    matched with, :func:`paired_eigenvalues`) and the fitted slope."""
+    rows = _comparison_rows(cmp)
+    wt = max([len("true eigenvalues"), *(len(r[1]) for r in rows)])
+    wp = max([len("predicted (Thm. 1)"), *(len(r[2]) for r in rows)])
     lines = [f"model: {cmp.model}   true map: {cmp.method}",
              f"{'eps':>10}  {'true eigenvalues':<{wt}}  {'predicted (Thm. 1)':<{wp}}  {'error':>10}"]
-    for e, t, p, err in zip(cmp.eps, true_txt, pred_txt, cmp.error, strict=True):
+    for e, t, p, err in rows:
         lines.append(f"{e:>10.4g}  {t:<{wt}}  {p:<{wp}}  {err:>10.3e}")
     slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
     lines.append(f"fitted log-log slope of the error: {slope} (Thm. 1: 2, i.e. O(eps^2))")
@@ -199,8 +224,8 @@ def comparison_markdown(cmp: Comparison) -> str:
     """A comparison as a Markdown table with its fitted slope."""
     md = [f"**{cmp.model}**: true against predicted (Thm. 1) eigenvalues", "",
           "| eps | true | predicted | error |", "|---|---|---|---|"]
-    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
-        md.append(f"| {e:g} | {eig_text(t)} | {eig_text(p)} | {err:.3e} |")
+    for e, t, p, err in _comparison_rows(cmp):
+        md.append(f"| {e:g} | {t} | {p} | {err:.3e} |")
     slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
     md += ["", f"fitted log-log slope: {slope} (Thm. 1: 2)"]
     if not cmp.averageable:
@@ -211,8 +236,8 @@ def comparison_markdown(cmp: Comparison) -> str:
 def comparison_latex(cmp: Comparison) -> str:
     """A comparison as a LaTeX ``tabular``."""
     rows = [r"\begin{tabular}{rllr}", r"$\varepsilon$ & true & predicted (Thm.~1) & error \\ \hline"]
-    for e, t, p, err in zip(cmp.eps, cmp.true_eigenvalues, cmp.predicted_eigenvalues, cmp.error, strict=True):
-        rows.append(f"{e:g} & {eig_text(t)} & {eig_text(p)} & {err:.3e} \\\\")
+    for e, t, p, err in _comparison_rows(cmp):
+        rows.append(f"{e:g} & {t} & {p} & {err:.3e} \\\\")
     rows.append(r"\end{tabular}")
     return "\n".join(rows)
 

@@ -1,6 +1,6 @@
 r"""True (flow-and-reset) return maps of hybrid systems: evaluation, exact Jacobians, fixed points.
 
-This is the Poincare map of eq. (equiv) of De, Burden & Koditschek, "A Hybrid Dynamical Extension of
+This is the Poincare map of eq. (10) (equiv) of De, Burden & Koditschek, "A Hybrid Dynamical Extension of
 Averaging", the quantity whose linearisation Thm. 1 approximates by D P_bar = D R_bar (I + eps x1* D f_bar).
 
 Sections
@@ -21,9 +21,9 @@ phase; otherwise the state with the largest |d gamma/dx_j| at the reference poin
 Jacobian
 --------
 ``P.jacobian`` integrates the variational equation dX/dt = DF X with the flow and applies at every
-event the saltation (event-time) correction derived from eq. (gradTTI),
+event the saltation (event-time) correction derived from eq. (3) (gradTTI),
 D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x with F and Dgamma at the event state before the
-reset; at t = 0 restricted to the slow directions this is eq. (npDRgeneral). On the reset-image
+reset; at t = 0 restricted to the slow directions this is eq. (4) (npDRgeneral). On the reset-image
 section the start chart is the embedding x2 -> (0, x2) and the result is read off pi_2; on a guard
 section the start chart has the tangent columns e_c - e_j (d gamma/dx_c)/(d gamma/dx_j) and the end
 is the projected Jacobian (I - F Dgamma/(Dgamma . F)) X, which is tangent to the guard, read off the
@@ -221,6 +221,10 @@ class ReturnMapResult:
         """What happened, in words."""
         return self.status.message
 
+    def _repr_html_(self) -> str:
+        from ._html import return_map_result_html
+        return return_map_result_html(self)
+
 
 @dataclass(frozen=True)
 class FixedPoint:
@@ -317,6 +321,10 @@ class FixedPoint:
         from .formatting import fixed_point_markdown
 
         return fixed_point_markdown(self)
+
+    def _repr_html_(self) -> str:
+        from ._html import fixed_point_html
+        return fixed_point_html(self)
 
     def __repr__(self) -> str:
         return (f"FixedPoint({self.as_dict()!r}, eigenvalues={_fmt(self.eigenvalues)}, "
