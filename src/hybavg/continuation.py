@@ -497,13 +497,14 @@ class _Prediction:
     DP_bar = DR_bar (I + eps (x1* - c) Df_bar) (Thm. 1) and the verdict by
     :func:`hybavg.stability.leading_order_verdict`. Checked against :func:`hybavg.analyze` at the start;
     without closed forms (or when the check fails) :func:`hybavg.analyze` runs at every point.
+    ``report``: :func:`hybavg.analyze`'s result for ``system`` if already computed.
     """
 
-    def __init__(self, system: HybridSystem) -> None:
+    def __init__(self, system: HybridSystem, report: Any = None) -> None:
         from .averaging import analyze
 
         self.system = system
-        self.report = analyze(system)
+        self.report = analyze(system) if report is None else report
         self.available = self.report.predicted_eigenvalues is not None
         self.averageable = self.report.averageable
         self.method = "analyze at every point"

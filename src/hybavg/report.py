@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 import math
 import os
@@ -49,7 +50,11 @@ __all__ = ["Claim", "HopperExperiment", "ModelReport", "build_report", "figure_c
 
 DEFAULT_EPS = (0.01, 0.02, 0.05, 0.1)
 HOPPER_PARAMS = ("omega", "k", "beta", "g", "eps")
-FIGURE_DPI = 200
+FIGURE_DPI = 150      # the PNGs' resolution (PDFs are vector)
+PNG_COMPRESS = 1      # zlib level of the PNGs: level 1 encodes several times faster than 6, files ~10% larger
+#: Titles at a fixed height (matplotlib's default position, axes.titley = 1): with y given, matplotlib does not
+#: lay out every tick label at each draw to place the title above them (no axis here has labels on top).
+TITLE_Y = 1.0
 A_BELOW, A_ABOVE = 0.75, 1.25          # Fig. 3's initial energies, as fractions of a* = k/beta
 FIG3_HOPS = 8
 
@@ -444,7 +449,7 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
     t0 = stage("prediction against the true map over eps = " + ", ".join(f"{e:g}" for e in eps_list))
     cmp = None
     try:
-        cmp = compare(system, eps_list)
+        cmp = _comparison(system, rep, eps_list)
     except HybavgError as exc:
         notes.append(f"comparison over eps not computed: {exc}")
     timings["comparison"] = time.perf_counter() - t0
@@ -472,6 +477,52 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
     return ModelReport(system=system, analysis=rep, comparison=cmp, fixed_point_true=fp_true, multiplier_true=mult,
                        flow_time=period, fixed_point_averaged=fp_avg, averaged_multiplier=avg_mult, claims=claims,
                        hopper=hop, notes=tuple(notes), timings=timings)
+
+
+def _comparison(system: HybridSystem, rep: AveragingReport, eps_list: Sequence[float]) -> Comparison:
+    """:func:`hybavg.compare` over ``eps_list``, with the same numbers, but one analysis instead of one per eps.
+
+    compare() runs the analysis at every eps for Thm. 1's eigenvalues; its closed forms in the parameters
+    (DR_bar, Df_bar, S0, S1; the continuation's prediction, checked there against ``rep`` at the model's
+    eps) give them at any eps. Def. 1's verdict and averageability come, as in compare(), from the
+    analysis at the smallest eps (``rep`` itself when that is the model's eps). Without closed forms,
+    or for several modes, this is compare() itself.
+    """
+    from scipy.stats import linregress
+
+    from .averaging import _eig_distance, _true_fixed_point, _x2_star
+    from .continuation import _Prediction
+
+    eps_arr = np.asarray([float(e) for e in eps_list], dtype=float)
+    pred = _Prediction(system, report=rep) if len(system.modes) == 1 and rep.predicted_eigenvalues is not None \
+        else None
+    if pred is None or pred._fast is None or eps_arr.size == 0 or not np.all(np.isfinite(eps_arr)) \
+            or np.any(eps_arr <= 0):
+        return compare(system, eps_list)
+    assert system.averaging is not None
+    eps_name = system.averaging.eps
+    e_min = float(np.min(eps_arr))
+    first = rep if e_min == rep.eps else analyze(system, eps=e_min)
+    trues, preds, fps, errs = [], [], [], []
+    method = ""
+    for e in eps_arr:
+        sys_e = system.with_params(**{eps_name: float(e)})
+        p = (np.asarray(rep.predicted_eigenvalues) if float(e) == rep.eps else pred.at(sys_e.params)[0])
+        assert p is not None
+        x2f, J, method = _true_fixed_point(sys_e, _x2_star(sys_e))
+        t = np.linalg.eigvals(np.atleast_2d(J))
+        trues.append(t)
+        preds.append(p)
+        fps.append(np.asarray(x2f, dtype=float))
+        errs.append(_eig_distance(t, p))
+    err = np.array(errs)
+    good = (err > 0) & np.isfinite(err)
+    slope = None
+    if np.unique(eps_arr[good]).size >= 2:      # as in compare(): a line needs two distinct eps
+        slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
+    return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
+                      predicted_eigenvalues=tuple(preds), error=err, slope=slope, true_fixed_points=tuple(fps),
+                      method=method, averageable=first.averageable, verdict=first.verdict)
 
 
 # ====================================================================== figures
@@ -502,7 +553,7 @@ def figure_convergence(cmp: Comparison, rep: AveragingReport) -> Figure:
     ax = fig.subplots()
     plot_comparison(cmp, ax=ax, label=r"$\max|\lambda_{true}-\lambda_{pred}|$ (Thm. 1)")
     slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
-    ax.set_title(f"{cmp.model}: fitted slope {slope} (theory: 2)")
+    ax.set_title(f"{cmp.model}: fitted slope {slope} (theory: 2)", y=TITLE_Y)
     ax.set_xlabel(r"$\varepsilon$ (dimensionless)")
     ax.set_ylabel(r"eigenvalue error (dimensionless)")
     _stamp(fig, rep)
@@ -526,8 +577,8 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
         ax1.semilogx(eps, tm, "o-", color="C0", label=f"true multiplier{sfx}" if i == 0 or n > 1 else None)
         ax1.semilogx(eps, pm, "x--", color="C1", label=f"predicted (Thm. 1){sfx}" if i == 0 or n > 1 else None)
     ax1.axhline(1.0, color="gray", lw=0.8, ls=":", label="|multiplier| = 1")
-    ax1.set(xlabel=r"$\varepsilon$ (dimensionless)", ylabel="|multiplier| (dimensionless)",
-            title="multipliers against eps")
+    ax1.set(xlabel=r"$\varepsilon$ (dimensionless)", ylabel="|multiplier| (dimensionless)")
+    ax1.set_title("multipliers against eps", y=TITLE_Y)
     ax1.legend(fontsize="small")
     th = np.linspace(0, 2 * np.pi, 400)
     ax2.plot(np.cos(th), np.sin(th), color="gray", lw=0.8, label="unit circle")
@@ -542,8 +593,8 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
                  label=f"true at the model's eps = {rep.eps:g}")
         ax2.plot(pz.real, pz.imag, "+", color="C3", ls="none", markersize=9,
                  label=f"predicted at the model's eps = {rep.eps:g}")
-    ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)",
-            title="complex plane, eps = " + ", ".join(f"{e:g}" for e in eps))
+    ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)")
+    ax2.set_title("complex plane, eps = " + ", ".join(f"{e:g}" for e in eps), y=TITLE_Y)
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.legend(fontsize="small", loc="lower left")
     _stamp(fig, rep)
@@ -576,7 +627,7 @@ def figure_fig3(exp: HopperExperiment, rep: AveragingReport) -> Figure:
     ax2.axhline(1e3 * exp.a_star, color="gray", lw=1.0, ls="--", label="a* = k/beta")
     ax3.axhline(0.0, color="gray", lw=0.8)
     ax1.set_ylabel("z (m)")
-    ax1.set_title(f"hopper of Sec. IV at eps = {exp.eps:g} (thin lines: liftoff and touchdown)")
+    ax1.set_title(f"hopper of Sec. IV at eps = {exp.eps:g} (thin lines: liftoff and touchdown)", y=TITLE_Y)
     ax2.set_ylabel("energy coordinate a (mm)")
     ax3.set_ylabel("residual a - a_bar (mm)")
     ax3.set_xlabel("wall-clock time t (s), flight included")
@@ -747,12 +798,16 @@ def write_report(rep: ModelReport, out_dir: str | os.PathLike[str],
     written: dict[str, str] = {}
     images: dict[str, bytes] = {}
     for name, fig in figs.items():
-        for ext in ("png", "pdf"):
-            path = os.path.join(out, f"{name}.{ext}")
-            fig.savefig(path, dpi=FIGURE_DPI)
-            written[f"{name}.{ext}"] = path
-        with open(os.path.join(out, f"{name}.png"), "rb") as fh:
-            images[name] = fh.read()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=FIGURE_DPI, pil_kwargs={"compress_level": PNG_COMPRESS})
+        images[name] = buf.getvalue()           # embedded in report.html as written, not read back
+        path = os.path.join(out, f"{name}.png")
+        with open(path, "wb") as fh:
+            fh.write(images[name])
+        written[f"{name}.png"] = path
+        path = os.path.join(out, f"{name}.pdf")
+        fig.savefig(path)
+        written[f"{name}.pdf"] = path
     say("hybavg report: report.md, report.html, report.json ...")
     md = to_markdown(rep, list(figs))
     for name, text in (("report.md", md), ("report.html", _md_to_html(md, images))):
