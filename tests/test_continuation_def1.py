@@ -162,8 +162,13 @@ def test_fbar_kink_branch_values_and_evidence() -> None:
     assert abs(fa) <= ev["before"]["tolerance"] < abs(fb)
 
 
-def test_without_the_stop_the_branch_goes_on_and_the_change_is_reported() -> None:
-    br = _run(RESET_KINK, 1.1, stop_on_def1=False)
+@pytest.fixture(scope="module")
+def reset_kink_on() -> object:
+    return _run(RESET_KINK, 1.1, stop_on_def1=False)
+
+
+def test_without_the_stop_the_branch_goes_on_and_the_change_is_reported(reset_kink_on) -> None:
+    br = reset_kink_on
     assert br.stop_reason == "reached stop = 1.1 (u = 1.1)"
     assert "condition_change" in [s.kind for s in br.special_points]
     assert [s.condition["id"] for s in br.special("condition_change")] == ["v_b"]
@@ -212,7 +217,7 @@ def test_bad_recheck_arguments(kw: dict, match: str) -> None:
         _run(FBAR_KINK, **kw)
 
 
-def test_cli_json_and_table_carry_the_condition_change(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+def test_cli_json_carries_the_condition_change(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     from hybavg.cli import main
 
     path = tmp_path / "reset-kink.toml"
@@ -224,11 +229,14 @@ def test_cli_json_and_table_carry_the_condition_change(capsys: pytest.CaptureFix
     a, b = ch[0]["condition"]["bracket"]
     assert a <= 1 + 1e-8 + 1e-15 and 1 + 1e-8 - 1e-15 <= b and b - a <= 1e-10 * b * 1.0000001
     assert d["stop_reason"].startswith("Def. 1(v)(b) fails at u = 1.00000001")
-    assert main(["continue", str(path), "--param", "u=0.5:1.1"]) == 0
-    out = capsys.readouterr().out
-    line = next(x for x in out.splitlines() if x.strip().startswith("condition_change"))
-    # default def1_xtol = 1e-10: the bracket is about 1e-10 wide around 1 + 1e-8
-    assert "Def. 1(v)(b) pass -> fail between u = 1.0000000099" in line and "and 1.0000000100" in line
     assert main(["continue", str(path), "--param", "u=0.5:1.1", "--def1-stride", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--def1-stride must be at least 1, got 0" in err
+
+
+def test_table_prints_the_condition_change(reset_kink_on) -> None:
+    from hybavg._cli_continue import format_branch
+
+    line = next(x for x in format_branch(reset_kink_on).splitlines() if x.strip().startswith("condition_change"))
+    # def1_xtol = 1e-12 here: the bracket is about 1e-12 wide around 1 + 1e-8
+    assert "Def. 1(v)(b) pass -> fail between u = 1.00000001" in line and "Thm. 1 does not apply beyond" in line
