@@ -1,5 +1,5 @@
 """The report's comparison over eps (one analysis, Thm. 1's eigenvalues from its closed forms) gives the
-numbers of :func:`hybavg.compare` (one analysis per eps)."""
+numbers of :func:`hybavg.compare` (one analysis per eps), without importing scipy.stats."""
 
 from __future__ import annotations
 
@@ -25,4 +25,15 @@ def test_report_comparison_equals_compare(model: str, eps: list[float]) -> None:
     for a, b in zip(got.predicted_eigenvalues, want.predicted_eigenvalues, strict=True):
         assert np.max(np.abs(np.sort_complex(a) - np.sort_complex(b))) <= 1e-13
     assert np.allclose(got.error, want.error, rtol=1e-9, atol=1e-15)
-    assert got.slope == pytest.approx(want.slope, rel=1e-9)
+    assert got.slope == pytest.approx(want.slope, rel=1e-12)
+
+
+def test_report_comparison_does_not_import_scipy_stats() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, hybavg; from hybavg.report import _comparison; s = hybavg.load_model('hopper'); "
+            "c = _comparison(s, hybavg.analyze(s), [0.01, 0.02]); assert c.slope is not None; "
+            "print('scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

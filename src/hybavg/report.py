@@ -486,10 +486,9 @@ def _comparison(system: HybridSystem, rep: AveragingReport, eps_list: Sequence[f
     (DR_bar, Df_bar, S0, S1; the continuation's prediction, checked there against ``rep`` at the model's
     eps) give them at any eps. Def. 1's verdict and averageability come, as in compare(), from the
     analysis at the smallest eps (``rep`` itself when that is the model's eps). Without closed forms,
-    or for several modes, this is compare() itself.
+    or for several modes, this is compare() itself. The slope is the least-squares line's, as in
+    compare() (scipy.stats.linregress), computed directly: importing scipy.stats costs seconds.
     """
-    from scipy.stats import linregress
-
     from .averaging import _eig_distance, _true_fixed_point, _x2_star
     from .continuation import _Prediction
 
@@ -519,7 +518,9 @@ def _comparison(system: HybridSystem, rep: AveragingReport, eps_list: Sequence[f
     good = (err > 0) & np.isfinite(err)
     slope = None
     if np.unique(eps_arr[good]).size >= 2:      # as in compare(): a line needs two distinct eps
-        slope = float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
+        x, y = np.log(eps_arr[good]), np.log(err[good])
+        xc = x - x.mean()
+        slope = float(xc @ (y - y.mean()) / (xc @ xc))
     return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
                       predicted_eigenvalues=tuple(preds), error=err, slope=slope, true_fixed_points=tuple(fps),
                       method=method, averageable=first.averageable, verdict=first.verdict)
