@@ -240,3 +240,17 @@ def test_table_prints_the_condition_change(reset_kink_on) -> None:
     line = next(x for x in format_branch(reset_kink_on).splitlines() if x.strip().startswith("condition_change"))
     # def1_xtol = 1e-12 here: the bracket is about 1e-12 wide around 1 + 1e-8
     assert "Def. 1(v)(b) pass -> fail between u = 1.00000001" in line and "Thm. 1 does not apply beyond" in line
+
+
+def test_plot_marks_the_condition_change(reset_kink_on) -> None:
+    import matplotlib.pyplot as plt
+
+    out = reset_kink_on.plot()
+    try:
+        marked = {k: v for k, v in out.lines.items() if k.startswith("special:") and k.endswith(":condition_change")}
+        assert len(marked) == 1
+        (line,) = marked.values()
+        assert line.get_label() == "condition_change (v)(b) -> fail (1)"     # the value with 6 digits
+        assert abs(line.get_xdata()[0] - (1 + 1e-8)) <= 1e-11
+    finally:
+        plt.close(out.figure)

@@ -1480,14 +1480,16 @@ def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
     axes[2].set_ylabel("multipliers")
     axes[2].set_xlabel(branch.parameter)
     colors = {"fold": "C3", "period_doubling": "C4", "neimark_sacker": "C5", "multiplier_zero": "C2",
-              "validity_limit": "C1", "verdict_mismatch": "C6", "phase_rate_zero": "C7", "end": "k"}
+              "validity_limit": "C1", "verdict_mismatch": "C6", "phase_rate_zero": "C7", "condition_change": "C8",
+              "end": "k"}
     for k, s in enumerate(branch.special_points):
         if s.kind == "end":
             continue
         for ax in axes:
             ax.axvline(s.value, color=colors[s.kind], lw=1.0, ls="-.")
+        what = s.kind if s.condition is None else f"{s.kind} {s.condition['label']} -> {s.condition['to']}"
         lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [max(s.point.spectral_radius, floor)], "o",
-                                                      color=colors[s.kind], label=f"{s.kind} ({s.value:.6g})")[0]
+                                                      color=colors[s.kind], label=f"{what} ({s.value:.6g})")[0]
         for j in range(len(branch.coords)):
             axes[0].plot([s.value], [s.point.fixed_point[j]], "o", color=colors[s.kind])
     for ax in axes:
