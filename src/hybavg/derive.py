@@ -5,7 +5,7 @@ carried out by SymPy for any mode of the form
 
     y'' + omega^2 y = eps g(y, y', other states; eps),        y = Y(x) an expression in the states.
 
-**Phase-amplitude form** (:func:`oscillator_form`). With the paper's convention (eq. vhEPcoords, the
+**Phase-amplitude form** (:func:`oscillator_form`). With the paper's convention (eq. (23) (vhEPcoords), the
 default ``convention='sin'``) y = a sin(psi), y' = a omega cos(psi): psi = 0 is the upward zero
 crossing of y (for the hopper, y = z0 - z: touchdown, leg at rest length and compressing) and psi
 increases at the rate omega. ``convention='cos'`` is the classical one (Guckenheimer & Holmes
@@ -19,7 +19,7 @@ determinant a omega, whose solution with y'' = -omega^2 y + eps g is
     psi' = omega - eps g cos(psi) / (a omega),      a' = -eps g sin(psi) / omega     ('cos').
 
 The code checks that the pushed-forward flow equals these identities (a proof of the derivation,
-not its source). For the hopper this is eq. (vertHopVF) with the a-equation's factor 1/omega that
+not its source). For the hopper this is eq. (25) (vertHopVF) with the a-equation's factor 1/omega that
 the printed version lacks (docs/paper-notes.md#1). The chart is valid for a > 0 (the determinant a omega
 vanishes at a = 0): the derived model's domain is a > 0.
 
@@ -124,7 +124,7 @@ class OscillatorForm:
     eps : str
         The parameter that is epsilon.
     convention : {'sin', 'cos'}
-        'sin': y = a sin psi, y' = a omega cos psi (eq. vhEPcoords); 'cos': y = a cos psi,
+        'sin': y = a sin psi, y' = a omega cos psi (eq. (23) (vhEPcoords)); 'cos': y = a cos psi,
         y' = -a omega sin psi.
     phase, amplitude : str
         Names of psi and a.
@@ -266,7 +266,7 @@ def oscillator_form(model: HybridSystem | str, mode: str | None = None, coordina
     eps : str, optional
         The small parameter; default ``'eps'`` (or the averaging data's).
     convention : {'sin', 'cos'}
-        The phase convention (module docstring); 'sin' is the paper's hopper (eq. vhEPcoords).
+        The phase convention (module docstring); 'sin' is the paper's hopper (eq. (23) (vhEPcoords)).
     phase, amplitude : str
         Names of the new coordinates.
 
@@ -644,7 +644,7 @@ def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Ba
 
 def _slow_fixed_point(form: OscillatorForm, x1s: sp.Basic, shift: sp.Basic,
                       given: Mapping[str, Any] | None) -> dict[str, sp.Basic]:
-    """x2* from f_bar(x2*) = 0, eq. (AveragedSystem), with f_bar per unit phase; a* > 0."""
+    """x2* from f_bar(x2*) = 0, eq. (6) (AveragedSystem), with f_bar per unit phase; a* > 0."""
     psi = form.symbols[form.phase]
     e = form.symbols[form.eps]
     slow = form.states[1:]
@@ -1126,7 +1126,7 @@ def folded_reset(der: Derivation, u: Mapping[str, float], *, params: Mapping[str
 
     Each folded mode is integrated (SciPy DOP853) together with its variational equation
     dPhi/dt = DF Phi until its guard fires in its direction and region; at the event the Jacobian
-    gets the saltation factor I - F Dh / (Dh . F) (eq. gradTTI: d tau = -Dh dx / (Dh . F)), then the
+    gets the saltation factor I - F Dh / (Dh . F) (eq. (3) (gradTTI): d tau = -Dh dx / (Dh . F)), then the
     guard's reset and its Jacobian. The chart's Jacobians DX and DT close the chain, so DR is exact
     to the integration tolerance. This is the flow-to-event map of a fold that SymPy cannot do in
     closed form; for one it can, it reproduces the symbolic reset (tested).

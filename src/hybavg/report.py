@@ -6,7 +6,7 @@ the averaged system and, for the hopper of Sec. IV, the Fig. 3 experiment and th
 Sec. IV-C) and returns a :class:`ModelReport`; :func:`write_report` writes the files.
 
 The hopper experiment (Sec. IV-C, Fig. 3). Two runs, from touchdown (psi = 0, z = z0,
-zdot = -a0 omega by eq. (vhEPcoords)) with a0 below and above a* = k/beta:
+zdot = -a0 omega by eq. (23) (vhEPcoords)) with a0 below and above a* = k/beta:
 
 * the physical hopper (built-in ``hopper-physical``: stance and flight in (z, zdot)) gives z(t) and
   the wall clock with flight included;
@@ -15,7 +15,7 @@ zdot = -a0 omega by eq. (vhEPcoords)) with a0 below and above a* = k/beta:
 * the averaged ODE a' = eps f_bar(a) (:func:`hybavg.averaged_system`) in phase time.
 
 The energy coordinate a along the physical trajectory is a = sqrt((z0 - z)^2 + (zdot/omega)^2) in
-stance (eq. (vhEPcoords)); in flight it is the value the touchdown reset will give,
+stance (eq. (23) (vhEPcoords)); in flight it is the value the touchdown reset will give,
 a = sqrt(zdot^2 + 2 g (z - z0))/omega (flight conserves zdot^2/2 + g z; at touchdown z = z0 and
 a = |zdot|/omega), constant during the flight. The averaged ODE is held during flight (the flight
 is folded into the reset; the averaged flow runs in phase time only).
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 import math
 import os
@@ -49,7 +50,11 @@ __all__ = ["Claim", "HopperExperiment", "ModelReport", "build_report", "figure_c
 
 DEFAULT_EPS = (0.01, 0.02, 0.05, 0.1)
 HOPPER_PARAMS = ("omega", "k", "beta", "g", "eps")
-FIGURE_DPI = 200
+FIGURE_DPI = 150      # the PNGs' resolution (PDFs are vector)
+PNG_COMPRESS = 1      # zlib level of the PNGs: level 1 encodes several times faster than 6, files ~10% larger
+#: Titles at a fixed height (matplotlib's default position, axes.titley = 1): with y given, matplotlib does not
+#: lay out every tick label at each draw to place the title above them (no axis here has labels on top).
+TITLE_Y = 1.0
 A_BELOW, A_ABOVE = 0.75, 1.25          # Fig. 3's initial energies, as fractions of a* = k/beta
 FIG3_HOPS = 8
 
@@ -189,7 +194,7 @@ def is_paper_hopper(system: HybridSystem) -> bool:
 
 def _physical_a(z: np.ndarray, zdot: np.ndarray, flight: np.ndarray, z0: float, omega: float, g: float
                 ) -> np.ndarray:
-    stance_a = np.sqrt((z0 - z) ** 2 + (zdot / omega) ** 2)                    # eq. (vhEPcoords)
+    stance_a = np.sqrt((z0 - z) ** 2 + (zdot / omega) ** 2)                    # eq. (23) (vhEPcoords)
     flight_a = np.sqrt(np.maximum(zdot**2 + 2 * g * (z - z0), 0.0)) / omega    # touchdown value
     return np.where(flight, flight_a, stance_a)
 
@@ -333,16 +338,16 @@ def hopper_claims(system: HybridSystem, rep: AveragingReport, exp: HopperExperim
     a_s = system.symbol("a")
     want_f = (system.symbol("k") - a_s * system.symbol("beta")) / (2 * system.symbol("omega"))
     same_f = fb is not None and sp.simplify(sp.sympify(fb[0]) - want_f) == 0
-    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (vertHopAvgVF)",
+    out.append(Claim("averaged field", "f_bar(a) = (k - a beta)/(2 omega), eq. (28) (vertHopAvgVF)",
                      f"f_bar = {sp.sstr(fb[0]) if fb else 'n/a'} ({rep.averaged_field.method})", _agree(same_f),
                      "with the corrected a-equation; with the printed one (no 1/omega) the average would be "
                      "omega times larger"))
     dr_want = 1 - eps * g * beta**2 / (k * omega**3)
     dr = float(np.atleast_2d(rep.DRbar)[0, 0])
-    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (vhResetFFT)",
+    out.append(Claim("DR_bar", "DR_bar = 1 - eps g beta^2/(k omega^3), eq. (32) (vhResetFFT)",
                      f"DR_bar(x2*) = {sp.sstr(rep.DRbar_expr[0, 0]) if rep.DRbar_expr is not None else ''} = "
                      f"{dr:.10g} (formula: {dr_want:.10g})", _agree(abs(dr - dr_want) <= 1e-9),
-                     "eq. (npDRgeneral) with the variable flow time; exact in eps at x*"))
+                     "eq. (4) (npDRgeneral) with the variable flow time; exact in eps at x*"))
     s0 = float(np.atleast_2d(rep.S0)[0, 0])
     out.append(Claim("S0 orthogonal", "S0 = 1 satisfies the orthogonality condition", f"S0 = {s0:.12g}",
                      _agree(abs(s0 - 1) <= 1e-12 and rep.orthogonal_reset.applies), "Def. 'orthogonal reset'"))
@@ -444,7 +449,7 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
     t0 = stage("prediction against the true map over eps = " + ", ".join(f"{e:g}" for e in eps_list))
     cmp = None
     try:
-        cmp = compare(system, eps_list)
+        cmp = _comparison(system, rep, eps_list)
     except HybavgError as exc:
         notes.append(f"comparison over eps not computed: {exc}")
     timings["comparison"] = time.perf_counter() - t0
@@ -472,6 +477,53 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
     return ModelReport(system=system, analysis=rep, comparison=cmp, fixed_point_true=fp_true, multiplier_true=mult,
                        flow_time=period, fixed_point_averaged=fp_avg, averaged_multiplier=avg_mult, claims=claims,
                        hopper=hop, notes=tuple(notes), timings=timings)
+
+
+def _comparison(system: HybridSystem, rep: AveragingReport, eps_list: Sequence[float]) -> Comparison:
+    """:func:`hybavg.compare` over ``eps_list``, with the same numbers, but one analysis instead of one per eps.
+
+    compare() runs the analysis at every eps for Thm. 1's eigenvalues; its closed forms in the parameters
+    (DR_bar, Df_bar, S0, S1; the continuation's prediction, checked there against ``rep`` at the model's
+    eps) give them at any eps. Def. 1's verdict and averageability come, as in compare(), from the
+    analysis at the smallest eps (``rep`` itself when that is the model's eps). Without closed forms,
+    or for several modes, this is compare() itself. The slope is the least-squares line's, as in
+    compare() (scipy.stats.linregress), computed directly: importing scipy.stats costs seconds.
+    """
+    from .averaging import _eig_distance, _true_fixed_point, _x2_star
+    from .continuation import _Prediction
+
+    eps_arr = np.asarray([float(e) for e in eps_list], dtype=float)
+    pred = _Prediction(system, report=rep) if len(system.modes) == 1 and rep.predicted_eigenvalues is not None \
+        else None
+    if pred is None or pred._fast is None or eps_arr.size == 0 or not np.all(np.isfinite(eps_arr)) \
+            or np.any(eps_arr <= 0):
+        return compare(system, eps_list)
+    assert system.averaging is not None
+    eps_name = system.averaging.eps
+    e_min = float(np.min(eps_arr))
+    first = rep if e_min == rep.eps else analyze(system, eps=e_min)
+    trues, preds, fps, errs = [], [], [], []
+    method = ""
+    for e in eps_arr:
+        sys_e = system.with_params(**{eps_name: float(e)})
+        p = (np.asarray(rep.predicted_eigenvalues) if float(e) == rep.eps else pred.at(sys_e.params)[0])
+        assert p is not None
+        x2f, J, method = _true_fixed_point(sys_e, _x2_star(sys_e))
+        t = np.linalg.eigvals(np.atleast_2d(J))
+        trues.append(t)
+        preds.append(p)
+        fps.append(np.asarray(x2f, dtype=float))
+        errs.append(_eig_distance(t, p))
+    err = np.array(errs)
+    good = (err > 0) & np.isfinite(err)
+    slope = None
+    if np.unique(eps_arr[good]).size >= 2:      # as in compare(): a line needs two distinct eps
+        x, y = np.log(eps_arr[good]), np.log(err[good])
+        xc = x - x.mean()
+        slope = float(xc @ (y - y.mean()) / (xc @ xc))
+    return Comparison(model=system.name, eps=eps_arr, true_eigenvalues=tuple(trues),
+                      predicted_eigenvalues=tuple(preds), error=err, slope=slope, true_fixed_points=tuple(fps),
+                      method=method, averageable=first.averageable, verdict=first.verdict)
 
 
 # ====================================================================== figures
@@ -502,7 +554,7 @@ def figure_convergence(cmp: Comparison, rep: AveragingReport) -> Figure:
     ax = fig.subplots()
     plot_comparison(cmp, ax=ax, label=r"$\max|\lambda_{true}-\lambda_{pred}|$ (Thm. 1)")
     slope = "n/a" if cmp.slope is None else f"{cmp.slope:.3f}"
-    ax.set_title(f"{cmp.model}: fitted slope {slope} (theory: 2)")
+    ax.set_title(f"{cmp.model}: fitted slope {slope} (theory: 2)", y=TITLE_Y)
     ax.set_xlabel(r"$\varepsilon$ (dimensionless)")
     ax.set_ylabel(r"eigenvalue error (dimensionless)")
     _stamp(fig, rep)
@@ -526,8 +578,8 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
         ax1.semilogx(eps, tm, "o-", color="C0", label=f"true multiplier{sfx}" if i == 0 or n > 1 else None)
         ax1.semilogx(eps, pm, "x--", color="C1", label=f"predicted (Thm. 1){sfx}" if i == 0 or n > 1 else None)
     ax1.axhline(1.0, color="gray", lw=0.8, ls=":", label="|multiplier| = 1")
-    ax1.set(xlabel=r"$\varepsilon$ (dimensionless)", ylabel="|multiplier| (dimensionless)",
-            title="multipliers against eps")
+    ax1.set(xlabel=r"$\varepsilon$ (dimensionless)", ylabel="|multiplier| (dimensionless)")
+    ax1.set_title("multipliers against eps", y=TITLE_Y)
     ax1.legend(fontsize="small")
     th = np.linspace(0, 2 * np.pi, 400)
     ax2.plot(np.cos(th), np.sin(th), color="gray", lw=0.8, label="unit circle")
@@ -542,8 +594,8 @@ def figure_multipliers(cmp: Comparison, rep: AveragingReport, true_at_model: np.
                  label=f"true at the model's eps = {rep.eps:g}")
         ax2.plot(pz.real, pz.imag, "+", color="C3", ls="none", markersize=9,
                  label=f"predicted at the model's eps = {rep.eps:g}")
-    ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)",
-            title="complex plane, eps = " + ", ".join(f"{e:g}" for e in eps))
+    ax2.set(xlabel="Re (dimensionless)", ylabel="Im (dimensionless)")
+    ax2.set_title("complex plane, eps = " + ", ".join(f"{e:g}" for e in eps), y=TITLE_Y)
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.legend(fontsize="small", loc="lower left")
     _stamp(fig, rep)
@@ -576,7 +628,7 @@ def figure_fig3(exp: HopperExperiment, rep: AveragingReport) -> Figure:
     ax2.axhline(1e3 * exp.a_star, color="gray", lw=1.0, ls="--", label="a* = k/beta")
     ax3.axhline(0.0, color="gray", lw=0.8)
     ax1.set_ylabel("z (m)")
-    ax1.set_title(f"hopper of Sec. IV at eps = {exp.eps:g} (thin lines: liftoff and touchdown)")
+    ax1.set_title(f"hopper of Sec. IV at eps = {exp.eps:g} (thin lines: liftoff and touchdown)", y=TITLE_Y)
     ax2.set_ylabel("energy coordinate a (mm)")
     ax3.set_ylabel("residual a - a_bar (mm)")
     ax3.set_xlabel("wall-clock time t (s), flight included")
@@ -622,7 +674,7 @@ def to_markdown(rep: ModelReport, figures: Sequence[str] = ()) -> str:
            "Equations as hybavg read them (definitions substituted):", "", "```", *_equations(s), "```", ""]
     if is_paper_hopper(s):
         md += ["Corrections of the printed paper that apply here (docs/paper-notes.md): the a-equation of "
-               "eq. (vertHopVF) carries the factor 1/omega the print lacks (item 1); the flow is divided by "
+               "eq. (25) (vertHopVF) carries the factor 1/omega the print lacks (item 1); the flow is divided by "
                "omega to reach phase time (item 2); the guard has poles and a false root branch, so liftoff is "
                "its rising root with psi in (pi/2, 3pi/2) (item 5).", ""]
     def1 = [("(" + c.id.replace("_", ")(") + ")", c.status, c.detail) for c in a.conditions]
@@ -747,12 +799,16 @@ def write_report(rep: ModelReport, out_dir: str | os.PathLike[str],
     written: dict[str, str] = {}
     images: dict[str, bytes] = {}
     for name, fig in figs.items():
-        for ext in ("png", "pdf"):
-            path = os.path.join(out, f"{name}.{ext}")
-            fig.savefig(path, dpi=FIGURE_DPI)
-            written[f"{name}.{ext}"] = path
-        with open(os.path.join(out, f"{name}.png"), "rb") as fh:
-            images[name] = fh.read()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=FIGURE_DPI, pil_kwargs={"compress_level": PNG_COMPRESS})
+        images[name] = buf.getvalue()           # embedded in report.html as written, not read back
+        path = os.path.join(out, f"{name}.png")
+        with open(path, "wb") as fh:
+            fh.write(images[name])
+        written[f"{name}.png"] = path
+        path = os.path.join(out, f"{name}.pdf")
+        fig.savefig(path)
+        written[f"{name}.pdf"] = path
     say("hybavg report: report.md, report.html, report.json ...")
     md = to_markdown(rep, list(figs))
     for name, text in (("report.md", md), ("report.html", _md_to_html(md, images))):

@@ -4,15 +4,15 @@ Expected results are derived here by hand, independently of the code (which push
 through the chart and never types the phase-amplitude equations in):
 
 * Hopper stance, y = z0 - z: z'' = omega^2 (z0 - z) + eps (k/a - beta) zdot, so
-  y'' + omega^2 y = -eps (k/a - beta) zdot, and with eq. (vhEPcoords), zdot = -a omega cos psi,
+  y'' + omega^2 y = -eps (k/a - beta) zdot, and with eq. (23) (vhEPcoords), zdot = -a omega cos psi,
   g = omega (k - a beta) cos psi. Then psi' = omega - eps g sin psi/(a omega) and
   a' = eps g cos psi/omega = eps (k - a beta) cos^2 psi = -eps v cos psi / omega with
-  v = omega (a beta - k) cos psi: eq. (vertHopVF) with its 1/omega (docs/paper-notes.md#1).
+  v = omega (a beta - k) cos psi: eq. (25) (vertHopVF) with its 1/omega (docs/paper-notes.md#1).
 * Liftoff: zacc = omega^2 a sin psi + eps omega (a beta - k) cos psi = omega a cos psi gamma_h with
   gamma_h = omega tan psi - eps (k/a - beta) the printed guard (vertHopGuard).
 * Ballistic flight from (z, zdot): z(t) = z + zdot t - g t^2/2 reaches z0 falling at
   t = (zdot + sqrt(zdot^2 + 2 g (z - z0)))/g, where zdot(t) = -sqrt(zdot^2 + 2 g (z - z0)); so
-  a+ = |zdot(t)|/omega = sqrt(a^2 cos^2 psi - 2 g a sin psi/omega^2), psi+ = 0: eq. (vertHopReset).
+  a+ = |zdot(t)|/omega = sqrt(a^2 cos^2 psi - 2 g a sin psi/omega^2), psi+ = 0: eq. (30) (vertHopReset).
 * The true multiplier at a* = k/beta: (1 - eps g beta^2/(k omega^3)) exp(-pi eps beta/(2 omega)).
 """
 
@@ -68,7 +68,7 @@ def test_hopper_chart_and_g(der):
     f = der.form
     assert f.states == ("psi", "a") and f.solved == ("z", "zdot") and f.convention == "sin"
     assert same(f.omega, S["omega"])
-    # eq. (vhEPcoords): a sin psi = z0 - z, a omega cos psi = -zdot
+    # eq. (23) (vhEPcoords): a sin psi = z0 - z, a omega cos psi = -zdot
     assert same(f.chart["z"], S["z0"] - S["a"] * sp.sin(S["psi"]))
     assert same(f.chart["zdot"], -S["a"] * S["omega"] * sp.cos(S["psi"]))
     assert same(f.g, S["omega"] * (S["k"] - S["a"] * S["beta"]) * sp.cos(S["psi"]))
@@ -341,7 +341,7 @@ def test_writer_round_trip_derived(der, drag, tmp_path):
 
 # ------------------------------------------------------------------------------------- numeric folded reset
 def _DRbar(system, DR, eps):
-    """Eq. (npDRgeneral) at x* = (pi, a*): DR_bar = pi_2 (D_2 R - (DR F)(D_2 gamma)/(D gamma . F)), with the
+    """Eq. (4) (npDRgeneral) at x* = (pi, a*): DR_bar = pi_2 (D_2 R - (DR F)(D_2 gamma)/(D gamma . F)), with the
     stance flow F and the liftoff guard gamma of the derived model and a given DR."""
     s = system.with_params(eps=eps)
     vals = {s.symbol(p): v for p, v in s.params.items()}
@@ -354,7 +354,7 @@ def _DRbar(system, DR, eps):
 
 def test_folded_reset_numeric_equals_symbolic_for_ballistic_flight(der):
     """The numeric flow-to-event map (variational equations + saltation) against the closed-form fold
-    (eq. vertHopReset) and its Jacobian by SymPy; and eq. (npDRgeneral) with it gives the closed-form
+    (eq. (30) (vertHopReset)) and its Jacobian by SymPy; and eq. (4) (npDRgeneral) with it gives the closed-form
     DR_bar(x2*) = 1 - eps g beta^2/(k omega^3)."""
     from hybavg.derive import folded_reset
 

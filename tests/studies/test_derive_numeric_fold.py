@@ -89,7 +89,7 @@ def test_scipy_reference_with_the_numeric_reset_gives_the_same_true_map(numeric)
 
 
 def test_reduced_reset_and_time_to_event_with_the_numeric_reset(symbolic, numeric):
-    # R_bar(x2) and tau(x1*, x2) off the fixed point (eqs. vftRst, TTI): the numeric reset against the
+    # R_bar(x2) and tau(x1*, x2) off the fixed point (eqs. (2) (vftRst), TTI): the numeric reset against the
     # closed-form one, at a = 0.05 (x2* = 0.04)
     for eps in (0.5, 2.0):
         got = hybavg.reduced_reset(numeric.averageable, [0.05], eps=eps)

@@ -23,21 +23,21 @@ Conventions (each derived again here, not copied from the paper's printed formul
   rate omega, F|_{eps=0} = (omega, 0, ..., 0) with omega free of the state; the analysis divides F by
   omega (docs/paper-notes.md#2), so F2|_{eps=0} = (d/d eps F_slow)|_{eps=0} / omega and f_bar is an average per
   unit phase. (Dividing by omega does not change orbits, guards or resets, so R_bar and DR_bar are the
-  same in real and phase time: eq. (npDRgeneral) is homogeneous of degree 0 in F.)
-* **Averaged field**, eq. (AveragedSystem): f_bar(x2) = (1/x1*) \int_0^{x1*} F2(sigma, x2)|_{eps=0}
+  same in real and phase time: eq. (4) (npDRgeneral) is homogeneous of degree 0 in F.)
+* **Averaged field**, eq. (6) (AveragedSystem): f_bar(x2) = (1/x1*) \int_0^{x1*} F2(sigma, x2)|_{eps=0}
   dsigma, with x1* the phase period. When pi_1 R is a non-zero constant c (Def. 1(v)(a), footnote),
   the phase is shifted by c: the period is x1* - c and the integral runs over [c, x1*].
-* **Time-to-event and R_bar**, eqs. (TTI), (vftRst): tau solves gamma(Phi(tau, (x1*, x2))) = 0 near
+* **Time-to-event and R_bar**, eqs. (1) (TTI), (vftRst): tau solves gamma(Phi(tau, (x1*, x2))) = 0 near
   tau = 0 (forward or backward: tau < 0 when the guard is crossed before the phase reaches x1*,
   docs/paper-notes.md#4); R_bar(x2) = pi_2 R(Phi(tau, (x1*, x2))).
-* **DR_bar at x2***, eq. (npDRgeneral): differentiating gamma(Phi(tau(x), x)) = 0 at x* (tau = 0,
+* **DR_bar at x2***, eq. (4) (npDRgeneral): differentiating gamma(Phi(tau(x), x)) = 0 at x* (tau = 0,
   D2 Phi = I, D1 Phi = F) gives D tau = -D gamma / (D gamma . F), hence
   DR_bar = pi_2 (D_2 R - (DR . F)(D_2 gamma) / (D gamma . F)), D_2 = derivative in x2, exact in eps
   because x* lies on the guard for every eps (Def. 1(iv)).
-* **Taylor coefficients**, eq. (DRtaylor): S0 = DR_bar|_{eps=0}, S1 = d/d eps DR_bar|_{eps=0}. At
+* **Taylor coefficients**, eq. (7) (DRtaylor): S0 = DR_bar|_{eps=0}, S1 = d/d eps DR_bar|_{eps=0}. At
   eps = 0 the flow is omega e1, so for any x2 near x2* the reset point is (s(x2), x2) with
   gamma_0(s, x2) = 0 and S0(x2) = pi_2 (D_2 R_0 - D_1 R_0 D_2 gamma_0 / D_1 gamma_0); the footnote
-  to eq. (DRtaylor) asks that this not depend on x2, which is checked.
+  to eq. (7) (DRtaylor) asks that this not depend on x2, which is checked.
 * **Thm. 1**: DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)).
 * **Cor. 1**: W = S0^T S1 + x1* Df_bar (the proof's form, docs/paper-notes.md#3; the printed definition has
   S0 S1). See :mod:`hybavg.stability` for the verdict rules.

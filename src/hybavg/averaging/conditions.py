@@ -269,7 +269,7 @@ def condition_v_b(core: _Core, num: _Num, gs: GuardPieces, nom: Nominal) -> Cond
 # ---------------------------------------------------------------------------------------------- (vi)
 @dataclass(frozen=True, eq=False)
 class Taylor:
-    """DR_bar(x2*) and its eps-series S0 + eps S1 (eq. DRtaylor) at the parameter values."""
+    """DR_bar(x2*) and its eps-series S0 + eps S1 (eq. (7) (DRtaylor)) at the parameter values."""
 
     DRbar: np.ndarray
     S0: np.ndarray
@@ -317,7 +317,7 @@ def conditions_vi(taylor: Taylor, Df: np.ndarray | None, L: float,
 def not_finite_vi(taylor: Taylor) -> tuple[Condition, Condition, Condition]:
     """Def. 1(vi) cannot be decided: DR_bar, S0 or S1 is not finite."""
     why = (f"DR_bar(x2*) = {_fmt_mat(taylor.DRbar)}, S0 = {_fmt_mat(taylor.S0)}, S1 = {_fmt_mat(taylor.S1)} "
-           "are not all finite (eq. npDRgeneral needs D gamma . F != 0 and a reset that is differentiable at x*)")
+           "are not all finite (eq. (4) (npDRgeneral) needs D gamma . F != 0 and a reset that is differentiable at x*)")
     return tuple(Condition(cid, UNKNOWN, why) for cid in ("vi_a", "vi_b", "vi_c"))  # type: ignore[return-value]
 
 

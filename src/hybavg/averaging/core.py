@@ -2,8 +2,8 @@
 
 :func:`_core` turns a single-mode :class:`~hybavg.model.HybridSystem` with averaging data into a
 :class:`_Core` (cached by structure, averaging data and parameter signs); :func:`_guard_sym` derives,
-for one guard, DR_bar at x* by eq. (npDRgeneral) and its eps-series S0, S1 (eq. DRtaylor), S0 at a
-general guard point (footnote to DRtaylor), pi_1 R (Def. 1(v)(a)) and f_bar (eq. AveragedSystem).
+for one guard, DR_bar at x* by eq. (4) (npDRgeneral) and its eps-series S0, S1 (eq. (7) (DRtaylor)), S0 at a
+general guard point (footnote to DRtaylor), pi_1 R (Def. 1(v)(a)) and f_bar (eq. (6) (AveragedSystem)).
 Each result is a typed, frozen record; the numbers at a parameter vector come later
 (:mod:`hybavg.averaging.numerics`).
 """
@@ -37,7 +37,7 @@ class NormalForm:
 
 @dataclass(frozen=True, eq=False)
 class AveragedFieldSym:
-    """f_bar (eq. AveragedSystem) in phase time: closed form, or the integrand for quadrature."""
+    """f_bar (eq. (6) (AveragedSystem)) in phase time: closed form, or the integrand for quadrature."""
 
     expr: tuple[sp.Expr, ...] | None
     method: str
@@ -47,7 +47,7 @@ class AveragedFieldSym:
 
 @dataclass(frozen=True, eq=False)
 class ResetSym:
-    """The reset's closed forms: DR_bar(x2*) (eq. npDRgeneral), S0, S1 (eq. DRtaylor), S0 on the
+    """The reset's closed forms: DR_bar(x2*) (eq. (4) (npDRgeneral)), S0, S1 (eq. (7) (DRtaylor)), S0 on the
     guard at eps = 0 (footnote to DRtaylor) and pi_1 R (Def. 1(v)(a))."""
 
     DRbar: sp.Matrix
@@ -198,7 +198,7 @@ def _guard_sym(core: _Core, g: _GuardSym, *, numeric_shift: sp.Expr | None = Non
     if g.pieces is None:
         reset, gamma_at_xs = _reset_sym(core, g)
         shift = sp.Integer(0) if reset.R1_state_dependent else reset.R1
-        # eq. (AveragedSystem), in phase time (docs/paper-notes.md#2)
+        # eq. (6) (AveragedSystem), in phase time (docs/paper-notes.md#2)
         g.pieces = GuardPieces(gamma0=g.expr.subs(core.eps, 0), gamma_at_xs=gamma_at_xs, shift=shift,
                                reset=reset, fbar=_averaged_field_sym(core, shift))
     return g.pieces
@@ -214,10 +214,10 @@ def _reset_sym(core: _Core, g: _GuardSym) -> tuple[ResetSym, sp.Expr]:
     DR2 = DR.extract(list(islow), list(range(len(X))))   # pi_2 rows
     D2R = DR2.extract(list(range(len(islow))), list(islow))
     D2g = Dg.extract([0], list(islow))
-    # eq. (npDRgeneral): DR_bar = pi_2 (D2 R - (DR F)(D2 gamma)/(D gamma F)), at x*
+    # eq. (4) (npDRgeneral): DR_bar = pi_2 (D2 R - (DR F)(D2 gamma)/(D gamma F)), at x*
     DgF = (Dg * core.F)[0, 0]
     DRbar = sym.simplify_matrix((D2R - (DR2 * core.F) * D2g / DgF).xreplace(xs))
-    # eq. (DRtaylor): S0, S1 (series in eps to first order)
+    # eq. (7) (DRtaylor): S0, S1 (series in eps to first order)
     S0 = DRbar.subs(eps, 0)
     S1 = sp.diff(DRbar, eps).subs(eps, 0)
     if any(e.has(sp.nan, sp.zoo, sp.oo, -sp.oo) for e in (*S0, *S1)):

@@ -3,10 +3,10 @@ r"""The cycle analysis (Remark "Multiple hybrid modes"): modes m_1 -> ... -> m_N
 Convention: the averaging fixed point x* = (x1*, x2*) lies on the guard leaving the first mode.
 Mode i starts at the phase c_i = pi_1 R_{i-1} (a constant) with x2*_i = pi_2 R_{i-1}(x*_{i-1}) at
 eps = 0, and x1*_i is where the eps = 0 flow from (c_i, x2*_i) meets guard i. Each mode is analysed
-as a single-mode system (its own Def. 1(i)-(iv), f_bar_i over [c_i, x1*_i], DR_bar_i by eq.
-(npDRgeneral)); then (Remark) the composition R_N o ... o R_1 must satisfy Def. 1(v) and the
-product DR_bar_N ... DR_bar_1 Def. 1(vi). The averaged return map is the composition of
-R_bar_i o Q_bar_i, so (Thm. 1 per mode) DP_bar = prod_i DR_bar_i (I + eps L_i Df_bar_i),
+as a single-mode system (its own Def. 1(i)-(iv), f_bar_i over [c_i, x1*_i], DR_bar_i by eq. (4)
+(npDRgeneral)); then (Remark) the composition R_N o ... o R_1 must satisfy Def. 1(v) and the product
+DR_bar_N ... DR_bar_1 Def. 1(vi). The averaged return map is the composition of R_bar_i o Q_bar_i, so
+(Thm. 1 per mode) DP_bar = prod_i DR_bar_i (I + eps L_i Df_bar_i),
 L_i = x1*_i - c_i, whose eps-expansion is S0 + eps A1 with S0 = S0_N ... S0_1 and
 A1 = sum_j (S0_N..S0_{j+1}) (S1_j + L_j S0_j Df_bar_j) (S0_{j-1}..S0_1); W = S0^T A1.
 """
@@ -222,7 +222,7 @@ def _conditions_vi(steps: Sequence[_ModeStep], ser: _CycleSeries) -> list[Condit
     """Def. 1(vi) for the product S0 = S0_N ... S0_1 and the first-order term A1."""
     S0, A1 = ser.S0, ser.A1
     ok_a, smin, tol_a = stability.invertibility(S0)
-    # footnote to eq. (DRtaylor) per mode: each S0_i constant in x2 makes the product constant
+    # footnote to eq. (7) (DRtaylor) per mode: each S0_i constant in x2 makes the product constant
     def variation(r: AveragingReport) -> float:
         return float(r.condition("vi_a").values.get("S0_variation", math.nan))
     const = all(variation(s.report) <= 1e-6 for s in steps)

@@ -1,13 +1,13 @@
 r"""DR_bar, S0, S1 and Def. 1(v)(a) for a reset given numerically (:class:`~.folded.NumericReset`).
 
-**DR_bar(x2*)** is eq. (npDRgeneral) with the numeric Jacobian DR(x*) of the reset at the given eps:
+**DR_bar(x2*)** is eq. (4) (npDRgeneral) with the numeric Jacobian DR(x*) of the reset at the given eps:
 
     DR_bar = pi_2 (D_2 R - (DR F)(D_2 gamma) / (D gamma . F)),
 
 F and gamma (symbolic) evaluated at x* and eps. x* lies on the guard for every eps (Def. 1(iv)), so
 this is exact in eps and only DR carries the integration error.
 
-**S0** = DR_bar at eps = 0 (eq. DRtaylor).
+**S0** = DR_bar at eps = 0 (eq. (7) (DRtaylor)).
 
 **S1** = d/d eps DR_bar at eps = 0, by central differences with one Richardson step:
 D(h) = (DR_bar(h) - DR_bar(-h)) / (2h) = S1 + c h^2 + O(h^4), so
@@ -16,7 +16,7 @@ term at h/2, which bounds the extrapolated value's truncation error for smooth D
 round-off 2 delta |DR_bar| / h, delta the relative accuracy of DR (the integration tolerance).
 The callable must accept eps in [-h, h] (a numerical device; the model itself needs eps >= 0).
 
-**S0 constant in x2** (footnote to eq. DRtaylor) and **pi_1 R constant on the guard** (Def.
+**S0 constant in x2** (footnote to eq. (7) (DRtaylor)) and **pi_1 R constant on the guard** (Def.
 1(v)(a)): sampled at the eps = 0 guard points (s(x2), x2), x2 = x2* +- delta e_j, where
 S0(x2) = pi_2 (D_2 R_0 - D_1 R_0 D_2 gamma_0 / D_1 gamma_0) (the eps = 0 flow is omega e_1).
 """
@@ -74,7 +74,7 @@ def _reset_at(reset: NumericReset, pc: _Pieces, x: np.ndarray, eps: float) -> tu
 
 
 def _drbar(core: _Core, pc: _Pieces, reset: NumericReset, xs: np.ndarray, eps: float) -> np.ndarray:
-    """eq. (npDRgeneral) at x*, with the numeric DR(x*) at ``eps``."""
+    """eq. (4) (npDRgeneral) at x*, with the numeric DR(x*) at ``eps``."""
     islow = list(core.islow)
     F = np.asarray(pc.F(xs, eps), dtype=float).reshape(-1)
     Dg = np.asarray(pc.Dg(xs, eps), dtype=float).reshape(-1)

@@ -1,8 +1,8 @@
 """Numbers: the core at one parameter vector, flows to the guard, R_bar and tau, f_bar by quadrature.
 
 :class:`_Num` lambdifies F, gamma, R and their Jacobians at the parameter values; :func:`_setup`
-prepares a model and picks the guard through x*; :func:`time_to_event` (eq. TTI) and
-:func:`reduced_reset` (eq. vftRst) are the public numeric helpers.
+prepares a model and picks the guard through x*; :func:`time_to_event` (eq. (1) (TTI)) and
+:func:`reduced_reset` (eq. (2) (vftRst)) are the public numeric helpers.
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ class _Num:
 
 
 def _flow_to_guard_near(num: _Num, x0: np.ndarray, t_max: float) -> tuple[float, np.ndarray]:
-    """eq. (TTI): the root tau of gamma(Phi(t, x0)) nearest t = 0, |tau| <= t_max (forward or backward)."""
+    """eq. (1) (TTI): the root tau of gamma(Phi(t, x0)) nearest t = 0, |tau| <= t_max (forward or backward)."""
     from scipy.integrate import solve_ivp
 
     g0 = num.gamma(x0)
@@ -237,7 +237,7 @@ def _setup(model: HybridSystem | str, eps: float | None, guard: str | None = Non
 
 def time_to_event(model: HybridSystem | str | NumericallyFoldedModel, x2: Sequence[float], *, eps: float | None = None,
                   guard: str | None = None) -> float:
-    """tau(x1*, x2) of eq. (TTI): the flow time from (x1*, x2) to the guard (negative: backward flow).
+    """tau(x1*, x2) of eq. (1) (TTI): the flow time from (x1*, x2) to the guard (negative: backward flow).
 
     Parameters
     ----------
@@ -270,7 +270,7 @@ def time_to_event(model: HybridSystem | str | NumericallyFoldedModel, x2: Sequen
 
 def reduced_reset(model: HybridSystem | str | NumericallyFoldedModel, x2: Sequence[float], *, eps: float | None = None,
                   guard: str | None = None) -> np.ndarray:
-    """R_bar(x2) = pi_2 R(Phi(tau(x1*, x2), (x1*, x2))), eq. (vftRst), by root finding on eq. (TTI).
+    """R_bar(x2) = pi_2 R(Phi(tau(x1*, x2), (x1*, x2))), eq. (2) (vftRst), by root finding on eq. (1) (TTI).
 
     Parameters
     ----------
@@ -365,7 +365,7 @@ def _complex_step(core: _Core, gs: GuardPieces, num: _Num) -> tuple[np.ndarray, 
 
 def _S0_constancy(core: _Core, gs: GuardPieces, num: _Num, x1s: float, x2s: np.ndarray, S0: np.ndarray
                   ) -> tuple[bool, str, float]:
-    """Footnote to eq. (DRtaylor): S0 must not vary with x2. Symbolic when possible, else sampled."""
+    """Footnote to eq. (7) (DRtaylor): S0 must not vary with x2. Symbolic when possible, else sampled."""
     assert gs.reset is not None
     if gs.reset.S0_general_free:
         return True, "S0 does not depend on x2 (symbolically)", 0.0
@@ -395,6 +395,6 @@ def _S0_constancy(core: _Core, gs: GuardPieces, num: _Num, x1s: float, x2s: np.n
         return False, f"could not check that S0 is constant ({exc})", math.nan
     ok = worst <= 1e-6
     return ok, ("S0 does not depend on x2 (sampled: |dS0/dx2| <= " + _fmt(worst) + ")" if ok else
-                f"S0 varies with x2 (|dS0/dx2| ~ {_fmt(worst)}), against the footnote to eq. (DRtaylor)"), worst
+                f"S0 varies with x2 (|dS0/dx2| ~ {_fmt(worst)}), against the footnote to eq. (7) (DRtaylor)"), worst
 
 

@@ -116,7 +116,7 @@ class Condition:
 
 @dataclass(frozen=True, eq=False)
 class AveragedField:
-    """f_bar (eq. AveragedSystem), per unit phase, and its Jacobian at x2*."""
+    """f_bar (eq. (6) (AveragedSystem)), per unit phase, and its Jacobian at x2*."""
 
     expr: tuple[sp.Expr, ...] | None      # f_bar(x2) over slow states and parameters (None: numeric)
     method: str
@@ -283,6 +283,11 @@ class AveragingReport:
 
         return report_markdown(self)
 
+    def _repr_html_(self) -> str:
+        from .._html import report_html
+
+        return report_html(self)
+
     def to_latex(self) -> str:
         """The closed forms f_bar, Df_bar, DR_bar, S0, S1, W (and their values) as a LaTeX align* block."""
         from ..formatting import report_latex
@@ -359,6 +364,11 @@ class Comparison:
         from ..formatting import comparison_markdown
 
         return comparison_markdown(self)
+
+    def _repr_html_(self) -> str:
+        from .._html import comparison_html
+
+        return comparison_html(self)
 
     def to_latex(self) -> str:
         """The comparison as a LaTeX tabular (eps, true and predicted eigenvalues, error)."""

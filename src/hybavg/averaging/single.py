@@ -71,7 +71,7 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
     else:
         c_vb = condition_v_b(core, num, gs, nom)
         taylor, c_va = numeric_taylor(core, g, gs, system, reset, nom)
-        notes.append(f"the reset is numeric ({reset.description}): DR_bar by eq. (npDRgeneral) with its "
+        notes.append(f"the reset is numeric ({reset.description}): DR_bar by eq. (4) (npDRgeneral) with its "
                      f"Jacobian, S1 by central differences in eps (estimated error {taylor.S1_error:.1e})")
     Df = finite_or_none(fv.Df)
     vi = (conditions_vi(taylor, Df, nom.period, _s0_constancy(core, gs, num, nom, taylor))
@@ -97,14 +97,14 @@ def _analyze_one(model: HybridSystem | str, eps: float | None, guard: str | None
 
 
 def reset_taylor(core: _Core, gs: GuardPieces, num: _Num) -> Taylor:
-    """DR_bar(x2*) (eq. npDRgeneral) and S0, S1 (eq. DRtaylor): the closed forms at the parameter
+    """DR_bar(x2*) (eq. (4) (npDRgeneral)) and S0, S1 (eq. (7) (DRtaylor)): the closed forms at the parameter
     values, or S0, S1 by a complex step in eps where the closed-form series is not finite."""
     r = gs.reset
     assert r is not None
     DRbar = _mat_value(num, r.DRbar)
     if r.S0 is not None and r.S1 is not None:
         return Taylor(DRbar, _mat_value(num, r.S0), _mat_value(num, r.S1),
-                      "symbolic (eps-series of eq. npDRgeneral)", r.DRbar, r.S0, r.S1)
+                      "symbolic (eps-series of eq. (4) (npDRgeneral))", r.DRbar, r.S0, r.S1)
     S0, S1 = _complex_step(core, gs, num)
     return Taylor(DRbar, S0, S1, f"numeric (complex step in eps, h = {COMPLEX_STEP:g})", r.DRbar, None, None)
 

@@ -30,7 +30,7 @@ def _section_map(num: _Num, core: _Core, shift: float, x2: np.ndarray, t_max: fl
     """P(x2): from (c, x2) flow to the guard (direction and region respected), reset; and DP(x2).
 
     DP = pi_2 DR(x-) (I - F(x-) D gamma(x-) / (D gamma(x-) . F(x-))) Phi_x iota_2, Phi_x from the
-    variational equation d/dt Phi_x = DF Phi_x (the derivative of the event time is eq. (gradTTI)).
+    variational equation d/dt Phi_x = DF Phi_x (the derivative of the event time is eq. (3) (gradTTI)).
     """
     from scipy.integrate import solve_ivp
 
