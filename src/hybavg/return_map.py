@@ -45,7 +45,7 @@ import dataclasses
 import enum
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -683,7 +683,7 @@ class ReturnMap:
 
     # ------------------------------------------------------------------ batches
     def batch(self, points: Any, params: Any = None, *, jacobian: bool = False,
-              workers: int | None = None) -> BatchResult:
+              workers: int | None = None, progress: Callable[[int], Any] | None = None) -> BatchResult:
         """Evaluate P (and DP) at many points and/or parameter sets, in parallel compiled code.
 
         Parameters
@@ -698,6 +698,8 @@ class ReturnMap:
             Also compute DP at every point.
         workers : int, optional
             Threads to use (default: one per CPU); the results do not depend on it.
+        progress : callable, optional
+            Called as ``progress(n)`` in the calling thread each time n more points are done.
 
         Returns
         -------
@@ -729,7 +731,7 @@ class ReturnMap:
         if M:
             run_batch(self._compiled.md, _OP_MAP, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, bool(jacobian), 1.0, 0, out_U, out_J, out_X, out_info,
-                      out_status, workers=workers)
+                      out_status, workers=workers, progress=progress)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
@@ -738,13 +740,15 @@ class ReturnMap:
                            param_names=self.param_names)
 
     def fixed_point_batch(self, guesses: Any = None, params: Any = None, *, tol: float = 1e-12,
-                          maxiter: int = 50, workers: int | None = None) -> FixedPointBatch:
+                          maxiter: int = 50, workers: int | None = None,
+                          progress: Callable[[int], Any] | None = None) -> FixedPointBatch:
         """:meth:`fixed_point` for many guesses and/or parameter sets in one parallel compiled call.
 
         ``guesses`` (M, nc) or (nc,) (default: :meth:`default_guess`) and ``params`` broadcast as in
         :meth:`batch`. Failures are reported per entry in ``status``; each entry is computed by the
         same compiled Newton iteration as :meth:`fixed_point`, so the results are identical bit for bit
-        (for any ``workers``: threads, default one per CPU).
+        (for any ``workers``: threads, default one per CPU). ``progress(n)``, if given, is called in
+        the calling thread each time n more entries are done.
         """
         if not (tol > 0 and math.isfinite(tol)):
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
@@ -769,7 +773,7 @@ class ReturnMap:
         if M:
             run_batch(self._compiled.md, _OP_NEWTON, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, True, float(tol), int(maxiter), out_U, out_J, out_X,
-                      out_info, out_status, workers=workers)
+                      out_info, out_status, workers=workers, progress=progress)
         bad = out_status != Status.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan

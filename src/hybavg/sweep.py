@@ -589,10 +589,10 @@ def _analyze_point(system: HybridSystem, p: np.ndarray, n: int) -> tuple[np.ndar
 
 # ====================================================================== the true fixed points
 def _fixed_point_batch(P: ReturnMap, guesses: np.ndarray, params: np.ndarray, *, tol: float, maxiter: int,
-                       workers: int | None) -> Any:
+                       workers: int | None, progress: Callable[[int], Any] | None = None) -> Any:
     """:meth:`ReturnMap.fixed_point_batch` on at most ``workers`` threads (None: one per CPU): the
-    one place where the sweep calls the batch engine."""
-    return P.fixed_point_batch(guesses, params, tol=tol, maxiter=maxiter, workers=workers)
+    one place where the sweep calls the batch engine (``progress(n)`` after each range of tasks)."""
+    return P.fixed_point_batch(guesses, params, tol=tol, maxiter=maxiter, workers=workers, progress=progress)
 
 
 def _empty(M: int, nc: int) -> dict[str, np.ndarray]:
@@ -603,15 +603,16 @@ def _empty(M: int, nc: int) -> dict[str, np.ndarray]:
 
 
 def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, tol: float, maxiter: int,
-           workers: int | None) -> dict[str, np.ndarray]:
+           workers: int | None, progress: Callable[[int], Any] | None = None) -> dict[str, np.ndarray]:
     """True fixed points at the parameter rows PP (M, NP) from the guesses U0 (M, nc).
 
     ``lines``: None, every point independent; else the points are ``lines`` consecutive lines of
     equal length, and each point after a line's first starts from its predecessor's fixed point
     (its own U0 entry if the predecessor failed). Lines are solved together, one column at a time.
+    ``progress(n)`` is called as points are done.
     """
     if lines is None:
-        fb = _fixed_point_batch(P, U0, PP, tol=tol, maxiter=maxiter, workers=workers)
+        fb = _fixed_point_batch(P, U0, PP, tol=tol, maxiter=maxiter, workers=workers, progress=progress)
         return {"x2": fb.x2, "eigenvalues": fb.eigenvalues, "status": fb.status, "iterations": fb.iterations,
                 "residual": fb.residual, "flow_time": fb.flow_time, "guesses": fb.guesses}
     M, nc = U0.shape
@@ -625,7 +626,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
         if prev is not None:
             good = out["status"][prev] == Status.OK
             U[good] = out["x2"][prev[good]]
-        fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers)
+        fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers, progress=progress)
         out["x2"][rows] = fb.x2
         out["eigenvalues"][rows] = fb.eigenvalues
         out["status"][rows] = fb.status
@@ -721,8 +722,8 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         cluster's workers (each worker process loads the model and compiles it, or loads it from
         its cache, once).
     chunk_size : int, optional
-        Points per chunk (with continuation rounded to whole lines). Default: about 20 chunks locally,
-        4 per Dask worker thread on a cluster.
+        Points per chunk (with continuation rounded to whole lines). Default: locally one chunk (one
+        call of the parallel batch), on a cluster 4 chunks per Dask worker thread.
     progress : bool
         A tqdm bar on stderr, shown only when stderr is a terminal.
 
@@ -857,14 +858,15 @@ def _run(P: ReturnMap, system: HybridSystem, options: Mapping[str, Any], PP: np.
     bar = _bar(M, progress, f"sweep {system.name}")
     try:
         if scheduler is None:
-            slices = _chunks(M, line, chunk_size or max(64, math.ceil(M / 20)))
+            # by default one call of the parallel batch for all points (no chunk waits for its
+            # slowest range while the other threads idle); the bar follows its ranges of tasks
+            slices = _chunks(M, line, chunk_size or M)
+            update = None if bar is None else bar.update
             for s in slices:
                 lines = None if line is None else (s.stop - s.start) // line
-                res = _solve(P, PP[s], U0[s], lines, tol=tol, maxiter=maxiter, workers=workers)
+                res = _solve(P, PP[s], U0[s], lines, tol=tol, maxiter=maxiter, workers=workers, progress=update)
                 for k, v in res.items():
                     out[k][s] = v
-                if bar is not None:
-                    bar.update(s.stop - s.start)
         else:
             _run_dask(system, options, PP, U0, line, out, tol=tol, maxiter=maxiter, workers=workers,
                       scheduler=scheduler, chunk_size=chunk_size, bar=bar)

@@ -505,33 +505,29 @@ def _stages(md, method, m, h, p, nvar, W, D):
     return 6
 
 
+# The work array is indexed in place (W[j, i]) rather than through row views (K0 = W[0]): a view
+# is a new array object whose reference count Numba increments and decrements (two atomic
+# operations), and in the step loop those cost more than the error norm itself. Same arithmetic.
 @njit(cache=True, error_model="numpy")
-def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
-    """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
-    3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
-    K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
+def _error_sums(md, W, rtol, atol, lo, hi, method):
+    """Sums of the squared scaled error estimates over components lo..hi-1 of the step from W[_Y] to
+    W[_YNEW] (DOP853: the 5th- and 3rd-order estimates; RK45: the 4th-order one and 0). DOP853's
+    weights are written out (only K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs
+    about twice as much."""
     e5 = 0.0
     e3 = 0.0
-    K0 = W[0]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
     if method == METHOD_DOP853:
         for i in range(lo, hi):
-            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-            a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
-                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
-            a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
-                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+            sc = atol + rtol * max(abs(W[_Y, i]), abs(W[_YNEW, i]))
+            a5 = (_D8_E5[0] * W[0, i] + _D8_E5[5] * W[5, i] + _D8_E5[6] * W[6, i] + _D8_E5[7] * W[7, i] +
+                  _D8_E5[8] * W[8, i] + _D8_E5[9] * W[9, i] + _D8_E5[10] * W[10, i] + _D8_E5[11] * W[11, i]) / sc
+            a3 = (_D8_E3[0] * W[0, i] + _D8_E3[5] * W[5, i] + _D8_E3[6] * W[6, i] + _D8_E3[7] * W[7, i] +
+                  _D8_E3[8] * W[8, i] + _D8_E3[9] * W[9, i] + _D8_E3[10] * W[10, i] + _D8_E3[11] * W[11, i]) / sc
             e5 += a5 * a5
             e3 += a3 * a3
         return e5, e3
     for i in range(lo, hi):
-        sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+        sc = atol + rtol * max(abs(W[_Y, i]), abs(W[_YNEW, i]))
         a5 = 0.0
         for j in range(7):
             a5 += _D5_E[j] * W[j, i]
@@ -544,11 +540,9 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
 def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     N = md[MD_N]
-    y = W[_Y]
-    ynew = W[_YNEW]
-    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method)
+    e5, e3 = _error_sums(md, W, rtol, atol, 0, N, method)
     if D > N:
-        f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method)
+        f5, f3 = _error_sums(md, W, rtol, atol, N, D, method)
         e5 += f5
         e3 += f3
     if method == METHOD_DOP853:
@@ -1004,7 +998,8 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+# inline: called every step, and a call would add a reference-count pair for GW
+@njit(cache=True, error_model="numpy", inline="always")
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
