@@ -100,7 +100,8 @@ GW_VAL = 1               # guard value at the start of the current step
 GW_DOT = 2               # d gamma/dt at the start of the current step
 GW_NOISE = 3             # rounding level of gamma near the current state
 GW_CURV = 4              # decaying memory of |d^2 gamma/dt^2| (see kernels._step_cap)
-GW_COLS = 5
+GW_WCURV = 5             # after a pole of gamma: decaying memory of |d^2 (1/gamma)/dt^2|; -1 before one
+GW_COLS = 6
 
 MAX_SAMPLES = 64         # upper bound of interior samples per step
 

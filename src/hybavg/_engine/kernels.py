@@ -56,6 +56,9 @@ from .contract import (
     GW_VAL as _G_VAL,
 )
 from .contract import (
+    GW_WCURV as _G_WCURV,
+)
+from .contract import (
     INFO_AUX,
     INFO_AUX_T,
     INFO_GUARD,
@@ -1080,6 +1083,48 @@ def _step_cap(g, GW, gval, gdot, h):
     return cap
 
 
+# ---------------------------------------------------------------------------------------------
+# Guards with poles (omega tan(psi) - c, 1/x, ...): after a pole the quadratic model of gamma that
+# `_step_cap` uses is the model of a function like -1/s, whose curvature is large for a long time
+# after the pole although gamma only climbs towards zero; its time-scale cap then throttles several
+# steps (the hopper's tan guard took 1.6 times the steps of its pole-free multiple cos(psi) gamma).
+# The reciprocal w = 1/gamma has the same sign changes with roots and poles swapped, and is smooth
+# where gamma has a pole. Once a guard has passed a pole, its cap is the larger of gamma's and
+# w's time-scale cap (the latter at most the linear prediction 3 s1 of gamma's own root, as in
+# `_step_cap`): where w varies slowly, w stays near its quadratic model over the step, so it cannot
+# reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's curvature grows
+# and gamma's own cap decides. A guard that never passes a pole is not affected.
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
+    """The step cap of guard g after the accepted step: ``cap`` (from `_step_cap`), raised to the
+    reciprocal's time scale once the guard has passed a pole (its sign flipped in a step while its
+    slope at both ends pointed away from the new side, as tan's at pi/2). GW still holds the
+    start-of-step values; GW[g, _G_WCURV] is w's curvature memory (-1: no pole yet)."""
+    s0 = GW[g, _G_SIGN]
+    g0 = GW[g, _G_VAL]
+    d0 = GW[g, _G_DOT]
+    if s0 != 0.0 and new_sign == -s0 and d0 * s0 > 0.0 and gdot * s0 > 0.0 and GW[g, _G_WCURV] < 0.0:
+        GW[g, _G_WCURV] = 0.0
+    if GW[g, _G_WCURV] < 0.0 or g0 == 0.0 or gval == 0.0:
+        return cap
+    w0 = 1.0 / g0
+    w1 = 1.0 / gval
+    dw0 = -d0 * w0 * w0
+    dw1 = -gdot * w1 * w1
+    c = (dw1 - dw0) / h
+    if not math.isfinite(c):
+        return cap
+    cm = max(abs(c), 0.5 * GW[g, _G_WCURV])
+    GW[g, _G_WCURV] = cm
+    if not cm > 0.0:
+        return cap
+    capw = max(abs(dw1) / cm, math.sqrt(abs(w1) / cm))
+    if gval * gdot < 0.0:
+        capw = min(capw, 3.0 * (-gval / gdot))
+    return max(cap, capw)
+
+
 @njit(cache=True, error_model="numpy")
 def _store(md, out_t, out_y, n_out, t, x):
     N = md[MD_N]
@@ -1176,6 +1221,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
         if fresh != 0:
             GW[g, _G_CURV] = 0.0
+            GW[g, _G_WCURV] = -1.0
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
             elif rate != 0.0 and math.isfinite(rate) and (
@@ -1293,7 +1339,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
                     ev_kind = kind
                     ev_theta = th
                     ev_g = g
-                capg = _step_cap(g, GW, gend, rate_end, hh)
+                capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
                 if capg < h_next:
                     h_next = capg
                 GW[g, _G_SIGN] = ns
