@@ -484,18 +484,26 @@ class _ClosedForm:
         for w in self.where:
             with np.errstate(all="ignore"):
                 inside &= np.broadcast_to(np.asarray(w(*PP.T), dtype=bool), (M,))
-        for i in range(M):
-            gtol = RTOL * max(1.0, float(np.linalg.norm(grad[i])) * max(1.0, float(np.linalg.norm(x2s[i]))))
-            if not (np.isfinite(gam[i]) and abs(gam[i]) <= gtol):
+        # the tests of hybavg.averaging on all points at once (fmax: a NaN norm counts as 1, as
+        # Python's max(1.0, nan) did); a message only where one fails, the first failing test's
+        xn = np.fmax(1.0, np.linalg.norm(x2s, axis=1))
+        gtol = RTOL * np.fmax(1.0, np.linalg.norm(grad, axis=1) * xn)
+        with np.errstate(invalid="ignore"):
+            bad_gam = ~(np.isfinite(gam) & (np.abs(gam) <= gtol))
+            bad_dgf = ~(np.isfinite(dgf) & (np.abs(dgf) > gtol))
+            bad_dir = (np.sign(dgf) != self.direction) if self.direction else np.zeros(M, dtype=bool)
+            bad_rd = ~(np.all(np.isfinite(rdiff), axis=1)
+                       & (np.max(np.abs(rdiff), axis=1, initial=0.0) <= RTOL * xn))
+        for i in np.flatnonzero(bad_gam | bad_dgf | bad_dir | ~inside | bad_rd).tolist():
+            if bad_gam[i]:
                 out[i] = f"Def. 1 (iv) fails: gamma(x*) = {gam[i]:.6g}"
-            elif not (np.isfinite(dgf[i]) and abs(dgf[i]) > gtol):
+            elif bad_dgf[i]:
                 out[i] = f"Def. 1 (iv) fails: the flow is tangent to the guard at x* (D gamma . F = {dgf[i]:.3g})"
-            elif self.direction and np.sign(dgf[i]) != self.direction:
+            elif bad_dir[i]:
                 out[i] = "Def. 1 (iv) fails: the flow crosses the guard at x* against its direction"
             elif not inside[i]:
                 out[i] = "Def. 1 (iv) fails: x* is outside the guard's 'where' region"
-            elif not (np.all(np.isfinite(rdiff[i]))
-                      and np.max(np.abs(rdiff[i]), initial=0.0) <= RTOL * max(1.0, float(np.linalg.norm(x2s[i])))):
+            else:
                 out[i] = f"Def. 1 (v_b) fails: pi_2 R(x*) - x2* = {rdiff[i].tolist()}"
         return out
 
