@@ -484,18 +484,26 @@ class _ClosedForm:
         for w in self.where:
             with np.errstate(all="ignore"):
                 inside &= np.broadcast_to(np.asarray(w(*PP.T), dtype=bool), (M,))
-        for i in range(M):
-            gtol = RTOL * max(1.0, float(np.linalg.norm(grad[i])) * max(1.0, float(np.linalg.norm(x2s[i]))))
-            if not (np.isfinite(gam[i]) and abs(gam[i]) <= gtol):
+        # the tests of hybavg.averaging on all points at once (fmax: a NaN norm counts as 1, as
+        # Python's max(1.0, nan) did); a message only where one fails, the first failing test's
+        xn = np.fmax(1.0, np.linalg.norm(x2s, axis=1))
+        gtol = RTOL * np.fmax(1.0, np.linalg.norm(grad, axis=1) * xn)
+        with np.errstate(invalid="ignore"):
+            bad_gam = ~(np.isfinite(gam) & (np.abs(gam) <= gtol))
+            bad_dgf = ~(np.isfinite(dgf) & (np.abs(dgf) > gtol))
+            bad_dir = (np.sign(dgf) != self.direction) if self.direction else np.zeros(M, dtype=bool)
+            bad_rd = ~(np.all(np.isfinite(rdiff), axis=1)
+                       & (np.max(np.abs(rdiff), axis=1, initial=0.0) <= RTOL * xn))
+        for i in np.flatnonzero(bad_gam | bad_dgf | bad_dir | ~inside | bad_rd).tolist():
+            if bad_gam[i]:
                 out[i] = f"Def. 1 (iv) fails: gamma(x*) = {gam[i]:.6g}"
-            elif not (np.isfinite(dgf[i]) and abs(dgf[i]) > gtol):
+            elif bad_dgf[i]:
                 out[i] = f"Def. 1 (iv) fails: the flow is tangent to the guard at x* (D gamma . F = {dgf[i]:.3g})"
-            elif self.direction and np.sign(dgf[i]) != self.direction:
+            elif bad_dir[i]:
                 out[i] = "Def. 1 (iv) fails: the flow crosses the guard at x* against its direction"
             elif not inside[i]:
                 out[i] = "Def. 1 (iv) fails: x* is outside the guard's 'where' region"
-            elif not (np.all(np.isfinite(rdiff[i]))
-                      and np.max(np.abs(rdiff[i]), initial=0.0) <= RTOL * max(1.0, float(np.linalg.norm(x2s[i])))):
+            else:
                 out[i] = f"Def. 1 (v_b) fails: pi_2 R(x*) - x2* = {rdiff[i].tolist()}"
         return out
 
@@ -589,10 +597,10 @@ def _analyze_point(system: HybridSystem, p: np.ndarray, n: int) -> tuple[np.ndar
 
 # ====================================================================== the true fixed points
 def _fixed_point_batch(P: ReturnMap, guesses: np.ndarray, params: np.ndarray, *, tol: float, maxiter: int,
-                       workers: int | None) -> Any:
+                       workers: int | None, progress: Callable[[int], Any] | None = None) -> Any:
     """:meth:`ReturnMap.fixed_point_batch` on at most ``workers`` threads (None: one per CPU): the
-    one place where the sweep calls the batch engine."""
-    return P.fixed_point_batch(guesses, params, tol=tol, maxiter=maxiter, workers=workers)
+    one place where the sweep calls the batch engine (``progress(n)`` after each range of tasks)."""
+    return P.fixed_point_batch(guesses, params, tol=tol, maxiter=maxiter, workers=workers, progress=progress)
 
 
 def _empty(M: int, nc: int) -> dict[str, np.ndarray]:
@@ -603,15 +611,16 @@ def _empty(M: int, nc: int) -> dict[str, np.ndarray]:
 
 
 def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, tol: float, maxiter: int,
-           workers: int | None) -> dict[str, np.ndarray]:
+           workers: int | None, progress: Callable[[int], Any] | None = None) -> dict[str, np.ndarray]:
     """True fixed points at the parameter rows PP (M, NP) from the guesses U0 (M, nc).
 
     ``lines``: None, every point independent; else the points are ``lines`` consecutive lines of
     equal length, and each point after a line's first starts from its predecessor's fixed point
     (its own U0 entry if the predecessor failed). Lines are solved together, one column at a time.
+    ``progress(n)`` is called as points are done.
     """
     if lines is None:
-        fb = _fixed_point_batch(P, U0, PP, tol=tol, maxiter=maxiter, workers=workers)
+        fb = _fixed_point_batch(P, U0, PP, tol=tol, maxiter=maxiter, workers=workers, progress=progress)
         return {"x2": fb.x2, "eigenvalues": fb.eigenvalues, "status": fb.status, "iterations": fb.iterations,
                 "residual": fb.residual, "flow_time": fb.flow_time, "guesses": fb.guesses}
     M, nc = U0.shape
@@ -625,7 +634,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
         if prev is not None:
             good = out["status"][prev] == Status.OK
             U[good] = out["x2"][prev[good]]
-        fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers)
+        fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers, progress=progress)
         out["x2"][rows] = fb.x2
         out["eigenvalues"][rows] = fb.eigenvalues
         out["status"][rows] = fb.status
@@ -721,8 +730,8 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
         cluster's workers (each worker process loads the model and compiles it, or loads it from
         its cache, once).
     chunk_size : int, optional
-        Points per chunk (with continuation rounded to whole lines). Default: about 20 chunks locally,
-        4 per Dask worker thread on a cluster.
+        Points per chunk (with continuation rounded to whole lines). Default: locally one chunk (one
+        call of the parallel batch), on a cluster 4 chunks per Dask worker thread.
     progress : bool
         A tqdm bar on stderr, shown only when stderr is a terminal.
 
@@ -857,14 +866,15 @@ def _run(P: ReturnMap, system: HybridSystem, options: Mapping[str, Any], PP: np.
     bar = _bar(M, progress, f"sweep {system.name}")
     try:
         if scheduler is None:
-            slices = _chunks(M, line, chunk_size or max(64, math.ceil(M / 20)))
+            # by default one call of the parallel batch for all points (no chunk waits for its
+            # slowest range while the other threads idle); the bar follows its ranges of tasks
+            slices = _chunks(M, line, chunk_size or M)
+            update = None if bar is None else bar.update
             for s in slices:
                 lines = None if line is None else (s.stop - s.start) // line
-                res = _solve(P, PP[s], U0[s], lines, tol=tol, maxiter=maxiter, workers=workers)
+                res = _solve(P, PP[s], U0[s], lines, tol=tol, maxiter=maxiter, workers=workers, progress=update)
                 for k, v in res.items():
                     out[k][s] = v
-                if bar is not None:
-                    bar.update(s.stop - s.start)
         else:
             _run_dask(system, options, PP, U0, line, out, tol=tol, maxiter=maxiter, workers=workers,
                       scheduler=scheduler, chunk_size=chunk_size, bar=bar)

@@ -56,6 +56,9 @@ from .contract import (
     GW_VAL as _G_VAL,
 )
 from .contract import (
+    GW_WCURV as _G_WCURV,
+)
+from .contract import (
     INFO_AUX,
     INFO_AUX_T,
     INFO_GUARD,
@@ -505,33 +508,29 @@ def _stages(md, method, m, h, p, nvar, W, D):
     return 6
 
 
+# The work array is indexed in place (W[j, i]) rather than through row views (K0 = W[0]): a view
+# is a new array object whose reference count Numba increments and decrements (two atomic
+# operations), and in the step loop those cost more than the error norm itself. Same arithmetic.
 @njit(cache=True, error_model="numpy")
-def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
-    """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
-    3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
-    K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
+def _error_sums(md, W, rtol, atol, lo, hi, method):
+    """Sums of the squared scaled error estimates over components lo..hi-1 of the step from W[_Y] to
+    W[_YNEW] (DOP853: the 5th- and 3rd-order estimates; RK45: the 4th-order one and 0). DOP853's
+    weights are written out (only K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs
+    about twice as much."""
     e5 = 0.0
     e3 = 0.0
-    K0 = W[0]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
     if method == METHOD_DOP853:
         for i in range(lo, hi):
-            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-            a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
-                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
-            a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
-                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+            sc = atol + rtol * max(abs(W[_Y, i]), abs(W[_YNEW, i]))
+            a5 = (_D8_E5[0] * W[0, i] + _D8_E5[5] * W[5, i] + _D8_E5[6] * W[6, i] + _D8_E5[7] * W[7, i] +
+                  _D8_E5[8] * W[8, i] + _D8_E5[9] * W[9, i] + _D8_E5[10] * W[10, i] + _D8_E5[11] * W[11, i]) / sc
+            a3 = (_D8_E3[0] * W[0, i] + _D8_E3[5] * W[5, i] + _D8_E3[6] * W[6, i] + _D8_E3[7] * W[7, i] +
+                  _D8_E3[8] * W[8, i] + _D8_E3[9] * W[9, i] + _D8_E3[10] * W[10, i] + _D8_E3[11] * W[11, i]) / sc
             e5 += a5 * a5
             e3 += a3 * a3
         return e5, e3
     for i in range(lo, hi):
-        sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+        sc = atol + rtol * max(abs(W[_Y, i]), abs(W[_YNEW, i]))
         a5 = 0.0
         for j in range(7):
             a5 += _D5_E[j] * W[j, i]
@@ -544,11 +543,9 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
 def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     N = md[MD_N]
-    y = W[_Y]
-    ynew = W[_YNEW]
-    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method)
+    e5, e3 = _error_sums(md, W, rtol, atol, 0, N, method)
     if D > N:
-        f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method)
+        f5, f3 = _error_sums(md, W, rtol, atol, N, D, method)
         e5 += f5
         e3 += f3
     if method == METHOD_DOP853:
@@ -1004,7 +1001,8 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+# inline: called every step, and a call would add a reference-count pair for GW
+@njit(cache=True, error_model="numpy", inline="always")
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1083,6 +1081,48 @@ def _step_cap(g, GW, gval, gdot, h):
         if abs(gval + 0.5 * gdot * sv) < 0.5 * abs(gval):
             return min(cap, sv)
     return cap
+
+
+# ---------------------------------------------------------------------------------------------
+# Guards with poles (omega tan(psi) - c, 1/x, ...): after a pole the quadratic model of gamma that
+# `_step_cap` uses is the model of a function like -1/s, whose curvature is large for a long time
+# after the pole although gamma only climbs towards zero; its time-scale cap then throttles several
+# steps (the hopper's tan guard took 1.6 times the steps of its pole-free multiple cos(psi) gamma).
+# The reciprocal w = 1/gamma has the same sign changes with roots and poles swapped, and is smooth
+# where gamma has a pole. Once a guard has passed a pole, its cap is the larger of gamma's and
+# w's time-scale cap (the latter at most the linear prediction 3 s1 of gamma's own root, as in
+# `_step_cap`): where w varies slowly, w stays near its quadratic model over the step, so it cannot
+# reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's curvature grows
+# and gamma's own cap decides. A guard that never passes a pole is not affected.
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
+    """The step cap of guard g after the accepted step: ``cap`` (from `_step_cap`), raised to the
+    reciprocal's time scale once the guard has passed a pole (its sign flipped in a step while its
+    slope at both ends pointed away from the new side, as tan's at pi/2). GW still holds the
+    start-of-step values; GW[g, _G_WCURV] is w's curvature memory (-1: no pole yet)."""
+    s0 = GW[g, _G_SIGN]
+    g0 = GW[g, _G_VAL]
+    d0 = GW[g, _G_DOT]
+    if s0 != 0.0 and new_sign == -s0 and d0 * s0 > 0.0 and gdot * s0 > 0.0 and GW[g, _G_WCURV] < 0.0:
+        GW[g, _G_WCURV] = 0.0
+    if GW[g, _G_WCURV] < 0.0 or g0 == 0.0 or gval == 0.0:
+        return cap
+    w0 = 1.0 / g0
+    w1 = 1.0 / gval
+    dw0 = -d0 * w0 * w0
+    dw1 = -gdot * w1 * w1
+    c = (dw1 - dw0) / h
+    if not math.isfinite(c):
+        return cap
+    cm = max(abs(c), 0.5 * GW[g, _G_WCURV])
+    GW[g, _G_WCURV] = cm
+    if not cm > 0.0:
+        return cap
+    capw = max(abs(dw1) / cm, math.sqrt(abs(w1) / cm))
+    if gval * gdot < 0.0:
+        capw = min(capw, 3.0 * (-gval / gdot))
+    return max(cap, capw)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1181,6 +1221,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
         if fresh != 0:
             GW[g, _G_CURV] = 0.0
+            GW[g, _G_WCURV] = -1.0
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
             elif rate != 0.0 and math.isfinite(rate) and (
@@ -1298,7 +1339,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
                     ev_kind = kind
                     ev_theta = th
                     ev_g = g
-                capg = _step_cap(g, GW, gend, rate_end, hh)
+                capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
                 if capg < h_next:
                     h_next = capg
                 GW[g, _G_SIGN] = ns
