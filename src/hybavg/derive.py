@@ -996,7 +996,36 @@ def derive(model: HybridSystem | str, mode: str | None = None, coordinate: Any =
     numeric : bool, optional
         Fold the other modes numerically (a compiled flow-to-event map) instead of symbolically;
         default: symbolically when SymPy solves the flight in closed form, else numerically.
+
+    A derivation is remembered for the process (systems are immutable): the same model (same
+    structure, parameter values and name) with the same options gives the same :class:`Derivation`.
     """
+    if not isinstance(model, HybridSystem):
+        from .model.files import load_model
+
+        model = load_model(model)
+    key = (model.structure_key(), tuple(model.params.items()), model.name, model.description, model.source, mode,
+           None if coordinate is None else str(coordinate), None if omega is None else str(omega), eps, convention,
+           phase, amplitude, None if fixed_point is None else tuple((k, str(v)) for k, v in fixed_point.items()),
+           numeric)
+    hit = _DERIVATIONS.get(key)
+    if hit is None:
+        hit = _derive(model, mode, coordinate, omega=omega, eps=eps, convention=convention, phase=phase,
+                      amplitude=amplitude, fixed_point=fixed_point, numeric=numeric)
+        if len(_DERIVATIONS) >= 32:
+            _DERIVATIONS.pop(next(iter(_DERIVATIONS)))
+        _DERIVATIONS[key] = hit
+    return hit
+
+
+# (structure, parameter values, name, options) -> Derivation, oldest first.
+_DERIVATIONS: dict[tuple[Any, ...], Derivation] = {}
+
+
+def _derive(model: HybridSystem, mode: str | None, coordinate: Any, *, omega: Any, eps: str | None,
+            convention: str | None, phase: str | None, amplitude: str | None,
+            fixed_point: Mapping[str, Any] | None, numeric: bool | None) -> Derivation:
+    """:func:`derive` without the memo."""
     if coordinate is None:
         decl = declared_oscillator(model)
         if decl is None:

@@ -403,3 +403,15 @@ def test_compare_accepts_the_derived_model(der):
         assert abs(t[0] - hopper_multiplier(float(e))) <= 1e-9
     np.testing.assert_allclose(np.concatenate(got.predicted_eigenvalues),
                                np.concatenate(want.predicted_eigenvalues), rtol=1e-12)
+
+
+def test_a_derivation_is_remembered_for_the_same_model_and_options() -> None:
+    """Same structure, values, name and options: the same Derivation object (no SymPy work again);
+    another parameter value, option or source: a new one, with that value."""
+    a = derive("hopper-physical")
+    assert derive("hopper-physical") is a
+    assert derive(hybavg.load_model("hopper-physical")) is a
+    b = derive(hybavg.load_model("hopper-physical", k=0.5))
+    assert b is not a and b.system.params["k"] == 0.5 and a.system.params["k"] != 0.5
+    c = derive("hopper-physical", "stance", "z0 - z", phase="phi")
+    assert c is not a and "phi" in c.system.states
