@@ -71,7 +71,9 @@ def test_zeno_estimate_reads_only_the_tail() -> None:
 
 # ------------------------------------------------------------------ linear bookkeeping (finding 7)
 def test_zeno_bookkeeping_is_constant_per_event(monkeypatch: pytest.MonkeyPatch) -> None:
-    """simulate hands the Zeno estimator a bounded window, not the growing list of all event times."""
+    """simulate hands the Zeno estimator a bounded window, not the growing list of all event times;
+    an event that cannot be a Zeno candidate (last inter-event ratio >= 0.95, the elastic ball's 1)
+    never leaves the compiled event loop."""
     sizes: list[int] = []
     real = simulate_module.zeno_estimate
 
@@ -82,7 +84,11 @@ def test_zeno_bookkeeping_is_constant_per_event(monkeypatch: pytest.MonkeyPatch)
     monkeypatch.setattr(simulate_module, "zeno_estimate", spy)
     traj = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 1.0}, t_max=1e9, max_events=300)
     assert traj.status is Status.MAX_EVENTS and traj.n_events == 300
-    assert len(sizes) == 299 and max(sizes) <= _ZENO_WINDOW + 2
+    assert sizes == []
+    traj = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 0.8}, t_max=100.0)
+    assert traj.status is Status.ZENO
+    # every event from the third on (ratio 0.8) is a candidate: the estimator sees each, with a window
+    assert len(sizes) == traj.n_events - 2 and max(sizes) <= _ZENO_WINDOW + 2
 
 
 def test_many_elastic_bounces_keep_every_event() -> None:

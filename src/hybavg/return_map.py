@@ -87,6 +87,7 @@ class Status(enum.IntEnum):
     TANGENTIAL = _c.RM_TANGENTIAL
     MODEL_RAISED = _c.RM_MODEL_RAISED
     VAR_OVERFLOW = _c.RM_VAR_OVERFLOW
+    SLIDING = _c.RM_SLIDING
     NEWTON_MAXITER = _c.RM_NEWTON_MAXITER
     NEWTON_STAGNATED = _c.RM_NEWTON_STAGNATED
     NEWTON_SINGULAR = _c.RM_NEWTON_SINGULAR
@@ -100,7 +101,7 @@ class Status(enum.IntEnum):
     @property
     def reason(self) -> str:
         """Short category: 'ok', 'guard not reached', 'left the domain', 'off the section',
-        'grazing', 'diverged' or 'singular'."""
+        'grazing', 'sliding', 'diverged' or 'singular'."""
         return _REASONS[self]
 
 
@@ -121,6 +122,8 @@ _MESSAGES = {
                          "the model's domain",
     Status.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
                          "(an unstable orbit that does not return?)",
+    Status.SLIDING: "the orbit reached a sliding (chattering) surface: both sides' flows point into a guard, "
+                    "so the modes would switch without time advancing",
     Status.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
     Status.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
                              "noise above tol?)",
@@ -142,6 +145,7 @@ _REASONS = {
     Status.SECTION_START: "off the section",
     Status.OFF_SECTION: "off the section",
     Status.TANGENTIAL: "grazing",
+    Status.SLIDING: "sliding",
     Status.NEWTON_MAXITER: "diverged",
     Status.NEWTON_STAGNATED: "diverged",
     Status.NEWTON_DIVERGED: "diverged",
@@ -645,7 +649,7 @@ class ReturnMap:
         ------
         FixedPointError
             With ``reason`` 'diverged', 'left the domain', 'guard not reached', 'off the section',
-            'grazing' or 'singular', and ``status`` (a :class:`Status`).
+            'grazing', 'sliding' or 'singular', and ``status`` (a :class:`Status`).
         """
         if not (tol > 0 and math.isfinite(tol)):
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")

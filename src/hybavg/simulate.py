@@ -26,12 +26,29 @@ Event rules (what the engine guarantees)
   tunnelling; repeated events at one time are then reported as ZENO), the other way is not. A
   guard that stays at zero never fires.
 * A tangential touch of a guard (an extremum of gamma within the integration tolerance of zero,
-  or a crossing pair whose excursion stays within it) ends the run with status GRAZING.
+  or a crossing pair whose excursion stays within it) ends the run with status GRAZING. A sign
+  change whose far side goes beyond that tolerance (measured along D gamma, in units of the
+  integration tolerance) is a crossing, whatever gamma's time derivative at the root: a guard
+  with a multiple root (``h**3``) is crossed transversally where the flow crosses h = 0, although
+  d gamma/dt vanishes there.
+* Sliding (chattering): when the state sits on a guard that the flow moves into its firing side,
+  and in the mode that guard leads to the flow points back into it and fires a guard there at
+  once (x' = -1 above and x' = +1 below a surface, identity resets), the two modes would switch
+  without time advancing. The run stops with status SLIDING (``sliding_guard`` names the guard of
+  the current mode), before that guard's reset, whichever side it started on.
+* ``until``: the run stops at the first firing of the guard after t0. A run started on the guard,
+  moving into its firing side, fires it at t0 (the rule above); that event is applied and recorded
+  and the run goes on to the guard's next firing, so that ``simulate(..., until=g)`` from a point
+  of g ends where the return map on g (``return_map(model, section=g)``) does.
 * Zeno: when the last inter-event times shrink geometrically (ratios < 0.95 that agree to 5 %),
   the accumulation time is estimated as t_k + dt_k r/(1 - r). The run goes on while the events are
   resolvable, and stops with status ZENO once the accumulation time lies within ``t_max`` and the
   time left to it is at most ``zeno_resolution`` (relative); a run whose horizon ends first is an
   ordinary T_MAX run. The work is bounded: about log(zeno_resolution)/log(r) events.
+* Two events within 16 ulps of t: if the orbit did not move between them (beyond ten times the
+  integration tolerance), it is a cascade of events at one time (a ball at rest on the floor):
+  ZENO. If it moved, float64 time is too coarse there to separate the events (a bounce period
+  below 16 ulps of t, at |t| ~ 1e15 for a 1 s bounce): TIME_RESOLUTION. No event is dropped.
 """
 
 from __future__ import annotations
@@ -42,7 +59,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -57,18 +74,33 @@ from ._engine.contract import (
     INFO_AUX,
     INFO_AUX_T,
     INFO_GUARD,
-    INFO_H,
-    INFO_NFEV,
-    INFO_NOUT,
-    INFO_NREJECT,
-    INFO_NSTEPS,
-    INFO_T,
+    MD_HEADER,
     METHODS,
-    SEG_BUFFER_FULL,
+    RUN_F_H,
+    RUN_F_RATIO,
+    RUN_F_SAME,
+    RUN_F_SIZE,
+    RUN_F_T,
+    RUN_I_CHUNK,
+    RUN_I_FRESH,
+    RUN_I_MAXEV,
+    RUN_I_MODE,
+    RUN_I_NEV,
+    RUN_I_NFEV,
+    RUN_I_NOUT,
+    RUN_I_NREJ,
+    RUN_I_NSEG,
+    RUN_I_NSTEPS,
+    RUN_I_SIZE,
+    RUN_I_UNTIL,
+    RUN_RESET_NONFINITE,
+    RUN_ROOM,
+    SEG_EVENT,
     SEG_FLOW_NONFINITE,
     SEG_GRAZING,
     SEG_MAX_STEPS,
     SEG_PHASE_RATE,
+    SEG_SLIDING,
     SEG_STEP_TOO_SMALL,
     SEG_T_END,
     W_Y,
@@ -81,6 +113,7 @@ _ZENO_SAME_TIME_ULPS = 16.0
 _ZENO_WINDOW = 6
 _ZENO_MAX_RATIO = 0.95
 _ZENO_SPREAD = 0.05
+_T = TypeVar("_T")
 
 
 class Status(enum.Enum):
@@ -92,6 +125,8 @@ class Status(enum.Enum):
     GUARD_NOT_REACHED = "guard_not_reached"  # `until` was given and t_max came first
     ZENO = "zeno"                            # inter-event times shrink geometrically
     GRAZING = "grazing"                      # a guard was touched tangentially
+    SLIDING = "sliding"                      # a sliding (chattering) surface: both sides' flows point into a guard
+    TIME_RESOLUTION = "time_resolution"      # float64 time cannot separate two events here
     STEP_TOO_SMALL = "step_too_small"        # step size below the time resolution
     MAX_STEPS = "max_steps"                  # the step budget is spent
 
@@ -157,6 +192,7 @@ class HybridTrajectory:
     segments : tuple of Segment (samples of each flow, in order; a segment ends at an event)
     zeno_time : float or None, the estimated accumulation time when status is ZENO
     grazing_guard : str or None, the guard touched when status is GRAZING
+    sliding_guard : str or None, the guard of the sliding surface when status is SLIDING
     n_steps, n_rejected, n_fev : solver statistics
     """
 
@@ -173,6 +209,7 @@ class HybridTrajectory:
     segments: tuple[Segment, ...]
     zeno_time: float | None = None
     grazing_guard: str | None = None
+    sliding_guard: str | None = None
     n_steps: int = 0
     n_rejected: int = 0
     n_fev: int = 0
@@ -229,6 +266,7 @@ class HybridTrajectory:
             "events": [e.to_dict(names) for e in self.events],
             "zeno_time": _finite_or_none(self.zeno_time) if self.zeno_time is not None else None,
             "grazing_guard": self.grazing_guard,
+            "sliding_guard": self.sliding_guard,
             "n_steps": int(self.n_steps),
             "n_rejected": int(self.n_rejected),
             "n_fev": int(self.n_fev),
@@ -338,6 +376,12 @@ def zeno_estimate(event_times: Sequence[float]) -> float | None:
     n = len(event_times)
     if n < _ZENO_WINDOW + 2:
         return None
+    # the last ratio first (three O(1) reads): most runs are not Zeno, and one ratio outside
+    # (0, _ZENO_MAX_RATIO) or a gap <= 0 rules the window out
+    d1 = float(event_times[-1]) - float(event_times[-2])
+    d0 = float(event_times[-2]) - float(event_times[-3])
+    if not (d1 > 0.0 and d0 > 0.0 and d1 / d0 < _ZENO_MAX_RATIO):
+        return None
     if isinstance(event_times, collections.deque):
         tt = [float(v) for v in itertools.islice(event_times, n - (_ZENO_WINDOW + 2), n)]
     else:
@@ -422,6 +466,200 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     guard_names = tuple(compiled.guard_names)
     n = len(names)
     x = _initial_state(x0, names)
+    _check_arguments(method, t0, t_max, rtol, atol, max_step, max_events)
+    m = _mode_index(mode, mode_names)
+    until_index = -1
+    if until is not None:
+        if until not in guard_names:
+            raise SimulationError(f"until: no guard {until!r} (guards: {', '.join(guard_names)})")
+        until_index = guard_names.index(until)
+    nsamp = int(max(1, min(int(samples_per_step), 64)))
+    h_first = float(first_step) if first_step else 0.0
+    guard_target = compiled.guard_target
+    md = compiled.md
+    pk = compiled.kernel_params(p)
+    from ._engine import kernels
+    from ._engine.warmup import ensure_engine
+
+    ensure_engine()
+    W, GW, gg, info = kernels.make_workspace(md, 0)
+    rec = _Record(n)
+    t0f = float(t0)
+    ictl = np.zeros(RUN_I_SIZE, dtype=np.int64)
+    fctl = np.zeros(RUN_F_SIZE)
+    ictl[RUN_I_MODE] = m
+    ictl[RUN_I_FRESH] = 2          # first segment of the run (see _engine.kernels.segment)
+    ictl[RUN_I_UNTIL] = until_index
+    ictl[RUN_I_MAXEV] = max_events
+    ictl[RUN_I_CHUNK] = _CHUNK
+    fctl[RUN_F_T] = t0f
+    fctl[RUN_F_H] = h_first
+    fctl[RUN_F_RATIO] = _ZENO_MAX_RATIO
+    fctl[RUN_F_SAME] = _ZENO_SAME_TIME_ULPS
+    W[W_Y, :n] = x
+    meth = METHODS[method]
+    ctx = _Context(names, mode_names, guard_names, until, float(t_max), max_steps, compiled.phase_index)
+    # The compiled event loop runs from event to event and hands back only what may end the run
+    # (a stop of the flow, the `until` guard, max_events, a Zeno candidate, events at one time);
+    # every status is decided here.
+    while True:
+        code = int(kernels.run_events(md, float(t_max), pk, float(rtol), float(atol), float(max_step), h_first,
+                                      meth, nsamp, max_steps, W, GW, gg, info, rec.t, rec.x, rec.seg_end,
+                                      rec.seg_mode, rec.ev_t, rec.ev_g, rec.xm, rec.xp, ictl, fctl))
+        if code == RUN_ROOM:
+            rec.make_room(ictl)
+            continue
+        t = float(fctl[RUN_F_T])
+        m = int(ictl[RUN_I_MODE])
+        ne = int(ictl[RUN_I_NEV])
+        if code == RUN_RESET_NONFINITE:
+            g = int(rec.ev_g[ne])
+            xm, xp = rec.xm[ne].copy(), rec.xp[ne].copy()
+            _raise(ResetError,
+                   f"reset of guard {guard_names[g]!r} gives a non-finite state "
+                   f"{_fmt_state(names, xp)} at t = {t:.17g} from x_minus = {_fmt_state(names, xm)}",
+                   t=t, x_minus=xm, x_plus=xp, guard=guard_names[g])
+        if code == SEG_EVENT:
+            stop = _after_event(ctx, rec, ne, until_index, max_events, zeno_resolution, t0f, t, float(rtol),
+                                float(atol))
+            if stop is None:
+                continue
+        else:
+            stop = _stop_status(ctx, code, t, W[W_Y, :n].copy(), m, info, ne)
+        break
+    x = W[W_Y, :n].copy()
+    rec.k = int(ictl[RUN_I_NOUT])
+    rec.ns = int(ictl[RUN_I_NSEG])
+    rec.ne = int(ictl[RUN_I_NEV])
+    if stop.after_event:
+        # the reset state starts the next (not integrated) segment
+        rec.single(t, x, m)
+    segments, events = rec.build(md, mode_names, guard_names, guard_target)
+    return HybridTrajectory(
+        model=name, state_names=names, mode_names=mode_names, status=stop.status, message=stop.message,
+        t0=t0f, t_final=t, x_final=_ro(x), mode_final=mode_names[m], events=events,
+        segments=segments, zeno_time=stop.zeno_time, grazing_guard=stop.grazing_guard,
+        sliding_guard=stop.sliding_guard, n_steps=int(ictl[RUN_I_NSTEPS]), n_rejected=int(ictl[RUN_I_NREJ]),
+        n_fev=int(ictl[RUN_I_NFEV]), params=pdict, method=method, rtol=float(rtol), atol=float(atol))
+
+
+# ---------------------------------------------------------------------------------------------
+# the pieces of simulate's driver loop
+_CHUNK = 4096   # samples per engine call (beyond it the engine returns SEG_BUFFER_FULL and resumes)
+
+
+def _new(cls: type[_T], **fields: Any) -> _T:
+    """An instance of the frozen dataclass ``cls`` without its ``__init__`` (whose per-field
+    ``object.__setattr__`` costs more than a microsecond: the result of a run with 10^6 events holds
+    2 x 10^6 of these). Every field must be given."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
+class _Record:
+    """The samples, segments and events of one run, in a few growing arrays that the compiled event
+    loop (`_engine.kernels.run_events`) fills (amortised O(1) per sample and per event).
+
+    Each `segment` call gets a window of exactly ``_CHUNK`` free rows, the sample buffer it always
+    had, so that the engine's steps (which resume after a full buffer) do not depend on how much
+    the run has stored before.
+    """
+
+    def __init__(self, n: int) -> None:
+        self.t = np.empty(2 * _CHUNK)
+        self.x = np.empty((2 * _CHUNK, n))
+        self.seg_end = np.zeros(64, dtype=np.int64)    # end (exclusive) of each closed segment
+        self.seg_mode = np.zeros(64, dtype=np.int64)
+        self.ev_t = np.zeros(64)
+        self.ev_g = np.zeros(64, dtype=np.int64)
+        self.xm = np.zeros((64, n))
+        self.xp = np.zeros((64, n))
+        self.k = self.ns = self.ne = 0
+
+    def make_room(self, ictl: np.ndarray) -> None:
+        """Double every buffer that the event loop found full."""
+        k, ne, ns = int(ictl[RUN_I_NOUT]), int(ictl[RUN_I_NEV]), int(ictl[RUN_I_NSEG])
+        if k + _CHUNK > self.t.shape[0]:
+            size = max(2 * self.t.shape[0], k + _CHUNK)
+            self.t = _grown(self.t, size, k)
+            self.x = _grown(self.x, size, k)
+        if ne >= self.ev_t.shape[0]:
+            self.ev_t = _grown(self.ev_t, 2 * ne, ne)
+            self.ev_g = _grown(self.ev_g, 2 * ne, ne)
+            self.xm = _grown(self.xm, 2 * ne, ne)
+            self.xp = _grown(self.xp, 2 * ne, ne)
+        if ns >= self.seg_end.shape[0]:
+            self.seg_end = _grown(self.seg_end, 2 * ns, ns)
+            self.seg_mode = _grown(self.seg_mode, 2 * ns, ns)
+
+    def single(self, t: float, x: np.ndarray, m: int) -> None:
+        """Append a segment of one sample (the state after the last reset)."""
+        if self.k + 1 > self.t.shape[0] or self.ns >= self.seg_end.shape[0]:
+            ictl = np.zeros(RUN_I_SIZE, dtype=np.int64)
+            ictl[RUN_I_NOUT], ictl[RUN_I_NEV], ictl[RUN_I_NSEG] = self.k, self.ne, self.ns
+            self.make_room(ictl)
+        self.t[self.k] = t
+        self.x[self.k] = x
+        self.k += 1
+        self.seg_end[self.ns] = self.k
+        self.seg_mode[self.ns] = m
+        self.ns += 1
+
+    def build(self, md: np.ndarray, mode_names: Sequence[str], guard_names: Sequence[str],
+              guard_target: Sequence[int]) -> tuple[tuple[Segment, ...], tuple[Event, ...]]:
+        """The segments and events (read-only views of one array each)."""
+        tt = _ro(self.t[:self.k])
+        xx = _ro(self.x[:self.k])
+        ends = self.seg_end[:self.ns].tolist()
+        starts = [0, *ends[:-1]]
+        modes = self.seg_mode[:self.ns].tolist()
+        segments = tuple(_new(Segment, mode=mode_names[mi], mode_index=mi, t=tt[a:b], x=xx[a:b])
+                         for a, b, mi in zip(starts, ends, modes, strict=True))
+        ne = self.ne
+        xm = _ro(self.xm[:ne])
+        xp = _ro(self.xp[:ne])
+        guard_mode = md[MD_HEADER:MD_HEADER + len(guard_names)].tolist()
+        events = tuple(_new(Event, t=te, guard=guard_names[g], guard_index=g, mode_from=mode_names[guard_mode[g]],
+                            mode_to=mode_names[int(guard_target[g])], x_minus=xm[i], x_plus=xp[i])
+                       for i, (te, g) in enumerate(zip(self.ev_t[:ne].tolist(), self.ev_g[:ne].tolist(),
+                                                       strict=True)))
+        return segments, events
+
+
+def _grown(a: np.ndarray, size: int, used: int) -> np.ndarray:
+    b = np.zeros((size, *a.shape[1:]), dtype=a.dtype)
+    b[:used] = a[:used]
+    return b
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What the status messages of one run need."""
+
+    names: tuple[str, ...]
+    mode_names: tuple[str, ...]
+    guard_names: tuple[str, ...]
+    until: str | None
+    t_max: float
+    max_steps: int
+    phase_index: int
+
+
+@dataclass(frozen=True)
+class _Stop:
+    """Why and where a run stopped."""
+
+    status: Status
+    message: str
+    zeno_time: float | None = None
+    grazing_guard: str | None = None
+    sliding_guard: str | None = None
+    after_event: bool = False
+
+
+def _check_arguments(method: str, t0: float, t_max: float, rtol: float, atol: float, max_step: float,
+                     max_events: int) -> None:
     if method not in METHODS:
         raise SimulationError(f"method {method!r} is not one of {', '.join(METHODS)}")
     for label, val in (("t_max", t_max), ("rtol", rtol), ("atol", atol), ("t0", t0)):
@@ -435,172 +673,101 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         raise SimulationError(f"t_max = {t_max} is before t0 = {t0}")
     if max_events < 0:
         raise SimulationError(f"max_events = {max_events} must be >= 0")
+
+
+def _mode_index(mode: str | int | None, mode_names: Sequence[str]) -> int:
     if mode is None:
-        m = 0
-    elif isinstance(mode, int | np.integer):
+        return 0
+    if isinstance(mode, int | np.integer):
         if not 0 <= int(mode) < len(mode_names):
             raise SimulationError(f"mode index {mode} out of range (modes: {', '.join(mode_names)})")
-        m = int(mode)
-    else:
-        if mode not in mode_names:
-            raise SimulationError(f"no mode {mode!r} (modes: {', '.join(mode_names)})")
-        m = mode_names.index(mode)
-    until_index = -1
-    if until is not None:
-        if until not in guard_names:
-            raise SimulationError(f"until: no guard {until!r} (guards: {', '.join(guard_names)})")
-        until_index = guard_names.index(until)
-    nsamp = int(max(1, min(int(samples_per_step), 64)))
-    h_first = float(first_step) if first_step else 0.0
-    phase_index = compiled.phase_index
-    guard_target = compiled.guard_target
-    md = compiled.md
-    pk = compiled.kernel_params(p)
-    from ._engine import kernels
-    from ._engine.warmup import ensure_engine
+        return int(mode)
+    if mode not in mode_names:
+        raise SimulationError(f"no mode {mode!r} (modes: {', '.join(mode_names)})")
+    return list(mode_names).index(mode)
 
-    ensure_engine()
-    W, GW, gg, info = kernels.make_workspace(md, 0)
-    cap = 4096
-    out_t = np.empty(cap)
-    out_y = np.empty((cap, n))
-    xplus = np.empty(n)
-    events: list[Event] = []
-    # the last event times, all that zeno_estimate reads: O(1) work per event, not O(n)
-    recent_t: collections.deque[float] = collections.deque(maxlen=_ZENO_WINDOW + 2)
-    segments: list[Segment] = []
-    seg_t: list[np.ndarray] = []
-    seg_x: list[np.ndarray] = []
-    t = float(t0)
-    n_steps = n_rej = n_fev = 0
-    status: Status | None = None
-    message = ""
-    zeno_time: float | None = None
-    grazing_guard: str | None = None
-    fresh = 2          # first segment of the run (see _engine.kernels.segment)
-    h_init = h_first
-    W[W_Y, :n] = x
-    meth = METHODS[method]
 
-    def close_segment() -> None:
-        if seg_t:
-            tt = np.concatenate(seg_t)
-            xx = np.concatenate(seg_x)
-            segments.append(Segment(mode=mode_names[m], mode_index=m, t=_ro(tt), x=_ro(xx)))
-        seg_t.clear()
-        seg_x.clear()
+def _stop_status(ctx: _Context, code: int, t: float, x: np.ndarray, m: int, info: np.ndarray,
+                 n_events: int) -> _Stop:
+    """The status of a run whose engine call ended without an event (or raise its error)."""
+    names, mode_names, guard_names = ctx.names, ctx.mode_names, ctx.guard_names
+    if code == SEG_T_END:
+        if ctx.until is not None:
+            return _Stop(Status.GUARD_NOT_REACHED, f"guard {ctx.until!r} was not reached before t_max = "
+                         f"{ctx.t_max:g} ({n_events} other events)")
+        return _Stop(Status.T_MAX, f"reached t_max = {ctx.t_max:g} after {n_events} events")
+    if code == SEG_MAX_STEPS:
+        return _Stop(Status.MAX_STEPS, f"step budget max_steps = {ctx.max_steps} spent at t = {t:.17g}")
+    if code == SEG_STEP_TOO_SMALL:
+        return _Stop(Status.STEP_TOO_SMALL, f"step size fell below the time resolution at t = {t:.17g}, "
+                     f"x = {_fmt_state(names, x)} in mode {mode_names[m]!r}")
+    if code == SEG_FLOW_NONFINITE:
+        _raise(FlowError, f"the flow of mode {mode_names[m]!r} is not finite at t = {t:.17g}, "
+               f"x = {_fmt_state(names, x)}", t=t, x=x, mode=mode_names[m])
+    if code == SEG_PHASE_RATE:
+        rate = float(info[INFO_AUX])
+        t_bad = float(info[INFO_AUX_T])
+        n = len(names)
+        ph = names[ctx.phase_index] if 0 <= ctx.phase_index < n else "phase"
+        _raise(PhaseRateError,
+               f"phase rate d{ph}/dt = {rate:.6g} is not positive at t = {t_bad:.10g} "
+               f"(step from x = {_fmt_state(names, x)}) in mode {mode_names[m]!r}; "
+               "the averaging form needs a positive phase rate (reduce eps or check the region)",
+               t=t_bad, x=x, rate=rate, mode=mode_names[m])
+    g = int(info[INFO_GUARD])
+    if code == SEG_SLIDING:
+        to = mode_names[int(info[INFO_AUX])]
+        return _Stop(Status.SLIDING,
+                     f"sliding surface at guard {guard_names[g]!r} of mode {mode_names[m]!r}: at t = {t:.17g}, "
+                     f"x = {_fmt_state(names, x)} the flow moves into the guard's firing side, and in mode "
+                     f"{to!r}, where it leads, the flow points back and fires at once (both sides' flows "
+                     "point into the surface; the run would switch modes without time advancing); not reset",
+                     sliding_guard=guard_names[g])
+    if code == SEG_GRAZING:
+        return _Stop(Status.GRAZING, f"guard {guard_names[g]!r} of mode {mode_names[m]!r} is touched "
+                     f"tangentially (grazing) at t = {t:.17g}, x = {_fmt_state(names, x)}; not reset",
+                     grazing_guard=guard_names[g])
+    raise AssertionError(f"unknown engine status {code}")  # pragma: no cover
 
-    while status is None:
-        info[INFO_NOUT] = 0.0
-        budget = max_steps - n_steps
-        code = int(kernels.segment(md, m, t, float(t_max), pk, float(rtol), float(atol), float(max_step),
-                                   float(h_init), meth, 0, nsamp, budget, fresh,
-                                   W, GW, gg, info, out_t, out_y))
-        k = int(info[INFO_NOUT])
-        if k:
-            seg_t.append(out_t[:k].copy())
-            seg_x.append(out_y[:k].copy())
-        n_steps += int(info[INFO_NSTEPS])
-        n_rej += int(info[INFO_NREJECT])
-        n_fev += int(info[INFO_NFEV])
-        t = float(info[INFO_T])
-        x = W[W_Y, :n].copy()
-        if code == SEG_BUFFER_FULL or (code == SEG_MAX_STEPS and n_steps < max_steps):
-            fresh = 0
-            h_init = float(info[INFO_H])
-            continue
-        if code == SEG_T_END:
-            close_segment()
-            if until_index >= 0:
-                status = Status.GUARD_NOT_REACHED
-                message = (f"guard {until!r} was not reached before t_max = {t_max:g} "
-                           f"({len(events)} other events)")
-            else:
-                status = Status.T_MAX
-                message = f"reached t_max = {t_max:g} after {len(events)} events"
-            break
-        if code == SEG_MAX_STEPS:
-            close_segment()
-            status = Status.MAX_STEPS
-            message = f"step budget max_steps = {max_steps} spent at t = {t:.17g}"
-            break
-        if code == SEG_STEP_TOO_SMALL:
-            close_segment()
-            status = Status.STEP_TOO_SMALL
-            message = (f"step size fell below the time resolution at t = {t:.17g}, "
-                       f"x = {_fmt_state(names, x)} in mode {mode_names[m]!r}")
-            break
-        if code == SEG_FLOW_NONFINITE:
-            close_segment()
-            _raise(FlowError, f"the flow of mode {mode_names[m]!r} is not finite at t = {t:.17g}, "
-                   f"x = {_fmt_state(names, x)}", t=t, x=x, mode=mode_names[m])
-        if code == SEG_PHASE_RATE:
-            close_segment()
-            rate = float(info[INFO_AUX])
-            t_bad = float(info[INFO_AUX_T])
-            ph = names[phase_index] if 0 <= phase_index < n else "phase"
-            _raise(PhaseRateError,
-                   f"phase rate d{ph}/dt = {rate:.6g} is not positive at t = {t_bad:.10g} "
-                   f"(step from x = {_fmt_state(names, x)}) in mode {mode_names[m]!r}; "
-                   "the averaging form needs a positive phase rate (reduce eps or check the region)",
-                   t=t_bad, x=x, rate=rate, mode=mode_names[m])
-        g = int(info[INFO_GUARD])
-        if code == SEG_GRAZING:
-            close_segment()
-            status = Status.GRAZING
-            grazing_guard = guard_names[g]
-            message = (f"guard {guard_names[g]!r} of mode {mode_names[m]!r} is touched tangentially "
-                       f"(grazing) at t = {t:.17g}, x = {_fmt_state(names, x)}; not reset")
-            break
-        # ---- an event
-        ok = bool(kernels.apply_reset(md, g, x, pk, xplus))
-        if not ok:
-            close_segment()
-            _raise(ResetError,
-                   f"reset of guard {guard_names[g]!r} gives a non-finite state "
-                   f"{_fmt_state(names, xplus)} at t = {t:.17g} from x_minus = {_fmt_state(names, x)}",
-                   t=t, x_minus=x, x_plus=xplus.copy(), guard=guard_names[g])
-        m_to = int(guard_target[g])
-        events.append(Event(t=t, guard=guard_names[g], guard_index=g, mode_from=mode_names[m],
-                            mode_to=mode_names[m_to], x_minus=_ro(x), x_plus=_ro(xplus)))
-        close_segment()
-        m = m_to
-        x = xplus.copy()
-        W[W_Y, :n] = x
-        fresh = 1
-        h_init = h_first
-        if g == until_index:
-            status = Status.GUARD_REACHED
-            message = f"guard {until!r} fired at t = {t:.17g}"
-            break
-        if len(events) >= max_events:
-            status = Status.MAX_EVENTS
-            message = f"stopped after max_events = {max_events} events at t = {t:.17g}"
-            break
-        recent_t.append(t)
-        zt = zeno_estimate(recent_t)
-        # Declare Zeno only when the accumulation point lies within the horizon and the run has come
-        # within the time resolution of it: before that every event is still resolvable, and a run
-        # whose horizon ends first is an ordinary T_MAX run.
-        if zt is not None and zt <= t_max and zt - t <= zeno_resolution * (zt - float(t0)):
-            status = Status.ZENO
-            zeno_time = zt
-            message = (f"Zeno: inter-event times shrink geometrically; accumulation time ~ {zt:.12g} "
-                       f"(stopped after {len(events)} events at t = {t:.17g})")
-            break
-        if len(events) >= 2 and events[-1].t - events[-2].t <= _ZENO_SAME_TIME_ULPS * math.ulp(abs(t)):
-            status = Status.ZENO
-            zeno_time = t
-            message = (f"Zeno: events {len(events) - 1} and {len(events)} are within the time "
-                       f"resolution at t = {t:.17g}")
-            break
-    if status is Status.MAX_EVENTS or status is Status.GUARD_REACHED or status is Status.ZENO:
-        # the reset state starts the next (not integrated) segment
-        segments.append(Segment(mode=mode_names[m], mode_index=m, t=_ro(np.array([t])),
-                                x=_ro(x.reshape(1, n))))
-    assert status is not None
-    return HybridTrajectory(
-        model=name, state_names=names, mode_names=mode_names, status=status, message=message,
-        t0=float(t0), t_final=t, x_final=_ro(x), mode_final=mode_names[m], events=tuple(events),
-        segments=tuple(segments), zeno_time=zeno_time, grazing_guard=grazing_guard, n_steps=n_steps,
-        n_rejected=n_rej, n_fev=n_fev, params=pdict, method=method, rtol=float(rtol), atol=float(atol))
+
+def _after_event(ctx: _Context, rec: _Record, ne: int, until_index: int, max_events: int,
+                 zeno_resolution: float, t0: float, t: float, rtol: float, atol: float) -> _Stop | None:
+    """The status after event ``ne`` (counted from 1), or None to go on: `until`, max_events, Zeno,
+    time resolution."""
+    g = int(rec.ev_g[ne - 1])
+    if g == until_index and not (ne == 1 and t == t0):
+        # (an event of the `until` guard at t0 itself, a run started on the guard moving into its
+        # firing side, is applied and recorded; the run goes on to the guard's next firing, as the
+        # return map on that guard does)
+        return _Stop(Status.GUARD_REACHED, f"guard {ctx.until!r} fired at t = {t:.17g}", after_event=True)
+    if ne >= max_events:
+        return _Stop(Status.MAX_EVENTS, f"stopped after max_events = {max_events} events at t = {t:.17g}",
+                     after_event=True)
+    zt = zeno_estimate(rec.ev_t[max(0, ne - (_ZENO_WINDOW + 2)):ne].tolist())
+    # Declare Zeno only when the accumulation point lies within the horizon and the run has come
+    # within the time resolution of it: before that every event is still resolvable, and a run
+    # whose horizon ends first is an ordinary T_MAX run.
+    if zt is not None and zt <= ctx.t_max and zt - t <= zeno_resolution * (zt - t0):
+        return _Stop(Status.ZENO, f"Zeno: inter-event times shrink geometrically; accumulation time ~ "
+                     f"{zt:.12g} (stopped after {ne} events at t = {t:.17g})", zeno_time=zt, after_event=True)
+    dt = float(rec.ev_t[ne - 1] - rec.ev_t[ne - 2]) if ne >= 2 else math.inf
+    if dt <= _ZENO_SAME_TIME_ULPS * math.ulp(abs(t)):
+        # two events at one time (to the resolution of t): a cascade of events at one point is Zeno;
+        # when the orbit moved between them (beyond the integration tolerance), it is the floating-
+        # point time that cannot separate them, which is said, not hidden
+        moved = _moved(rec.xp[ne - 2], rec.xm[ne - 1], rtol, atol)
+        if moved:
+            return _Stop(Status.TIME_RESOLUTION,
+                         f"events {ne - 1} and {ne} at t = {t:.17g} are {dt:.3g} apart, within "
+                         f"{_ZENO_SAME_TIME_ULPS:g} ulps of t (ulp = {math.ulp(abs(t)):.3g}), but the orbit moved "
+                         "between them: float64 time cannot separate events here (start nearer t = 0, "
+                         "or use a longer unit of time)", after_event=True)
+        return _Stop(Status.ZENO, f"Zeno: events {ne - 1} and {ne} are within the time resolution at "
+                     f"t = {t:.17g}", zeno_time=t, after_event=True)
+    return None
+
+
+def _moved(a: np.ndarray, b: np.ndarray, rtol: float, atol: float) -> bool:
+    """Does b differ from a by more than 10 times the integration tolerance in some component?"""
+    tol = 10.0 * (atol + rtol * np.maximum(np.abs(a), np.abs(b)))
+    return bool(np.any(np.abs(b - a) > tol))

@@ -71,6 +71,33 @@ SEG_PHASE_RATE = 4       # averageable model: phase rate <= 0 (info[INFO_AUX] = 
 SEG_STEP_TOO_SMALL = 5   # the step size fell below the time resolution
 SEG_MAX_STEPS = 6        # the step budget of this call is spent (resumable)
 SEG_BUFFER_FULL = 7      # the sample buffer is full (resumable)
+SEG_SLIDING = 8          # the state sits on a guard that both sides' flows point into (a sliding or
+                         # chattering surface): the guard would fire at once, and in the mode it leads
+                         # to the flow points back and fires a guard there at once; nothing is reset,
+                         # info[INFO_GUARD] = the guard, info[INFO_AUX] = the mode it leads to
+
+# ---- `run_events` (the event loop of hybavg.simulate): return codes besides the SEG_* ones, and
+# the slots of its int64 / float64 control vectors ictl / fctl (state kept between calls)
+RUN_RESET_NONFINITE = 9  # a reset gave a non-finite state (the event row is filled, not counted)
+RUN_ROOM = 10            # a buffer (samples, events, segments) has no room: grow it, call again
+RUN_I_NOUT = 0           # samples stored in out_t / out_y
+RUN_I_NEV = 1            # events recorded
+RUN_I_NSEG = 2           # segments closed
+RUN_I_NSTEPS = 3
+RUN_I_NREJ = 4
+RUN_I_NFEV = 5
+RUN_I_MODE = 6           # current mode
+RUN_I_FRESH = 7          # `fresh` of the next segment call
+RUN_I_SEG0 = 8           # first sample of the open segment
+RUN_I_UNTIL = 9          # the `until` guard (-1: none)
+RUN_I_MAXEV = 10         # max_events
+RUN_I_CHUNK = 11         # sample rows given to each segment call
+RUN_I_SIZE = 12
+RUN_F_T = 0              # current time
+RUN_F_H = 1              # first step of the next segment call (<= 0: automatic)
+RUN_F_RATIO = 2          # hand back an event whose last inter-event ratio is below this (Zeno candidate)
+RUN_F_SAME = 3           # ... or that follows the previous one within this many ulps of t
+RUN_F_SIZE = 4
 
 # ---- info[] slots filled by `segment`
 INFO_T = 0
@@ -119,6 +146,7 @@ RM_PHASE_RATE = 10
 RM_TANGENTIAL = 11
 RM_MODEL_RAISED = 12
 RM_VAR_OVERFLOW = 13
+RM_SLIDING = 14          # the orbit reached a sliding (chattering) surface: SEG_SLIDING
 RM_NEWTON_MAXITER = 20
 RM_NEWTON_STAGNATED = 21
 RM_NEWTON_SINGULAR = 22

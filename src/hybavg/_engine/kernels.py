@@ -29,6 +29,7 @@ from numba import njit
 from .calls import (
     guard_direction,
     guard_mode,
+    guard_target,
     mf_flow,
     mf_flow_var,
     mf_guard,
@@ -71,12 +72,31 @@ from .contract import (
     MD_NG,
     MD_PHASE,
     METHOD_DOP853,
+    RUN_F_H,
+    RUN_F_RATIO,
+    RUN_F_SAME,
+    RUN_F_T,
+    RUN_I_CHUNK,
+    RUN_I_FRESH,
+    RUN_I_MAXEV,
+    RUN_I_MODE,
+    RUN_I_NEV,
+    RUN_I_NFEV,
+    RUN_I_NOUT,
+    RUN_I_NREJ,
+    RUN_I_NSEG,
+    RUN_I_NSTEPS,
+    RUN_I_SEG0,
+    RUN_I_UNTIL,
+    RUN_RESET_NONFINITE,
+    RUN_ROOM,
     SEG_BUFFER_FULL,
     SEG_EVENT,
     SEG_FLOW_NONFINITE,
     SEG_GRAZING,
     SEG_MAX_STEPS,
     SEG_PHASE_RATE,
+    SEG_SLIDING,
     SEG_STEP_TOO_SMALL,
     SEG_T_END,
 )
@@ -506,10 +526,12 @@ def _stages(md, method, m, h, p, nvar, W, D):
 
 
 @njit(cache=True, error_model="numpy")
-def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
+def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method, inv):
     """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
-    3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
-    K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
+    3rd-order estimates; RK45: the 4th-order one and 0), each estimate multiplied by ``inv`` (1.0, an
+    exact no-op, or a power of 2 that keeps the squares from overflowing). DOP853's weights are
+    written out (only K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice
+    as much."""
     e5 = 0.0
     e3 = 0.0
     K0 = W[0]
@@ -524,9 +546,9 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
         for i in range(lo, hi):
             sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
             a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
-                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
+                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc * inv
             a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
-                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc * inv
             e5 += a5 * a5
             e3 += a3 * a3
         return e5, e3
@@ -535,7 +557,7 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
         a5 = 0.0
         for j in range(7):
             a5 += _D5_E[j] * W[j, i]
-        a5 /= sc
+        a5 = a5 / sc * inv
         e5 += a5 * a5
     return e5, 0.0
 
@@ -543,12 +565,27 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
 @njit(cache=True, error_model="numpy")
 def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
+    err = _error_norm_scaled(md, method, h, rtol, atol, W, D, 1.0)
+    if not math.isfinite(err):
+        # the squares overflowed (atol = 1e-200 at a component that is 0, a flow of size 1e200):
+        # the same norm with every estimate scaled by 2^-512, and the result by 2^512
+        err = _error_norm_scaled(md, method, h, rtol, atol, W, D, _TWO_M512) * _TWO_P512
+    return err
+
+
+_TWO_M512 = 2.0 ** -512
+_TWO_P512 = 2.0 ** 512
+
+
+@njit(cache=True, error_model="numpy")
+def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
+    """The norm of `_error_norm` with each scaled estimate multiplied by ``inv`` (so divided by inv)."""
     N = md[MD_N]
     y = W[_Y]
     ynew = W[_YNEW]
-    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method)
+    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method, inv)
     if D > N:
-        f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method)
+        f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method, inv)
         e5 += f5
         e3 += f3
     if method == METHOD_DOP853:
@@ -638,6 +675,38 @@ def _dense_deriv(W, nf, theta, n, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _rms_scaled(a, b, kb, y, rtol, atol, D):
+    """RMS of (a_i - kb b_i) / (atol + rtol |y_i|), computed without overflow of the squares.
+
+    The plain sums of squares overflow once a ratio exceeds ~1e154 (atol = 1e-200 at a state
+    component that is zero, or a flow of size 1e200), which would read as a non-finite flow;
+    only then is this (slower) form used, so ordinary runs keep their bits.
+    """
+    m = 0.0
+    for i in range(D):
+        z = abs((a[i] - kb * b[i]) / (atol + abs(y[i]) * rtol))
+        if z > m or not math.isfinite(z):
+            m = z
+    if m == 0.0 or not math.isfinite(m):
+        return m
+    s = 0.0
+    for i in range(D):
+        z = ((a[i] - kb * b[i]) / (atol + abs(y[i]) * rtol)) / m
+        s += z * z
+    return m * math.sqrt(s / D)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_finite(W, nst, D):
+    """True when the stages K_0 .. K_nst and the new state of the step just taken are finite (a
+    non-finite error norm then only means an error estimate too large for float64's squares)."""
+    for r in range(nst + 1):
+        if not _all_finite(W[r], D):
+            return False
+    return _all_finite(W[_YNEW], D)
+
+
+@njit(cache=True, error_model="numpy")
 def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
@@ -650,6 +719,10 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
         d1 += (f0[i] / sc) ** 2
     d0 = math.sqrt(d0 / D)
     d1 = math.sqrt(d1 / D)
+    if not math.isfinite(d0):
+        d0 = _rms_scaled(y, y, 0.0, y, rtol, atol, D)
+    if not math.isfinite(d1):
+        d1 = _rms_scaled(f0, f0, 0.0, y, rtol, atol, D)
     if d0 < 1e-5 or d1 < 1e-5:
         h0 = 1e-6
     else:
@@ -665,6 +738,8 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
         sc = atol + abs(y[i]) * rtol
         d2 += ((f1[i] - f0[i]) / sc) ** 2
     d2 = math.sqrt(d2 / D) / h0
+    if not math.isfinite(d2) and h0 > 0.0:
+        d2 = _rms_scaled(f1, f0, 1.0, y, rtol, atol, D) / h0
     if not math.isfinite(d2):
         return min(h0, max_step)
     order = 7.0 if method == METHOD_DOP853 else 4.0
@@ -833,6 +908,92 @@ def _extremum(md, g, W, nf, a, b, p, gg):
 
 
 @njit(cache=True, error_model="numpy")
+def _slides(md, g, y, p, s, W, gg):
+    """Is guard g, on which the state y sits and which the flow moves into its firing side s, a
+    sliding (chattering) surface?
+
+    Yes when both sides' flows point into it: with y+ = R_g(y) and C the mode g leads to, C's
+    flow at y+ moves gamma_g back (d gamma_g/dt of sign -s there), and y+ sits on a guard of C
+    that C's flow moves into its firing side, so that C would fire at once too and the run
+    would alternate between the two modes without time advancing (x' = -1 above and x' = +1
+    below a surface x = 0 with identity resets). A reset that moves the state off the guard's
+    region of immediate firing (a ball's velocity reversed at the floor: C's guard is then left,
+    not fired) or a flow that continues across (d gamma_g/dt of sign s on both sides) is not.
+    Scratch: W[_YTMP] (y+), W[1] (C's flow), gg; called only at the start of a segment.
+    """
+    N = md[MD_N]
+    yp = W[_YTMP]
+    fc = W[1]
+    mf_reset(md, g, y, p, yp)
+    if not _all_finite(yp, N):
+        return False
+    c = guard_target(md, g)
+    mf_flow(md, c, yp, p, fc)
+    if not _all_finite(fc, N):
+        return False
+    back, _ = _guard_rate(md, g, yp, fc, p, gg)
+    if not back * s < 0.0:
+        return False
+    for g2 in range(md[MD_NG]):
+        if guard_mode(md, g2) != c:
+            continue
+        gv2 = mf_guard(md, g2, yp, p)
+        r2, sc2 = _guard_rate(md, g2, yp, fc, p, gg)
+        if not (math.isfinite(gv2) and math.isfinite(r2)) or r2 == 0.0:
+            continue
+        if abs(gv2) <= _NOISE_FACTOR * _EPS * (sc2 + abs(gv2)) and _direction_ok(md, g2, _sign(r2)) \
+                and mf_guard_active(md, g2, yp, p):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
+    """|gamma| = |f| at x(theta) exceeds what the graze tolerance allows there.
+
+    A sample on the far side of a crossing that lies beyond the band shows that the orbit went
+    through the guard, not along it, whatever gamma's time derivative at the root (which vanishes at
+    a multiple root such as gamma = h**3, where the quadratic excursion model of `_scan_guard` says
+    nothing). Measured, like the graze tests, in units of the integration tolerance along
+    D gamma, which is invariant under scaling gamma and under powers of it (h**k / |D(h**k)| ~ h/k).
+    """
+    N = md[MD_N]
+    xs = W[_YS]
+    if theta == 1.0:
+        for i in range(N):
+            xs[i] = W[_YNEW, i]
+    else:
+        dense_eval(W, nf, theta, N, xs)
+    return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, xs[:N], p, gg, rtol, atol)
+
+
+@njit(cache=True, error_model="numpy")
+def _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj, thr, rate):
+    """Is a crossing that the quadratic model calls a graze (slope ``rate`` at the root thr, the
+    curvature over the step turning it back, the excursion within the tolerance) one?
+
+    The model describes a simple root. A multiple root of odd order (gamma = h**3 where the orbit
+    crosses h = 0) has an inflection there: d gamma/dt vanishes at the root and grows again on the
+    far side, so the slope at the far sample th more than twice the slope at the root says the
+    orbit crosses the guard's zero set transversally (at a simple root that turns back, the far
+    slope is the smaller). When the root search stopped at the time resolution without refining
+    the bracket (thr = th, steps shrink towards a multiple root), the root's slope comes from a
+    search in theta alone. A far side beyond the graze band (`_beyond_graze_band`) is a crossing
+    too. Only graze candidates get here, so events keep their bits.
+    """
+    if _beyond_graze_band(md, g, W, nf, th, fj, p, gg, rtol, atol):
+        return False
+    r = rate
+    if th <= thr:
+        tr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+        if not (math.isfinite(fr) and tr < th):
+            return True
+        r = _gamma_dtheta(md, g, W, nf, tr, p, gg) / h
+    rj = _gamma_dtheta(md, g, W, nf, th, p, gg) / h
+    return not abs(r) < 0.5 * abs(rj)
+
+
+@njit(cache=True, error_model="numpy")
 def _direction_ok(md, g, new_sign):
     d = guard_direction(md, g)
     return d == 0 or (d > 0 and new_sign > 0.0) or (d < 0 and new_sign < 0.0)
@@ -926,9 +1087,10 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
                 rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
                 curv = (gdot_end - GW[g, _G_DOT]) / h
                 if rate * curv < 0.0:
-                    excursion = rate * rate / (2.0 * abs(curv))
+                    excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
                     gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
-                    if excursion <= gtol:
+                    if excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last,
+                                                              th, fj, thr, rate):
                         return 2, thr, sj
                 return 1, thr, sj
         s_ref = sj
@@ -1170,6 +1332,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
         return SEG_PHASE_RATE
 
     has_guards = False
+    slide_g = -1
     for g in range(md[MD_NG]):
         if guard_mode(md, g) != m:
             continue
@@ -1183,6 +1346,11 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
             GW[g, _G_CURV] = 0.0
             if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
                 GW[g, _G_SIGN] = _sign(gv)
+            elif (slide_g < 0 and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
+                  and mf_guard_active(md, g, y, p) and _slides(md, g, y, p, _sign(rate), W, gg)):
+                # on the guard, moving into its firing side, and the mode it leads to moves back
+                # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
+                slide_g = g
             elif rate != 0.0 and math.isfinite(rate) and (
                     fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
                 GW[g, _G_SIGN] = _sign(rate)
@@ -1190,6 +1358,16 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
                 GW[g, _G_SIGN] = 0.0
     if fresh != 0 and cap > 0 and n_out < cap:
         n_out = _store(md, out_t, out_y, n_out, t, y)
+    if slide_g >= 0:
+        info[INFO_T] = t
+        info[INFO_H] = h_init
+        info[INFO_GUARD] = slide_g
+        info[INFO_AUX] = guard_target(md, slide_g)
+        info[INFO_NSTEPS] = 0.0
+        info[INFO_NREJECT] = 0.0
+        info[INFO_NFEV] = nfev
+        info[INFO_NOUT] = n_out
+        return SEG_SLIDING
 
     if t >= t_end:
         info[INFO_T] = t
@@ -1241,7 +1419,8 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
             nfev += nst
             err = _error_norm(md, method, hh, rtol, atol, W, D)
             if not math.isfinite(err):
-                nonfinite = True
+                # a finite step whose error estimate overflowed is just a step far too large
+                nonfinite = not _step_finite(W, nst, D)
                 rejected = True
                 nrej += 1
                 h = hh * _MIN_FACTOR
@@ -1414,3 +1593,99 @@ def saltation_jacobian(md, m, g, x, X, p, out):
                 acc += RJ[i, k] * tmp[k, j]
             out[i, j] = acc
     return denom
+
+
+# ---------------------------------------------------------------------------------------------
+# The event loop of a simulation: segments, resets and their bookkeeping without a round trip to
+# Python per event (hybavg.simulate decides every status; this loop only hands back the events
+# that may end the run).
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy")
+def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_steps, W, GW, gg, info,
+               out_t, out_y, seg_end, seg_mode, ev_t, ev_g, ev_xm, ev_xp, ictl, fctl):
+    """Integrate from event to event, applying each reset, until something may end the run.
+
+    The run's state is in ``ictl`` (int64: RUN_I_* slots: samples stored, events, segments, steps,
+    rejected steps, evaluations, mode, ``fresh`` of `segment`, first sample of the open segment, the
+    `until` guard, max_events, the sample window) and ``fctl`` (float64: RUN_F_* slots: t, the
+    first step of the next call, the Zeno ratio threshold, the same-time threshold in ulps). Each
+    `segment` call writes its samples into the next ``ictl[RUN_I_CHUNK]`` rows of out_t/out_y (the
+    window simulate always gave it, so the steps do not depend on what was stored before); a
+    segment that ends (at an event or a stop) records (end, mode) in seg_end/seg_mode when it has
+    samples; an event records t, guard, x_minus, x_plus = R(x_minus) in ev_t, ev_g, ev_xm, ev_xp and
+    continues in the guard's target mode.
+
+    Returns a SEG_* code other than SEG_EVENT/SEG_BUFFER_FULL when the last segment stopped (its
+    segment closed), RUN_RESET_NONFINITE when a reset gave a non-finite state (the event row is
+    filled but not counted), RUN_ROOM when a buffer has no room left (grow it and call again), or
+    SEG_EVENT after an event that may end the run: the `until` guard fired, max_events reached, the
+    last inter-event ratio below the Zeno threshold, or two events within the same-time threshold.
+    """
+    N = md[MD_N]
+    zero = nsamp - nsamp       # run-time zero: `segment` keeps the specialisation simulate uses
+    chunk = ictl[RUN_I_CHUNK]
+    while True:
+        k = ictl[RUN_I_NOUT]
+        ne = ictl[RUN_I_NEV]
+        if (k + chunk > out_t.shape[0] or ne >= ev_t.shape[0] or ictl[RUN_I_NSEG] >= seg_end.shape[0]):
+            return RUN_ROOM
+        m = ictl[RUN_I_MODE]
+        t = fctl[RUN_F_T]
+        info[INFO_NOUT] = 0.0
+        code = segment(md, m, t, t_end, p, rtol, atol, max_step, fctl[RUN_F_H], method, zero, nsamp,
+                       max_steps - ictl[RUN_I_NSTEPS], ictl[RUN_I_FRESH], W, GW, gg, info,
+                       out_t[k:k + chunk], out_y[k:k + chunk])
+        k += int(info[INFO_NOUT])
+        ictl[RUN_I_NOUT] = k
+        ictl[RUN_I_NSTEPS] += int(info[INFO_NSTEPS])
+        ictl[RUN_I_NREJ] += int(info[INFO_NREJECT])
+        ictl[RUN_I_NFEV] += int(info[INFO_NFEV])
+        t = info[INFO_T]
+        fctl[RUN_F_T] = t
+        if code == SEG_BUFFER_FULL or (code == SEG_MAX_STEPS and ictl[RUN_I_NSTEPS] < max_steps):
+            ictl[RUN_I_FRESH] = 0
+            fctl[RUN_F_H] = info[INFO_H]
+            continue
+        if code != SEG_EVENT:
+            _close_segment(ictl, seg_end, seg_mode, m)
+            return code
+        g = int(info[INFO_GUARD])
+        xm = ev_xm[ne]
+        xp = ev_xp[ne]
+        for i in range(N):
+            xm[i] = W[_Y, i]
+        if not apply_reset(md, g, xm, p, xp):
+            _close_segment(ictl, seg_end, seg_mode, m)
+            ev_t[ne] = t
+            ev_g[ne] = g
+            return RUN_RESET_NONFINITE
+        ev_t[ne] = t
+        ev_g[ne] = g
+        ne += 1
+        ictl[RUN_I_NEV] = ne
+        _close_segment(ictl, seg_end, seg_mode, m)
+        ictl[RUN_I_MODE] = guard_target(md, g)
+        for i in range(N):
+            W[_Y, i] = xp[i]
+        ictl[RUN_I_FRESH] = 1
+        fctl[RUN_F_H] = h_first
+        if g == ictl[RUN_I_UNTIL] or ne >= ictl[RUN_I_MAXEV]:
+            return SEG_EVENT
+        if ne >= 2 and ev_t[ne - 1] - ev_t[ne - 2] <= fctl[RUN_F_SAME] * (np.nextafter(abs(t), np.inf) - abs(t)):
+            return SEG_EVENT
+        if ne >= 3:
+            d1 = ev_t[ne - 1] - ev_t[ne - 2]
+            d0 = ev_t[ne - 2] - ev_t[ne - 3]
+            if d1 > 0.0 and d0 > 0.0 and d1 / d0 < fctl[RUN_F_RATIO]:
+                return SEG_EVENT
+
+
+@njit(cache=True, error_model="numpy")
+def _close_segment(ictl, seg_end, seg_mode, m):
+    k = ictl[RUN_I_NOUT]
+    if k > ictl[RUN_I_SEG0]:
+        ns = ictl[RUN_I_NSEG]
+        seg_end[ns] = k
+        seg_mode[ns] = m
+        ictl[RUN_I_NSEG] = ns + 1
+    ictl[RUN_I_SEG0] = k

@@ -68,6 +68,7 @@ from .contract import (
     RM_PHASE_RATE,
     RM_RESET_NONFINITE,
     RM_SECTION_START,
+    RM_SLIDING,
     RM_STEP_UNDERFLOW,
     RM_TANGENTIAL,
     RM_VAR_OVERFLOW,
@@ -76,6 +77,7 @@ from .contract import (
     SEG_GRAZING,
     SEG_MAX_STEPS,
     SEG_PHASE_RATE,
+    SEG_SLIDING,
     SEG_T_END,
 )
 from .contract import W_Y as _Y
@@ -216,6 +218,8 @@ def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
                 status = RM_PHASE_RATE
             elif code == SEG_GRAZING:
                 status = RM_TANGENTIAL
+            elif code == SEG_SLIDING:
+                status = RM_SLIDING
             else:
                 status = RM_STEP_UNDERFLOW
             break

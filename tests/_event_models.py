@@ -1,0 +1,68 @@
+"""Small models for the event tests: a sliding surface, a surface both flows cross, balls with
+guards that have multiple roots (model files are data: built as TOML text)."""
+
+from __future__ import annotations
+
+import hybavg
+from hybavg.modelfile import loads
+
+
+def two_sided(rate_above: str, rate_below: str, reset: str = "x") -> hybavg.HybridSystem:
+    """States x, y (y' = 1, a clock); mode `above` has x' = rate_above and guard `down` (x falling ->
+    `below`), mode `below` has x' = rate_below and guard `up` (x rising -> `above`); both resets
+    x -> `reset`, y -> y. With rates -c and +c both flows point into x = 0: a sliding surface."""
+    return loads(f"""
+name = "two-sided"
+[state]
+names = ["x", "y"]
+[parameters]
+c = 1.0
+[[modes]]
+name = "above"
+[modes.flow]
+x = "{rate_above}"
+y = "1"
+[[modes.guards]]
+name = "down"
+expr = "x"
+direction = "falling"
+to = "below"
+[modes.guards.reset]
+x = "{reset}"
+y = "y"
+[[modes]]
+name = "below"
+[modes.flow]
+x = "{rate_below}"
+y = "1"
+[[modes.guards]]
+name = "up"
+expr = "x"
+direction = "rising"
+to = "above"
+[modes.guards.reset]
+x = "{reset}"
+y = "y"
+""", source="<two-sided>")
+
+
+def ball(expr: str, reset_h: str = "0") -> hybavg.HybridSystem:
+    """Free fall h'' = -g with the impact guard ``expr`` (falling) and reset (h, v) -> (reset_h, -e v)."""
+    return loads(f"""
+name = "ball-guard"
+[state]
+names = ["h", "v"]
+[parameters]
+g = 9.81
+e = 1.0
+[flow]
+h = "v"
+v = "-g"
+[[guards]]
+name = "impact"
+expr = "{expr}"
+direction = "falling"
+[guards.reset]
+h = "{reset_h}"
+v = "-e*v"
+""", source="<ball-guard>")

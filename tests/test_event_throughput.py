@@ -1,0 +1,39 @@
+"""Many events: every one kept, in order, with bounded memory per event (the compiled event loop
+and the growing result arrays of hybavg.simulate; timings are in benchmarks/bench_events.py)."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+import hybavg
+from hybavg.simulate import Status
+
+G = 9.81
+
+
+@pytest.mark.slow
+def test_hundred_thousand_events_with_bounded_memory() -> None:
+    n = 100_000
+    hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 1.0}, t_max=1e9, max_events=10)
+    tracemalloc.start()
+    try:
+        tr = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 1.0}, t_max=1e9, max_events=n)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert tr.status is Status.MAX_EVENTS and tr.n_events == n
+    t_fall = math.sqrt(2.0 / G)
+    k = np.arange(1, n + 1)
+    assert np.max(np.abs(tr.event_times - t_fall * (2 * k - 1))) < 1e-6 * n * t_fall
+    assert np.all(np.diff(tr.event_times) > 0)
+    assert len(tr.segments) == n + 1 and all(len(s.t) >= 2 for s in tr.segments[:-1])
+    samples = sum(len(s.t) for s in tr.segments)
+    # the samples themselves take (1 + N) * 8 bytes each; everything else (events, segment
+    # objects, the buffers' doubling) is a bounded amount per event
+    per_event = (peak - samples * 3 * 8) / n
+    assert per_event < 3000, per_event
+    assert tr.events[-1].x_minus.flags.writeable is False and tr.segments[5].t.flags.writeable is False
