@@ -7,10 +7,11 @@ import json
 import math
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ._json import json_safe
 from .errors import ModelError, ParameterError
 from .model import HybridSystem
 from .modelfile import load_model
@@ -103,35 +104,6 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", metavar="MODEL", help="built-in model name (see `hybavg models`) or a .toml path")
     p.add_argument("--param", "-p", action="append", metavar="NAME=VALUE",
                    help="override a parameter (repeatable; also NAME=VALUE,NAME=VALUE)")
-
-
-def json_safe(data: Any) -> Any:
-    """``data`` with every non-finite float (NaN, +-Infinity, which JSON cannot hold) replaced by
-    null; when any was replaced and ``data`` is a mapping, a ``"non_finite"`` entry maps the JSON path
-    of each null to why it is null (``"nan"``, ``"inf"`` or ``"-inf"``: the quantity could not be
-    computed as a finite number)."""
-    found: dict[str, str] = {}
-
-    def walk(v: Any, path: str) -> Any:
-        if isinstance(v, bool) or v is None or isinstance(v, str | int):
-            return v
-        if isinstance(v, float):
-            if math.isfinite(v):
-                return v
-            found[path or "$"] = "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-            return None
-        if isinstance(v, Mapping):
-            return {k: walk(x, f"{path}.{k}" if path else str(k)) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [walk(x, f"{path}[{i}]") for i, x in enumerate(v)]
-        if hasattr(v, "tolist"):  # NumPy scalars and arrays
-            return walk(v.tolist(), path)
-        return v
-
-    out = walk(data, "")
-    if found and isinstance(out, dict):
-        out["non_finite"] = found
-    return out
 
 
 def print_json(data: Any) -> None:

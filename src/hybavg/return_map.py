@@ -299,9 +299,18 @@ class FixedPoint:
         return {c: float(v) for c, v in zip(self.coords, self.x2, strict=True)}
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe summary (arrays become lists, complex numbers [re, im])."""
-        return {
+        """JSON-safe summary (arrays become lists, complex numbers [re, im]).
+
+        Strict JSON: a number that is not finite (a Jacobian entry that overflowed, say, and the
+        multipliers and spectral radius computed from it) is ``null``, and ``"non_finite"`` then maps
+        the path of each null to why (``"nan"``, ``"inf"``, ``"-inf"``); ``"status"`` is the search's
+        :class:`Status` name.
+        """
+        from ._json import json_safe
+
+        return json_safe({
             "model": self.model,
+            "status": self.status.name,
             "params": dict(self.params),
             "section": self.section,
             "on": self.on,
@@ -315,7 +324,7 @@ class FixedPoint:
             "flow_time": float(self.flow_time),
             "iterations": int(self.iterations),
             "residual": float(self.residual),
-        }
+        })
 
     def _repr_markdown_(self) -> str:
         from .formatting import fixed_point_markdown
