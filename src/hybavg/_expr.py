@@ -165,6 +165,10 @@ class _Converter:
         if isinstance(node, ast.Compare):
             if not self.allow_comparison:
                 raise self.fail(node, "comparisons are allowed only in 'where' regions")
+            if depth > 1:
+                # (x) + (x > y), sin(x < 1), -(x > 0): SymPy has no arithmetic on relations
+                raise self.fail(node, "a comparison must be the whole 'where' entry (such as \"x > 0\"), "
+                                      "not part of a larger expression")
             if len(node.ops) != 1:
                 raise self.fail(node, "chained comparisons are not allowed; write one inequality each")
             op = _CMPOPS.get(type(node.ops[0]))
