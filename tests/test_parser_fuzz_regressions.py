@@ -69,10 +69,7 @@ def test_crash_input(data: bytes) -> None:
 
 
 def test_decoding_matches_the_harness() -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("fuzz_harness_source", Path(__file__).parent / "fuzz" / "fuzz_expr.py")
-    assert spec is not None
-    src = Path(spec.origin or "").read_text(encoding="utf-8")
     # the harness's decode is this one (kept in sync by hand: atheris is not importable in CI)
+    src = (Path(__file__).parent / "fuzz" / "fuzz_expr.py").read_text(encoding="utf-8")
     assert 'data[1:].decode("utf-8", "replace")[:200]' in src and "data[0] & 1" in src
+    assert decode(b"\x01x > y") == ("x > y", True) and decode(b"\x02x") == ("x", False) and decode(b"") == ("", False)
