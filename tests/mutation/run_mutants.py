@@ -32,15 +32,15 @@ import types
 import mutmut
 
 
-def mutants(path: str) -> list[tuple[object, str]]:
+def mutation_ids(path: str) -> tuple[str, list]:
     src = open(path, encoding="utf-8").read()
-    ids = mutmut.list_mutations(mutmut.Context(source=src, filename=path))
-    out = []
-    for mid in ids:
-        new, n = mutmut.mutate(mutmut.Context(source=src, mutation_id=mid, filename=path))
-        if n and new != src:
-            out.append((mid, new))
-    return out
+    return src, list(mutmut.list_mutations(mutmut.Context(source=src, filename=path)))
+
+
+def mutated(src: str, path: str, mid: object) -> str | None:
+    """The source with mutation ``mid`` (each call parses the file again: only for the chosen ones)."""
+    new, n = mutmut.mutate(mutmut.Context(source=src, mutation_id=mid, filename=path))
+    return new if n and new != src else None
 
 
 def _swap_function(old: types.FunctionType, new: types.FunctionType) -> bool:
@@ -108,6 +108,24 @@ def run_one(module: types.ModuleType, source: str, path: str, tests: list[str], 
         time.sleep(0.05)
 
 
+def recheck(module: types.ModuleType, original: str, allm: list, args: argparse.Namespace) -> None:
+    with open(args.recheck, encoding="utf-8") as fh:
+        data = json.load(fh)
+    t_start = time.monotonic()
+    for r in data["results"]:
+        if r["result"] != "survived" or time.monotonic() - t_start > args.budget:
+            continue
+        src = mutated(original, args.path, allm[r["index"]])
+        if src is None:
+            continue
+        res = run_one(module, src, args.path, args.tests, args.timeout)
+        r["result"] = "killed (wider tests)" if res.startswith("killed") else res
+        print(f"{r['result']:>20}  line {r['line']}: {r['mutant'][:90]}", flush=True)
+    data["recheck_tests"] = args.tests
+    with open(args.json or args.recheck, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("path")
@@ -117,6 +135,8 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=600.0, help="seconds for the whole file")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--recheck", help="a --json file of an earlier run: run only its survivors, against --tests "
+                                      "(a wider set), and write the updated results to --json")
     args = ap.parse_args()
     modname = args.path.replace(os.sep, "/").split("src/", 1)[1][:-3].replace("/", ".")
     module = importlib.import_module(modname)
@@ -124,7 +144,10 @@ def main() -> None:
 
     hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, t_max=1.0)
     hybavg.return_map("hopper")(0.05)
-    allm = mutants(args.path)
+    original, allm = mutation_ids(args.path)
+    if args.recheck:
+        recheck(module, original, allm, args)
+        return
     chosen = list(range(len(allm)))
     if args.sample and args.sample < len(allm):
         chosen = sorted(random.Random(args.seed).sample(chosen, args.sample))
@@ -133,7 +156,10 @@ def main() -> None:
     for i in chosen:
         if time.monotonic() - t_start > args.budget:
             break
-        mid, src = allm[i]
+        mid = allm[i]
+        src = mutated(original, args.path, mid)
+        if src is None:
+            continue
         res = run_one(module, src, args.path, args.tests, args.timeout)
         new_line = src.splitlines()[mid.line_number].strip()
         results.append({"index": i, "line": mid.line_number + 1, "text": mid.line.strip(), "mutant": new_line,
