@@ -47,3 +47,9 @@ def test_a_unit_multiplier_is_not_stable(P) -> None:
     on_circle = dataclasses.replace(fp, eigenvalues=np.array([complex(1.0, 0.0)]))
     assert on_circle.spectral_radius == 1.0 and not on_circle.stable
     assert on_circle.to_dict()["stable"] is False
+
+
+def test_batch_success_is_true_only_when_every_point_succeeded(P) -> None:
+    assert P.batch(np.array([[0.05], [0.04]]), workers=1).success is True
+    res = hybavg.return_map("hopper", max_time=1e-3).batch(np.array([[0.05], [0.04]]), workers=1)
+    assert res.success is False and res.ok.tolist() == [False, False]

@@ -63,3 +63,18 @@ def test_zeno_threshold_is_exclusive_at_0_95() -> None:
     for d in g2:
         t2.append(t2[-1] + d)
     assert zeno_estimate(t2[-8:]) is not None
+
+
+def test_zeno_threshold_applies_to_every_ratio_of_the_window() -> None:
+    # five ratios exactly 0.95 and a last one of 15/16: the last is below the threshold, the window
+    # is not (the ratios agree within the spread, so only the threshold refuses it)
+    g = [16.0 * 20.0**5]
+    for _ in range(5):
+        g.append(g[-1] * 19.0 / 20.0)
+    g.append(g[-1] * 15.0 / 16.0)
+    times = [0.0]
+    for d in g:
+        times.append(times[-1] + d)
+    ratios = [b / a for a, b in zip(g[:-1], g[1:], strict=True)]
+    assert ratios[:5] == [0.95] * 5 and ratios[5] == 0.9375
+    assert zeno_estimate(times[-8:]) is None
