@@ -87,6 +87,7 @@ class Status(enum.IntEnum):
     TANGENTIAL = _c.RM_TANGENTIAL
     MODEL_RAISED = _c.RM_MODEL_RAISED
     VAR_OVERFLOW = _c.RM_VAR_OVERFLOW
+    SLIDING = _c.RM_SLIDING
     NEWTON_MAXITER = _c.RM_NEWTON_MAXITER
     NEWTON_STAGNATED = _c.RM_NEWTON_STAGNATED
     NEWTON_SINGULAR = _c.RM_NEWTON_SINGULAR
@@ -100,7 +101,7 @@ class Status(enum.IntEnum):
     @property
     def reason(self) -> str:
         """Short category: 'ok', 'guard not reached', 'left the domain', 'off the section',
-        'grazing', 'diverged' or 'singular'."""
+        'grazing', 'sliding', 'diverged' or 'singular'."""
         return _REASONS[self]
 
 
@@ -121,6 +122,8 @@ _MESSAGES = {
                          "the model's domain",
     Status.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
                          "(an unstable orbit that does not return?)",
+    Status.SLIDING: "the orbit reached a sliding (chattering) surface: both sides' flows point into a guard, "
+                    "so the modes would switch without time advancing",
     Status.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
     Status.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
                              "noise above tol?)",
@@ -142,6 +145,7 @@ _REASONS = {
     Status.SECTION_START: "off the section",
     Status.OFF_SECTION: "off the section",
     Status.TANGENTIAL: "grazing",
+    Status.SLIDING: "sliding",
     Status.NEWTON_MAXITER: "diverged",
     Status.NEWTON_STAGNATED: "diverged",
     Status.NEWTON_DIVERGED: "diverged",
@@ -305,9 +309,18 @@ class FixedPoint:
         return {c: float(v) for c, v in zip(self.coords, self.x2, strict=True)}
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe summary (arrays become lists, complex numbers [re, im])."""
-        return {
+        """JSON-safe summary (arrays become lists, complex numbers [re, im]).
+
+        Strict JSON: a number that is not finite (a Jacobian entry that overflowed, say, and the
+        multipliers and spectral radius computed from it) is ``null``, and ``"non_finite"`` then maps
+        the path of each null to why (``"nan"``, ``"inf"``, ``"-inf"``); ``"status"`` is the search's
+        :class:`Status` name.
+        """
+        from ._json import json_safe
+
+        return json_safe({
             "model": self.model,
+            "status": self.status.name,
             "params": dict(self.params),
             "section": self.section,
             "on": self.on,
@@ -321,7 +334,7 @@ class FixedPoint:
             "flow_time": float(self.flow_time),
             "iterations": int(self.iterations),
             "residual": float(self.residual),
-        }
+        })
 
     def _repr_markdown_(self) -> str:
         from .formatting import fixed_point_markdown
@@ -684,7 +697,7 @@ class ReturnMap:
         ------
         FixedPointError
             With ``reason`` 'diverged', 'left the domain', 'guard not reached', 'off the section',
-            'grazing' or 'singular', and ``status`` (a :class:`Status`).
+            'grazing', 'sliding' or 'singular', and ``status`` (a :class:`Status`).
         """
         if not (tol > 0 and math.isfinite(tol)):
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
