@@ -901,6 +901,546 @@ def _crossed(kind: str, a: float, b: float) -> bool:
     return (a < 0 < b) or (a > 0 > b) or (b == 0 and a != 0)
 
 
+# ---------------------------------------------------------------------- continuation, step by step
+def _resolve_param(system: HybridSystem, param: str | None) -> str:
+    """The continuation parameter: ``param``, by default the model's eps."""
+    avg = system.averaging
+    if param is None:
+        if avg is None:
+            raise ParameterError(f"model {system.name!r} has no averaging data, so no eps: name the parameter")
+        param = avg.eps
+    if param not in system.params:
+        raise ParameterError(f"unknown parameter {param!r} (parameters: {', '.join(system.params)})")
+    return param
+
+
+def _resolve_interval(system: HybridSystem, param: str, start: float | None, stop: float | None,
+                      notes: list[str]) -> tuple[float, float]:
+    """The interval (start, stop) with its defaults; a start at eps = 0 is moved to 1e-3 |stop| (said in
+    ``notes``)."""
+    avg = system.averaging
+    own = float(system.params[param])
+    if stop is None:
+        stop = own
+    if start is None:
+        start = 1e-3 * stop if (avg is not None and param == avg.eps) else own
+    start, stop = float(start), float(stop)
+    if not (math.isfinite(start) and math.isfinite(stop)) or start == stop:
+        raise ParameterError(f"the interval {param} = {start}:{stop} must have two different finite ends")
+    if avg is not None and param == avg.eps and start == 0.0:
+        start = 1e-3 * abs(stop) * (1 if stop > 0 else -1)
+        notes.append(f"start moved from eps = 0 to {start:g} (at eps = 0 the averaging form's map has no "
+                     "isolated fixed point to start from)")
+    return start, stop
+
+
+def _check_options(tol: float, eig_atol: float, eig_rtol: float, max_points: int, def1_stride: int,
+                   def1_xtol: float) -> None:
+    """ParameterError for a tolerance, ``max_points`` or Def. 1 re-check setting out of range."""
+    for name, v in (("tol", tol), ("eig_atol", eig_atol)):
+        if not (v > 0 and math.isfinite(v)):
+            raise ParameterError(f"{name} must be positive and finite, got {v!r}")
+    if not (eig_rtol >= 0 and math.isfinite(eig_rtol)):
+        raise ParameterError(f"eig_rtol must be >= 0 and finite, got {eig_rtol!r}")
+    if int(max_points) < 2:
+        raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
+    if isinstance(def1_stride, bool) or not isinstance(def1_stride, int | np.integer) or def1_stride < 1:
+        raise ParameterError(f"def1_stride must be an integer >= 1, got {def1_stride!r}")
+    if not (def1_xtol > 0 and math.isfinite(def1_xtol)):
+        raise ParameterError(f"def1_xtol must be positive and finite, got {def1_xtol!r}")
+
+
+def _resolve_steps(span: float, step: float | None, max_step: float | None,
+                   min_step: float | None) -> tuple[float, float, float]:
+    """(first, largest, smallest) arclength step: defaults span/100, max(span/50, first), 1e-9 span."""
+    ds = float(step) if step is not None else span / 100
+    ds_max = float(max_step) if max_step is not None else max(span / 50, ds)
+    ds_min = float(min_step) if min_step is not None else 1e-9 * span
+    if not (0 < ds_min <= ds <= ds_max) or not all(map(math.isfinite, (ds, ds_max, ds_min))):
+        raise ParameterError(f"steps must satisfy 0 < min_step <= step <= max_step, got {ds_min}, {ds}, {ds_max}")
+    return ds, ds_max, ds_min
+
+
+def _prediction_for(system: HybridSystem, rm: ReturnMap, notes: list[str]) -> tuple[_Prediction | None, Any]:
+    """Thm. 1's prediction along the branch (None without one, the reason in ``notes``) and the analysis at
+    the start (Def. 1's table; also where the prediction is not available; None off the reset image)."""
+    avg = system.averaging
+    pred: _Prediction | None = None
+    report0 = None
+    if avg is not None and rm.on != "reset":
+        notes.append("no averaged prediction: Thm. 1 is about the reset-image section x1 = 0, not a guard section")
+    if avg is not None and rm.on == "reset":
+        try:
+            pred = _Prediction(system)
+        except HybavgError as exc:
+            notes.append(f"no averaged prediction: {exc}")
+        if pred is not None:
+            report0 = pred.report
+            if not pred.available:
+                notes.append(f"no averaged prediction: {pred.report.reason}")
+                pred = None
+            else:
+                notes.append(f"prediction: {pred.method}")
+                if not pred.averageable:
+                    notes.append("Def. 1 fails at the start (see hybavg analyze): Thm. 1's prediction is "
+                                 "shown but carries no guarantee")
+    return pred, report0
+
+
+def _phase_rate_for(system: HybridSystem, rm: ReturnMap) -> _PhaseRate | None:
+    """The nominal-orbit phase rate of Def. 1(i) (one-mode models with averaging data on the reset image)."""
+    if system.averaging is None or rm.on != "reset" or len(system.modes) != 1:
+        return None
+    try:
+        return _PhaseRate(system, rm.section)
+    except (HybavgError, TypeError, ValueError, KeyError):
+        return None
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """The checked arguments of one run: the system at ``param = start``, the interval, the arclength
+    steps (first, largest, smallest) and the settings the steps read."""
+
+    system: HybridSystem
+    param: str
+    start: float
+    stop: float
+    ds: float
+    ds_max: float
+    ds_min: float
+    max_points: int
+    eig_atol: float
+    eig_rtol: float
+    stop_on_def1: bool
+
+    @property
+    def span(self) -> float:
+        return abs(self.stop - self.start)
+
+    @property
+    def lo(self) -> float:
+        return min(self.start, self.stop)
+
+    @property
+    def hi(self) -> float:
+        return max(self.start, self.stop)
+
+
+@dataclass(eq=False)
+class _Cut:
+    """Where a Def. 1 re-check stops the branch: the segment, the located point (its corrector state and
+    tangent; None where the point is not a new solve) and the stop reason."""
+
+    segment: int
+    state: _State | None
+    point: BranchPoint
+    tangent: np.ndarray | None
+    message: str
+
+
+@dataclass(eq=False)
+class _Def1Hit:
+    """The located sign change of a Def. 1 test function (``_DEF1_KINDS``) where the branch stops."""
+
+    point: BranchPoint
+    message: str
+
+
+@dataclass(eq=False)
+class _Trace:
+    """The branch as it grows: the accepted points with their corrector states and tangents, the current
+    arclength step, the special points found so far and the Def. 1 bookkeeping (the last point the
+    re-check has seen, a located stop)."""
+
+    points: list[BranchPoint]
+    states: list[_State]
+    tangents: list[np.ndarray]
+    ds: float
+    stop_reason: str
+    specials: list[SpecialPoint] = field(default_factory=list)
+    first_done: set[str] = field(default_factory=set)
+    def1_hit: _Def1Hit | None = None
+    checked: int = 0
+    cut: _Cut | None = None
+
+
+class _Tracer:
+    """One run of :func:`continuation`: the first point, the predictor-corrector loop with its adaptive
+    step, the special points of each segment, the Def. 1 re-check, the :class:`Branch`."""
+
+    def __init__(self, setup: _Setup, rm: ReturnMap, eng: _Engine, pred: _Prediction | None,
+                 rate: _PhaseRate | None, monitor: _Def1Monitor | None, notes: list[str]) -> None:
+        self.setup = setup
+        self.system = setup.system
+        self.param = setup.param
+        self.rm = rm
+        self.eng = eng
+        self.pred = pred
+        self.rate = rate
+        self.monitor = monitor
+        self.notes = notes
+        self.bar: Any = None
+        self.tr: _Trace
+
+    # ---- points and their test functions
+    def make_point(self, st: _State, s: float, t: np.ndarray) -> BranchPoint:
+        """The branch point of the corrector state ``st`` at arclength s with tangent t."""
+        pred, rate = self.pred, self.rate
+        p = float(st.y[-1])
+        values = {**dict(self.system.params), self.param: p}
+        eig = _eigvals(st.J)
+        pe, verdict, checks = pred.at(values) if pred is not None else (None, None, {})
+        pfp = pred.fixed_point(values, self.rm.coords) if pred is not None else None
+        mr = None
+        if rate is not None:
+            v = rate(st.y[:-1], values)
+            mr = v if math.isfinite(v) else None
+        return BranchPoint(value=p, params=MappingProxyType(values), fixed_point=st.y[:-1].copy(), eigenvalues=eig,
+                           flow_time=st.flow_time, arclength=s, tangent=t.copy(), predicted_eigenvalues=pe,
+                           verdict=verdict, min_phase_rate=mr, predicted_fixed_point=pfp,
+                           def1_checks=MappingProxyType(dict(checks)))
+
+    def tests(self, q: BranchPoint) -> dict[str, float]:
+        """The test functions of the module notes at q, with the Def. 1 ones (``def1_vi_a``, ``def1_vi_c``)."""
+        out = _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, self.setup.eig_atol,
+                              self.setup.eig_rtol)
+        out.update({f"def1_{k}": v for k, v in q.def1_checks.items()})
+        return out
+
+    def _append(self, st: _State, s: float, t: np.ndarray) -> None:
+        self.tr.points.append(self.make_point(st, s, t))
+        self.tr.states.append(st)
+        self.tr.tangents.append(t)
+
+    # ---- the first point
+    def start(self, guess: Any) -> None:
+        """The first point: Newton at p = start, its tangent heading towards stop; the trace begins."""
+        rm, eng, param, start, stop = self.rm, self.eng, self.param, self.setup.start, self.setup.stop
+        x0 = rm.default_guess() if guess is None else rm._point(guess, "guess")
+        y0 = np.append(np.asarray(x0, dtype=float), start)
+        try:
+            st0, _ = eng.correct(y0, None, None, 0.0, fixed_p=start)
+        except (_MapFailure, _CorrectorFailure) as exc:
+            raise ReturnMapError(f"no fixed point of the return map of {self.system.name!r} at {param} = {start:g} "
+                                 f"from {rm._named(np.asarray(x0, dtype=float))}: {exc}") from None
+        direction = np.zeros(len(y0))
+        direction[-1] = 1.0 if stop > start else -1.0
+        t0 = eng.tangent(st0, direction)
+        if abs(t0[-1]) < 1e-12:
+            self.notes.append("the start point is at a fold (dp/ds = 0)")
+        self.tr = _Trace(points=[self.make_point(st0, 0.0, t0)], states=[st0], tangents=[t0], ds=self.setup.ds,
+                         stop_reason=f"max_points = {self.setup.max_points} reached")
+        self._start_specials()
+
+    def _start_specials(self) -> None:
+        """A prediction already outside the tolerance (or of the other stability) at the start: the limit is
+        the start itself, not "never"."""
+        tr = self.tr
+        t_start = self.tests(tr.points[0])
+        for kind, beyond, what in (
+                ("validity_limit", t_start.get("validity_limit", -1.0) > 0,
+                 "the predicted eigenvalues differ from the true ones by more than the tolerance already at the "
+                 "start"),
+                ("verdict_mismatch", t_start.get("verdict_mismatch", 1.0) < 0,
+                 "the predicted and the true stability disagree already at the start")):
+            if beyond:
+                tr.first_done.add(kind)
+                tr.specials.append(SpecialPoint(kind=kind, point=tr.points[0], segment=0,
+                                                message=f"{what} ({self.param} = {self.setup.start:.12g})"))
+
+    # ---- points inside a segment
+    def point_at(self, i: int, p: float) -> tuple[_State | None, BranchPoint, np.ndarray | None, str]:
+        """The branch point at parameter value p in segment i (a corrector solve at fixed p)."""
+        tr = self.tr
+        ya, yb = tr.states[i].y, tr.states[i + 1].y
+        frac = (p - ya[-1]) / (yb[-1] - ya[-1]) if yb[-1] != ya[-1] else 0.5
+        try:
+            st, _ = self.eng.correct(ya + frac * (yb - ya), None, None, 0.0, fixed_p=p)
+            t = self.eng.tangent(st, tr.tangents[i])
+            return st, self.make_point(st, tr.points[i].arclength + float(np.linalg.norm(st.y - ya)), t), t, ""
+        except (_MapFailure, _CorrectorFailure) as exc:
+            k = i if abs(p - ya[-1]) <= abs(p - yb[-1]) else i + 1
+            return None, tr.points[k], None, (f" (shown at the nearest branch point: no fixed point solved at "
+                                              f"{self.param} = {p:.12g}: {exc})")
+
+    def on_segment(self, i: int, sigma: float) -> tuple[_State, BranchPoint]:
+        """The branch point at arclength sigma of segment i: G = 0, t_i . (y - y_i) = sigma."""
+        y_i, t_i = self.tr.states[i].y, self.tr.tangents[i]
+        st, _ = self.eng.correct(y_i + sigma * t_i, y_i, t_i, sigma)
+        return st, self.make_point(st, self.tr.points[i].arclength + sigma, self.eng.tangent(st, t_i))
+
+    # ---- the Def. 1 re-check
+    def recheck(self, k: int) -> None:
+        """Def. 1 re-checked from the last checked point to point k; each change located and reported."""
+        monitor, tr = self.monitor, self.tr
+        assert monitor is not None
+        while tr.checked < k and tr.cut is None:
+            j = tr.checked
+            s_j = monitor.status(tr.points[j].value)
+            if monitor.status(tr.points[k].value) == s_j:
+                tr.checked = k
+                return
+            a = self._changed_segment(j, k, s_j)
+            self._report_changes(a)
+            if tr.cut is not None:
+                return
+            tr.checked = a + 1
+
+    def _changed_segment(self, j: int, k: int, s_j: tuple[str, ...]) -> int:
+        """The first segment between points j and k with a status change, by bisection on the index."""
+        assert self.monitor is not None
+        points = self.tr.points
+        a, b = j, k
+        while b - a > 1:
+            m = (a + b) // 2
+            a, b = (m, b) if self.monitor.status(points[m].value) == s_j else (a, m)
+        return a
+
+    def _report_changes(self, a: int) -> None:
+        """The status changes in segment a, located and reported; with ``stop_on_def1`` the first failure of a
+        condition that held at the start sets the cut."""
+        monitor, tr, param = self.monitor, self.tr, self.param
+        assert monitor is not None
+        last_seg = tr.def1_hit is not None and a == len(tr.points) - 2
+        for pa, pb in monitor.changes(tr.points[a].value, tr.points[a + 1].value):
+            st, q, t, how = self.point_at(a, pb)
+            for ev in monitor.evidence(pa, pb):
+                if last_seg and f"def1_{ev['id']}" in _DEF1_KINDS and ev["to"] == "fail":
+                    st, q, how = None, tr.points[-1], ""   # the sign change of the test function, located
+                msg = _condition_message(ev, param) + how
+                tr.specials.append(SpecialPoint(kind="condition_change", point=q, message=msg, segment=a,
+                                                condition=MappingProxyType(ev)))
+                if (self.setup.stop_on_def1 and tr.cut is None and ev["to"] == "fail" and ev["held_at_start"]
+                        and not (last_seg and st is None and q is tr.points[-1])):
+                    tr.cut = _Cut(a, st, q, t, f"Def. 1{ev['label']} fails at {param} = {q.value:.12g}: "
+                                               f"{ev['after']['detail']}; Thm. 1 does not apply beyond (the "
+                                               f"branch stops, stop_on_def1=True)")
+            if tr.cut is not None:
+                return
+
+    def apply_cut(self) -> str:
+        """Drop the branch beyond the point where a re-check found a condition failing; its stop reason."""
+        tr, cut = self.tr, self.tr.cut
+        assert cut is not None
+        seg, q_c = cut.segment, cut.point
+        keep = seg + 1 if cut.state is not None or q_c is tr.points[seg] else seg + 2
+        del tr.points[keep:], tr.states[keep:], tr.tangents[keep:]
+        if cut.state is not None:
+            assert cut.tangent is not None
+            tr.points.append(q_c)
+            tr.states.append(cut.state)
+            tr.tangents.append(cut.tangent)
+        tr.specials[:] = [s for s in tr.specials if s.segment < seg or (s.segment == seg
+                                                                        and s.point.arclength <= q_c.arclength)]
+        return str(cut.message)
+
+    # ---- special points of a segment
+    def locate(self, i: int) -> None:
+        """Special points between points i and i+1."""
+        tr = self.tr
+        a, b = self.tests(tr.points[i]), self.tests(tr.points[i + 1])
+        sig1 = float(tr.tangents[i] @ (tr.states[i + 1].y - tr.states[i].y))
+        for kind in (*_DEF1_KINDS, *KINDS[:-1]):
+            if kind not in a or kind not in b or (kind in _FIRST_ONLY and kind in tr.first_done):
+                continue
+            if not _crossed(kind, a[kind], b[kind]):
+                continue
+            q = self._root(i, kind, a[kind], b[kind], sig1)
+            if q is None:
+                continue
+            if kind in _DEF1_KINDS:
+                self._def1_root(i, kind, q)
+            else:
+                self._special(i, kind, q)
+
+    def _root(self, i: int, kind: str, fa: float, fb: float, sig1: float) -> BranchPoint | None:
+        """The zero of the test function ``kind`` in segment i (values fa, fb at its ends): Brent's method in
+        the arclength sigma in [0, sig1], each evaluation a corrector solve on the branch. None (said in
+        the notes) when it cannot be located."""
+        from scipy.optimize import brentq
+
+        cache: dict[float, BranchPoint] = {}
+
+        def phi(sig: float) -> float:
+            if sig <= 0:
+                return fa
+            if sig >= sig1:
+                return fb
+            q = self.on_segment(i, sig)[1]
+            cache[sig] = q
+            return self.tests(q)[kind]
+
+        try:
+            if fb == 0:
+                return self.tr.points[i + 1]
+            root = brentq(phi, 0.0, sig1, xtol=1e-15 * max(1.0, abs(sig1)), rtol=4 * np.finfo(float).eps,
+                          maxiter=200)
+            return cache.get(root) or self.on_segment(i, root)[1]
+        except (_MapFailure, _CorrectorFailure, ValueError, RuntimeError) as exc:
+            points = self.tr.points
+            self.notes.append(f"{kind} between {self.param} = {points[i].value:.8g} and {points[i + 1].value:.8g} "
+                              f"not located: {exc}")
+            return None
+
+    def _def1_root(self, i: int, kind: str, q: BranchPoint) -> None:
+        """A located root q of a Def. 1 test function (det S0 or det A1) in segment i: the branch stops at
+        the first one (``stop_on_def1``), or it is reported as a condition change."""
+        tr = self.tr
+        if self.setup.stop_on_def1:
+            if tr.def1_hit is None or q.arclength < tr.def1_hit.point.arclength:
+                tr.def1_hit = _Def1Hit(q, _DEF1_KINDS[kind].format(at=f"{self.param} = {q.value:.12g}"))
+        elif self.monitor is not None:
+            # a root of det S0 or det A1 without a stop: the condition fails at this point (the
+            # determinant changes sign through it), which a re-check at a stride would not see
+            for ev in self.monitor.evidence(tr.points[i].value, q.value):
+                if ev["id"] == kind[len("def1_"):]:
+                    tr.specials.append(SpecialPoint(
+                        kind="condition_change", point=q, segment=i, condition=MappingProxyType(ev),
+                        message=_condition_message(ev, self.param) + " (the determinant changes sign here: "
+                                "the condition fails at this point)"))
+
+    def _special(self, i: int, kind: str, q: BranchPoint) -> None:
+        """A located special point q of segment i, kept when it is genuine and before a Def. 1 stop."""
+        tr = self.tr
+        if tr.def1_hit is not None and q.arclength > tr.def1_hit.point.arclength:
+            return            # beyond the point where the branch stops
+        msg = _message(kind, q, tr.points[i], tr.points[i + 1], self.param)
+        if msg is None:
+            return
+        if kind in _FIRST_ONLY:
+            tr.first_done.add(kind)
+        tr.specials.append(SpecialPoint(kind=kind, point=q, message=msg, segment=i))
+
+    # ---- the loop
+    def _advance(self, i: int) -> tuple[_State, int, np.ndarray]:
+        """One step from point i: predictor y_i + ds t_i, corrector on G = 0, t_i . (y - y_i) = ds (module
+        notes); ds is halved and the step retried when the corrector or the map fails or the tangent turns
+        by more than MAX_TURN. Returns the state, the corrector's evaluations and the new tangent."""
+        tr, eng = self.tr, self.eng
+        y_i, t_i = tr.states[i].y, tr.tangents[i]
+        while True:
+            try:
+                st, iters = eng.correct(y_i + tr.ds * t_i, y_i, t_i, tr.ds)
+                t_new = eng.tangent(st, t_i)
+                if float(t_new @ t_i) < math.cos(MAX_TURN):
+                    raise _CorrectorFailure("the tangent turned too far")
+                return st, iters, t_new
+            except (_MapFailure, _CorrectorFailure) as exc:
+                tr.ds *= 0.5
+                if tr.ds < self.setup.ds_min:
+                    raise _Stop(f"step below min_step = {self.setup.ds_min:.3g}: {exc}") from None
+
+    def _finish_at_end(self, i: int, st: _State) -> None:
+        """The interval ends inside the step from point i to ``st``: the last point exactly at the end."""
+        tr, lo, hi = self.tr, self.setup.lo, self.setup.hi
+        y_i, t_i = tr.states[i].y, tr.tangents[i]
+        p_new = float(st.y[-1])
+        end = hi if p_new > hi else lo
+        frac = (end - y_i[-1]) / (p_new - y_i[-1])
+        guess_y = y_i + frac * (st.y - y_i)
+        st, _ = self.eng.correct(guess_y, None, None, 0.0, fixed_p=end)
+        t_new = self.eng.tangent(st, t_i)
+        self._append(st, tr.points[i].arclength + float(np.linalg.norm(st.y - y_i)), t_new)
+        self.locate(i)
+        which = "stop" if end == self.setup.stop else "start"
+        tr.stop_reason = f"reached {which} = {end:g} ({self.param} = {end:g})"
+
+    def _adapt_step(self, iters: int) -> None:
+        """Grow the step after a corrector of at most 3 evaluations, shrink it after one of 6 or more."""
+        tr = self.tr
+        if iters <= 3:
+            tr.ds = min(tr.ds * 1.6, self.setup.ds_max)
+        elif iters >= 6:
+            tr.ds = max(tr.ds * 0.6, self.setup.ds_min)
+
+    def _grow(self) -> None:
+        """Steps until the interval ends, ``max_points``, a Def. 1 stop or (raised) a failure."""
+        tr, monitor = self.tr, self.monitor
+        while len(tr.points) < self.setup.max_points:
+            i = len(tr.points) - 1
+            st, iters, t_new = self._advance(i)
+            if not (self.setup.lo <= float(st.y[-1]) <= self.setup.hi):
+                self._finish_at_end(i, st)
+                break
+            self._append(st, tr.points[i].arclength + tr.ds, t_new)
+            if self.bar is not None:
+                self.bar.update(1)
+            self.locate(i)
+            if tr.def1_hit is not None:
+                break
+            if monitor is not None and (len(tr.points) - 1) % monitor.stride == 0:
+                self.recheck(len(tr.points) - 1)
+                if tr.cut is not None:
+                    break
+            self._adapt_step(iters)
+        if tr.def1_hit is not None:
+            # the branch ends where the condition fails: the located point replaces the last one
+            tr.points[-1] = tr.def1_hit.point
+            tr.stop_reason = tr.def1_hit.message
+
+    def _ended_by_failure(self, exc: Exception) -> None:
+        """The stop reason of a branch that ended because no step could be taken, and a zero of the phase
+        rate just past its last point (:func:`_phase_rate_at_end`)."""
+        tr, param, s = self.tr, self.param, self.setup
+        tr.stop_reason = f"the branch ends near {param} = {tr.points[-1].value:.10g}: {exc}"
+        if self.rate is not None and "phase_rate_zero" not in tr.first_done:
+            sp_end = _phase_rate_at_end(tr.points[-1], self.rate, param, s.span, s.lo, s.hi)
+            if sp_end is not None:
+                tr.first_done.add("phase_rate_zero")
+                tr.specials.append(SpecialPoint(kind="phase_rate_zero", point=sp_end, segment=len(tr.points) - 1,
+                                                message=f"the phase rate reaches zero on the nominal orbit at "
+                                                        f"{param} = {sp_end.value:.12g}, where the branch ends (the "
+                                                        f"cycle time grows without bound; Def. 1(i) fails beyond; "
+                                                        f"fixed point frozen at the last point of the branch)"))
+
+    def run(self, progress: bool) -> None:
+        """The loop (with a progress counter on a terminal), then the last Def. 1 re-check and its cut."""
+        if progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            # a counter: the length of a branch is unknown
+            self.bar = tqdm(desc=f"continuation in {self.param}", unit="pt", file=sys.stderr, leave=False)
+            self.bar.update(1)
+        try:
+            self._grow()
+        except (_Stop, _MapFailure, _CorrectorFailure) as exc:
+            self._ended_by_failure(exc)
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+        if self.monitor is not None:
+            self.recheck(len(self.tr.points) - 1)
+            if self.tr.cut is not None:
+                self.tr.stop_reason = self.apply_cut()
+
+    # ---- the result
+    def _validity(self) -> ValidityRange:
+        """The validity range: the first validity limit, verdict mismatch and phase-rate zero."""
+        s, tr = self.setup, self.tr
+
+        def first(kind: str) -> float | None:
+            got = [sp_.value for sp_ in tr.specials if sp_.kind == kind]
+            return got[0] if got else None
+
+        far = max((q.value for q in tr.points), key=lambda v: abs(v - s.start))
+        return ValidityRange(parameter=self.param, start=s.start, reached=far, eig_atol=float(s.eig_atol),
+                             eig_rtol=float(s.eig_rtol), validity_limit=first("validity_limit"),
+                             verdict_mismatch=first("verdict_mismatch"), phase_rate_zero=first("phase_rate_zero"))
+
+    def branch(self) -> Branch:
+        """The :class:`Branch`: special points in order along it, the end point last."""
+        s, tr = self.setup, self.tr
+        tr.specials.sort(key=lambda sp_: (sp_.segment, sp_.point.arclength))
+        tr.specials.append(SpecialPoint(kind="end", point=tr.points[-1], message=tr.stop_reason,
+                                        segment=len(tr.points) - 2))
+        validity = self._validity() if self.pred is not None else None
+        return Branch(model=self.system.name, parameter=self.param, coords=tuple(self.rm.coords), start=s.start,
+                      stop=s.stop, points=tuple(tr.points), special_points=tuple(tr.specials),
+                      stop_reason=tr.stop_reason, validity=validity, eig_atol=float(s.eig_atol),
+                      eig_rtol=float(s.eig_rtol), fd_step=FD_REL_STEP, notes=tuple(self.notes))
+
+
 def continuation(model: Any, param: str | None = None, start: float | None = None, stop: float | None = None, *,
                  params: Mapping[str, float] | None = None, guess: Any = None, step: float | None = None,
                  max_step: float | None = None, min_step: float | None = None, max_points: int = 400,
@@ -978,345 +1518,24 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
     system = model if isinstance(model, HybridSystem) else load_model(model)
     if params:
         system = system.with_params(**dict(params))
-    avg = system.averaging
     notes: list[str] = []
-    if param is None:
-        if avg is None:
-            raise ParameterError(f"model {system.name!r} has no averaging data, so no eps: name the parameter")
-        param = avg.eps
-    if param not in system.params:
-        raise ParameterError(f"unknown parameter {param!r} (parameters: {', '.join(system.params)})")
-    own = float(system.params[param])
-    if stop is None:
-        stop = own
-    if start is None:
-        start = 1e-3 * stop if (avg is not None and param == avg.eps) else own
-    start, stop = float(start), float(stop)
-    if not (math.isfinite(start) and math.isfinite(stop)) or start == stop:
-        raise ParameterError(f"the interval {param} = {start}:{stop} must have two different finite ends")
-    if avg is not None and param == avg.eps and start == 0.0:
-        start = 1e-3 * abs(stop) * (1 if stop > 0 else -1)
-        notes.append(f"start moved from eps = 0 to {start:g} (at eps = 0 the averaging form's map has no "
-                     "isolated fixed point to start from)")
-    for name, v in (("tol", tol), ("eig_atol", eig_atol)):
-        if not (v > 0 and math.isfinite(v)):
-            raise ParameterError(f"{name} must be positive and finite, got {v!r}")
-    if not (eig_rtol >= 0 and math.isfinite(eig_rtol)):
-        raise ParameterError(f"eig_rtol must be >= 0 and finite, got {eig_rtol!r}")
-    if int(max_points) < 2:
-        raise ParameterError(f"max_points must be at least 2, got {max_points!r}")
-    if isinstance(def1_stride, bool) or not isinstance(def1_stride, int | np.integer) or def1_stride < 1:
-        raise ParameterError(f"def1_stride must be an integer >= 1, got {def1_stride!r}")
-    if not (def1_xtol > 0 and math.isfinite(def1_xtol)):
-        raise ParameterError(f"def1_xtol must be positive and finite, got {def1_xtol!r}")
-    span = abs(stop - start)
-    ds = float(step) if step is not None else span / 100
-    ds_max = float(max_step) if max_step is not None else max(span / 50, ds)
-    ds_min = float(min_step) if min_step is not None else 1e-9 * span
-    if not (0 < ds_min <= ds <= ds_max) or not all(map(math.isfinite, (ds, ds_max, ds_min))):
-        raise ParameterError(f"steps must satisfy 0 < min_step <= step <= max_step, got {ds_min}, {ds}, {ds_max}")
-    lo, hi = min(start, stop), max(start, stop)
-
-    system = system.with_params(**{param: start})
+    param = _resolve_param(system, param)
+    start, stop = _resolve_interval(system, param, start, stop, notes)
+    _check_options(tol, eig_atol, eig_rtol, max_points, def1_stride, def1_xtol)
+    ds, ds_max, ds_min = _resolve_steps(abs(stop - start), step, max_step, min_step)
+    setup = _Setup(system=system.with_params(**{param: start}), param=param, start=start, stop=stop, ds=ds,
+                   ds_max=ds_max, ds_min=ds_min, max_points=max_points, eig_atol=eig_atol, eig_rtol=eig_rtol,
+                   stop_on_def1=stop_on_def1)
+    system = setup.system
     rm = return_map(system, section, coords, on=on, rtol=rtol, atol=atol, max_time=max_time)
-    fam = _Family(rm, param)
-    eng = _Engine(fam, tol)
-    pred: _Prediction | None = None
-    rate: _PhaseRate | None = None
-    report0 = None          # the analysis at the start (Def. 1's table), also without a prediction
-    if avg is not None and rm.on != "reset":
-        notes.append("no averaged prediction: Thm. 1 is about the reset-image section x1 = 0, not a guard section")
-    if avg is not None and rm.on == "reset":
-        try:
-            pred = _Prediction(system)
-        except HybavgError as exc:
-            notes.append(f"no averaged prediction: {exc}")
-        if pred is not None:
-            report0 = pred.report
-            if not pred.available:
-                notes.append(f"no averaged prediction: {pred.report.reason}")
-                pred = None
-            else:
-                notes.append(f"prediction: {pred.method}")
-                if not pred.averageable:
-                    notes.append("Def. 1 fails at the start (see hybavg analyze): Thm. 1's prediction is "
-                                 "shown but carries no guarantee")
+    eng = _Engine(_Family(rm, param), tol)
+    pred, report0 = _prediction_for(system, rm, notes)
     monitor = (_Def1Monitor(system, report0, param, int(def1_stride), float(def1_xtol))
                if report0 is not None else None)
-    if avg is not None and rm.on == "reset":
-        if len(system.modes) == 1:
-            try:
-                rate = _PhaseRate(system, rm.section)
-            except (HybavgError, TypeError, ValueError, KeyError):
-                rate = None
-
-    def make_point(st: _State, s: float, t: np.ndarray) -> BranchPoint:
-        p = float(st.y[-1])
-        values = {**dict(system.params), param: p}
-        eig = _eigvals(st.J)
-        pe, verdict, checks = pred.at(values) if pred is not None else (None, None, {})
-        pfp = pred.fixed_point(values, rm.coords) if pred is not None else None
-        mr = None
-        if rate is not None:
-            v = rate(st.y[:-1], values)
-            mr = v if math.isfinite(v) else None
-        return BranchPoint(value=p, params=MappingProxyType(values), fixed_point=st.y[:-1].copy(), eigenvalues=eig,
-                           flow_time=st.flow_time, arclength=s, tangent=t.copy(), predicted_eigenvalues=pe,
-                           verdict=verdict, min_phase_rate=mr, predicted_fixed_point=pfp,
-                           def1_checks=MappingProxyType(dict(checks)))
-
-    def tests(q: BranchPoint) -> dict[str, float]:
-        out = _test_functions(q.eigenvalues, q.predicted_eigenvalues, q.min_phase_rate, eig_atol, eig_rtol)
-        out.update({f"def1_{k}": v for k, v in q.def1_checks.items()})
-        return out
-
-    # ---- first point: Newton at p = start
-    x0 = rm.default_guess() if guess is None else rm._point(guess, "guess")
-    y0 = np.append(np.asarray(x0, dtype=float), start)
-    try:
-        st0, _ = eng.correct(y0, None, None, 0.0, fixed_p=start)
-    except (_MapFailure, _CorrectorFailure) as exc:
-        raise ReturnMapError(f"no fixed point of the return map of {system.name!r} at {param} = {start:g} from "
-                             f"{rm._named(np.asarray(x0, dtype=float))}: {exc}") from None
-    direction = np.zeros(len(y0))
-    direction[-1] = 1.0 if stop > start else -1.0
-    t0 = eng.tangent(st0, direction)
-    if abs(t0[-1]) < 1e-12:
-        notes.append("the start point is at a fold (dp/ds = 0)")
-    points: list[BranchPoint] = [make_point(st0, 0.0, t0)]
-    states: list[_State] = [st0]
-    tangents = [t0]
-    specials: list[SpecialPoint] = []
-    first_done: set[str] = set()
-    stop_reason = f"max_points = {max_points} reached"
-    # a prediction already outside the tolerance (or of the other stability) at the start: the limit is
-    # the start itself, not "never"
-    t_start = tests(points[0])
-    for kind, beyond, what in (
-            ("validity_limit", t_start.get("validity_limit", -1.0) > 0,
-             "the predicted eigenvalues differ from the true ones by more than the tolerance already at the start"),
-            ("verdict_mismatch", t_start.get("verdict_mismatch", 1.0) < 0,
-             "the predicted and the true stability disagree already at the start")):
-        if beyond:
-            first_done.add(kind)
-            specials.append(SpecialPoint(kind=kind, point=points[0], segment=0,
-                                         message=f"{what} ({param} = {start:.12g})"))
-
-    bar = None
-    if progress and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        # a counter: the length of a branch is unknown
-        bar = tqdm(desc=f"continuation in {param}", unit="pt", file=sys.stderr, leave=False)
-        bar.update(1)
-
-    def1_hit: list[Any] = []     # [point, message] where a Def. 1 condition that held at the start fails
-    checked = [0]                # the last point the Def. 1 re-check has seen
-    cut: list[Any] = []          # [segment, state, point, tangent, message]: a re-check stops the branch there
-
-    def point_at(i: int, p: float) -> tuple[_State | None, BranchPoint, np.ndarray | None, str]:
-        """The branch point at parameter value p in segment i (a corrector solve at fixed p)."""
-        ya, yb = states[i].y, states[i + 1].y
-        frac = (p - ya[-1]) / (yb[-1] - ya[-1]) if yb[-1] != ya[-1] else 0.5
-        try:
-            st, _ = eng.correct(ya + frac * (yb - ya), None, None, 0.0, fixed_p=p)
-            t = eng.tangent(st, tangents[i])
-            return st, make_point(st, points[i].arclength + float(np.linalg.norm(st.y - ya)), t), t, ""
-        except (_MapFailure, _CorrectorFailure) as exc:
-            k = i if abs(p - ya[-1]) <= abs(p - yb[-1]) else i + 1
-            return None, points[k], None, (f" (shown at the nearest branch point: no fixed point solved at "
-                                          f"{param} = {p:.12g}: {exc})")
-
-    def recheck(k: int) -> None:
-        """Def. 1 re-checked from the last checked point to point k; each change located and reported."""
-        assert monitor is not None
-        while checked[0] < k and not cut:
-            j = checked[0]
-            s_j = monitor.status(points[j].value)
-            if monitor.status(points[k].value) == s_j:
-                checked[0] = k
-                return
-            a, b = j, k                          # the first segment with a change, by bisection on the index
-            while b - a > 1:
-                m = (a + b) // 2
-                a, b = (m, b) if monitor.status(points[m].value) == s_j else (a, m)
-            last_seg = def1_hit and a == len(points) - 2
-            for pa, pb in monitor.changes(points[a].value, points[a + 1].value):
-                st, q, t, how = point_at(a, pb)
-                for ev in monitor.evidence(pa, pb):
-                    if last_seg and f"def1_{ev['id']}" in _DEF1_KINDS and ev["to"] == "fail":
-                        st, q, how = None, points[-1], ""   # the sign change of the test function, located
-                    msg = _condition_message(ev, param) + how
-                    specials.append(SpecialPoint(kind="condition_change", point=q, message=msg, segment=a,
-                                                 condition=MappingProxyType(ev)))
-                    if (stop_on_def1 and not cut and ev["to"] == "fail" and ev["held_at_start"]
-                            and not (last_seg and st is None and q is points[-1])):
-                        cut[:] = [a, st, q, t, f"Def. 1{ev['label']} fails at {param} = {q.value:.12g}: "
-                                                f"{ev['after']['detail']}; Thm. 1 does not apply beyond (the "
-                                                f"branch stops, stop_on_def1=True)"]
-                if cut:
-                    return
-            checked[0] = a + 1
-
-    def apply_cut() -> str:
-        """Drop the branch beyond the point where a re-check found a condition failing; its stop reason."""
-        seg, st_c, q_c, t_c, msg = cut
-        keep = seg + 1 if st_c is not None or q_c is points[seg] else seg + 2
-        del points[keep:], states[keep:], tangents[keep:]
-        if st_c is not None:
-            points.append(q_c)
-            states.append(st_c)
-            tangents.append(t_c)
-        specials[:] = [s for s in specials if s.segment < seg or (s.segment == seg
-                                                                  and s.point.arclength <= q_c.arclength)]
-        return str(msg)
-
-    def on_segment(i: int, sigma: float) -> tuple[_State, BranchPoint]:
-        y_i, t_i = states[i].y, tangents[i]
-        st, _ = eng.correct(y_i + sigma * t_i, y_i, t_i, sigma)
-        return st, make_point(st, points[i].arclength + sigma, eng.tangent(st, t_i))
-
-    def locate(i: int) -> None:
-        """Special points between points i and i+1."""
-        from scipy.optimize import brentq
-
-        a, b = tests(points[i]), tests(points[i + 1])
-        sig1 = float(tangents[i] @ (states[i + 1].y - states[i].y))
-        for kind in (*_DEF1_KINDS, *KINDS[:-1]):
-            if kind not in a or kind not in b or (kind in _FIRST_ONLY and kind in first_done):
-                continue
-            if not _crossed(kind, a[kind], b[kind]):
-                continue
-            cache: dict[float, BranchPoint] = {}
-
-            def phi(sig: float, kind: str = kind, cache: dict[float, BranchPoint] = cache) -> float:
-                if sig <= 0:
-                    return a[kind]
-                if sig >= sig1:
-                    return b[kind]
-                q = on_segment(i, sig)[1]
-                cache[sig] = q
-                return tests(q)[kind]
-
-            try:
-                if b[kind] == 0:
-                    root = sig1
-                    q = points[i + 1]
-                else:
-                    root = brentq(phi, 0.0, sig1, xtol=1e-15 * max(1.0, abs(sig1)), rtol=4 * np.finfo(float).eps,
-                                  maxiter=200)
-                    q = cache.get(root) or on_segment(i, root)[1]
-            except (_MapFailure, _CorrectorFailure, ValueError, RuntimeError) as exc:
-                notes.append(f"{kind} between {param} = {points[i].value:.8g} and {points[i + 1].value:.8g} "
-                             f"not located: {exc}")
-                continue
-            if kind in _DEF1_KINDS:
-                if stop_on_def1:
-                    if not def1_hit or q.arclength < def1_hit[0].arclength:
-                        def1_hit[:] = [q, _DEF1_KINDS[kind].format(at=f"{param} = {q.value:.12g}")]
-                elif monitor is not None:
-                    # a root of det S0 or det A1 without a stop: the condition fails at this point (the
-                    # determinant changes sign through it), which a re-check at a stride would not see
-                    for ev in monitor.evidence(points[i].value, q.value):
-                        if ev["id"] == kind[len("def1_"):]:
-                            specials.append(SpecialPoint(
-                                kind="condition_change", point=q, segment=i, condition=MappingProxyType(ev),
-                                message=_condition_message(ev, param) + " (the determinant changes sign here: "
-                                        "the condition fails at this point)"))
-                continue
-            if def1_hit and q.arclength > def1_hit[0].arclength:
-                continue            # beyond the point where the branch stops
-            msg = _message(kind, q, points[i], points[i + 1], param)
-            if msg is None:
-                continue
-            if kind in _FIRST_ONLY:
-                first_done.add(kind)
-            specials.append(SpecialPoint(kind=kind, point=q, message=msg, segment=i))
-
-    try:
-        while len(points) < max_points:
-            i = len(points) - 1
-            y_i, t_i = states[i].y, tangents[i]
-            while True:
-                try:
-                    st, iters = eng.correct(y_i + ds * t_i, y_i, t_i, ds)
-                    t_new = eng.tangent(st, t_i)
-                    if float(t_new @ t_i) < math.cos(MAX_TURN):
-                        raise _CorrectorFailure("the tangent turned too far")
-                    break
-                except (_MapFailure, _CorrectorFailure) as exc:
-                    ds *= 0.5
-                    if ds < ds_min:
-                        raise _Stop(f"step below min_step = {ds_min:.3g}: {exc}") from None
-            p_new = float(st.y[-1])
-            if not (lo <= p_new <= hi):
-                # the interval ends inside this step: the last point exactly at the end
-                end = hi if p_new > hi else lo
-                frac = (end - y_i[-1]) / (p_new - y_i[-1])
-                guess_y = y_i + frac * (st.y - y_i)
-                st, _ = eng.correct(guess_y, None, None, 0.0, fixed_p=end)
-                t_new = eng.tangent(st, t_i)
-                s = points[i].arclength + float(np.linalg.norm(st.y - y_i))
-                points.append(make_point(st, s, t_new))
-                states.append(st)
-                tangents.append(t_new)
-                locate(i)
-                which = "stop" if end == stop else "start"
-                stop_reason = f"reached {which} = {end:g} ({param} = {end:g})"
-                break
-            points.append(make_point(st, points[i].arclength + ds, t_new))
-            states.append(st)
-            tangents.append(t_new)
-            if bar is not None:
-                bar.update(1)
-            locate(i)
-            if def1_hit:
-                break
-            if monitor is not None and (len(points) - 1) % monitor.stride == 0:
-                recheck(len(points) - 1)
-                if cut:
-                    break
-            if iters <= 3:
-                ds = min(ds * 1.6, ds_max)
-            elif iters >= 6:
-                ds = max(ds * 0.6, ds_min)
-        if def1_hit:
-            # the branch ends where the condition fails: the located point replaces the last one
-            points[-1] = def1_hit[0]
-            stop_reason = def1_hit[1]
-    except (_Stop, _MapFailure, _CorrectorFailure) as exc:
-        stop_reason = f"the branch ends near {param} = {points[-1].value:.10g}: {exc}"
-        if rate is not None and "phase_rate_zero" not in first_done:
-            sp_end = _phase_rate_at_end(points[-1], rate, param, span, lo, hi)
-            if sp_end is not None:
-                first_done.add("phase_rate_zero")
-                specials.append(SpecialPoint(kind="phase_rate_zero", point=sp_end, segment=len(points) - 1,
-                                             message=f"the phase rate reaches zero on the nominal orbit at "
-                                                     f"{param} = {sp_end.value:.12g}, where the branch ends (the "
-                                                     f"cycle time grows without bound; Def. 1(i) fails beyond; "
-                                                     f"fixed point frozen at the last point of the branch)"))
-    finally:
-        if bar is not None:
-            bar.close()
-    if monitor is not None:
-        recheck(len(points) - 1)
-        if cut:
-            stop_reason = apply_cut()
-    specials.sort(key=lambda s: (s.segment, s.point.arclength))
-    specials.append(SpecialPoint(kind="end", point=points[-1], message=stop_reason, segment=len(points) - 2))
-    validity = None
-    if pred is not None:
-        def first(kind: str) -> float | None:
-            got = [s.value for s in specials if s.kind == kind]
-            return got[0] if got else None
-
-        far = max((q.value for q in points), key=lambda v: abs(v - start))
-        validity = ValidityRange(parameter=param, start=start, reached=far, eig_atol=float(eig_atol),
-                                 eig_rtol=float(eig_rtol), validity_limit=first("validity_limit"),
-                                 verdict_mismatch=first("verdict_mismatch"), phase_rate_zero=first("phase_rate_zero"))
-    return Branch(model=system.name, parameter=param, coords=tuple(rm.coords), start=start, stop=stop,
-                  points=tuple(points), special_points=tuple(specials), stop_reason=stop_reason, validity=validity,
-                  eig_atol=float(eig_atol), eig_rtol=float(eig_rtol), fd_step=FD_REL_STEP, notes=tuple(notes))
+    tracer = _Tracer(setup, rm, eng, pred, _phase_rate_for(system, rm), monitor, notes)
+    tracer.start(guess)
+    tracer.run(progress)
+    return tracer.branch()
 
 
 class _Stop(Exception):
@@ -1455,6 +1674,79 @@ class BranchPlot:
     lines: dict[str, Any] = field(default_factory=dict)
 
 
+_SPECIAL_COLORS = {"fold": "C3", "period_doubling": "C4", "neimark_sacker": "C5", "multiplier_zero": "C2",
+                   "validity_limit": "C1", "verdict_mismatch": "C6", "phase_rate_zero": "C7",
+                   "condition_change": "C8", "end": "k"}
+
+
+def _plot_fixed_points(ax: Axes, branch: Branch, lines: dict[str, Any]) -> None:
+    """The true fixed point (solid) and the averaging fixed point x2* (dashed) on ``ax``."""
+    p = branch.values
+    X = branch.fixed_points
+    for j, c in enumerate(branch.coords):
+        lines[f"fixed_point:{c}"] = ax.plot(p, X[:, j], "-", color=f"C{j}", label=f"{c} (true)")[0]
+    if branch.points and branch.points[0].predicted_fixed_point is not None:
+        Xp = np.array([np.full(len(branch.coords), np.nan) if q.predicted_fixed_point is None
+                       else q.predicted_fixed_point for q in branch.points])
+        for j, c in enumerate(branch.coords):
+            lines[f"predicted_fixed_point:{c}"] = ax.plot(p, Xp[:, j], "--", color=f"C{j}",
+                                                          label=f"{c}* (averaged)")[0]
+    ax.set_ylabel("fixed point")
+
+
+def _plot_spectral_radius(ax: Axes, branch: Branch, lines: dict[str, Any]) -> float:
+    """True and predicted spectral radius on ``ax`` (logarithmic when every value is positive); the floor
+    at which a special point with rho = 0 is drawn (0 on a linear axis)."""
+    p = branch.values
+    lines["spectral_radius"] = ax.plot(p, branch.spectral_radius, "-", color="C0", label="true")[0]
+    prs = branch.predicted_spectral_radius
+    if prs is not None:
+        lines["predicted_spectral_radius"] = ax.plot(p, prs, "--", color="C1", label="predicted (Thm. 1)")[0]
+    ax.axhline(1.0, color="gray", lw=0.8, ls=":")
+    ax.set_ylabel("spectral radius")
+    rho_all = np.concatenate([branch.spectral_radius, prs if prs is not None else []])
+    rho_all = rho_all[np.isfinite(rho_all)]
+    floor = 0.0
+    if rho_all.size and np.all(rho_all > 0):
+        ax.set_yscale("log")
+        floor = 0.5 * float(np.min(rho_all))   # a special point with rho = 0 is drawn at the bottom
+    return floor
+
+
+def _plot_multipliers(ax: Axes, branch: Branch, lines: dict[str, Any]) -> None:
+    """Real parts of the true (solid) and predicted (dashed) multipliers on ``ax``, with 0 and +-1 marked."""
+    p = branch.values
+    eig = np.array([np.sort_complex(q.eigenvalues) for q in branch.points])
+    for j in range(eig.shape[1]):
+        lines[f"multiplier:{j}"] = ax.plot(p, eig[:, j].real, "-", color="C0",
+                                           label="true (real part)" if j == 0 else None)[0]
+    if branch.predicted_spectral_radius is not None:
+        pe = np.array([np.sort_complex(np.asarray(q.predicted_eigenvalues)) for q in branch.points])
+        for j in range(pe.shape[1]):
+            lines[f"predicted_multiplier:{j}"] = ax.plot(p, pe[:, j].real, "--", color="C1",
+                                                         label="predicted (real part)" if j == 0 else None)[0]
+    for yv in (0.0, 1.0, -1.0):
+        ax.axhline(yv, color="gray", lw=0.8, ls=":")
+    ax.set_ylabel("multipliers")
+    ax.set_xlabel(branch.parameter)
+
+
+def _mark_special_points(axes: Sequence[Axes], branch: Branch, floor: float, lines: dict[str, Any]) -> None:
+    """Each special point but the end: a vertical line on every axis, a labelled dot on the spectral radius
+    (at least ``floor``) and dots on the fixed point."""
+    colors = _SPECIAL_COLORS
+    for k, s in enumerate(branch.special_points):
+        if s.kind == "end":
+            continue
+        for ax in axes:
+            ax.axvline(s.value, color=colors[s.kind], lw=1.0, ls="-.")
+        what = s.kind if s.condition is None else f"{s.kind} {s.condition['label']} -> {s.condition['to']}"
+        lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [max(s.point.spectral_radius, floor)], "o",
+                                                      color=colors[s.kind], label=f"{what} ({s.value:.6g})")[0]
+        for j in range(len(branch.coords)):
+            axes[0].plot([s.value], [s.point.fixed_point[j]], "o", color=colors[s.kind])
+
+
 def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
     """Fixed point, spectral radius and real parts of the multipliers along the branch: true (solid) and
     averaged (dashed: x2* of the averaging data, Thm. 1's DP_bar), special points marked (vertical lines,
@@ -1467,56 +1759,11 @@ def plot_branch(branch: Branch, *, fig: Figure | None = None) -> BranchPlot:
     if fig is None:
         fig = plt.figure(figsize=(7, 8))
     axes = fig.subplots(3, 1, sharex=True)
-    p = branch.values
     lines: dict[str, Any] = {}
-    X = branch.fixed_points
-    for j, c in enumerate(branch.coords):
-        lines[f"fixed_point:{c}"] = axes[0].plot(p, X[:, j], "-", color=f"C{j}", label=f"{c} (true)")[0]
-    if branch.points and branch.points[0].predicted_fixed_point is not None:
-        Xp = np.array([np.full(len(branch.coords), np.nan) if q.predicted_fixed_point is None
-                       else q.predicted_fixed_point for q in branch.points])
-        for j, c in enumerate(branch.coords):
-            lines[f"predicted_fixed_point:{c}"] = axes[0].plot(p, Xp[:, j], "--", color=f"C{j}",
-                                                               label=f"{c}* (averaged)")[0]
-    axes[0].set_ylabel("fixed point")
-    lines["spectral_radius"] = axes[1].plot(p, branch.spectral_radius, "-", color="C0", label="true")[0]
-    prs = branch.predicted_spectral_radius
-    if prs is not None:
-        lines["predicted_spectral_radius"] = axes[1].plot(p, prs, "--", color="C1", label="predicted (Thm. 1)")[0]
-    axes[1].axhline(1.0, color="gray", lw=0.8, ls=":")
-    axes[1].set_ylabel("spectral radius")
-    rho_all = np.concatenate([branch.spectral_radius, prs if prs is not None else []])
-    rho_all = rho_all[np.isfinite(rho_all)]
-    floor = 0.0
-    if rho_all.size and np.all(rho_all > 0):
-        axes[1].set_yscale("log")
-        floor = 0.5 * float(np.min(rho_all))   # a special point with rho = 0 is drawn at the bottom
-    eig = np.array([np.sort_complex(q.eigenvalues) for q in branch.points])
-    for j in range(eig.shape[1]):
-        lines[f"multiplier:{j}"] = axes[2].plot(p, eig[:, j].real, "-", color="C0",
-                                                 label="true (real part)" if j == 0 else None)[0]
-    if prs is not None:
-        pe = np.array([np.sort_complex(np.asarray(q.predicted_eigenvalues)) for q in branch.points])
-        for j in range(pe.shape[1]):
-            lines[f"predicted_multiplier:{j}"] = axes[2].plot(p, pe[:, j].real, "--", color="C1",
-                                                               label="predicted (real part)" if j == 0 else None)[0]
-    for yv in (0.0, 1.0, -1.0):
-        axes[2].axhline(yv, color="gray", lw=0.8, ls=":")
-    axes[2].set_ylabel("multipliers")
-    axes[2].set_xlabel(branch.parameter)
-    colors = {"fold": "C3", "period_doubling": "C4", "neimark_sacker": "C5", "multiplier_zero": "C2",
-              "validity_limit": "C1", "verdict_mismatch": "C6", "phase_rate_zero": "C7", "condition_change": "C8",
-              "end": "k"}
-    for k, s in enumerate(branch.special_points):
-        if s.kind == "end":
-            continue
-        for ax in axes:
-            ax.axvline(s.value, color=colors[s.kind], lw=1.0, ls="-.")
-        what = s.kind if s.condition is None else f"{s.kind} {s.condition['label']} -> {s.condition['to']}"
-        lines[f"special:{k}:{s.kind}"] = axes[1].plot([s.value], [max(s.point.spectral_radius, floor)], "o",
-                                                      color=colors[s.kind], label=f"{what} ({s.value:.6g})")[0]
-        for j in range(len(branch.coords)):
-            axes[0].plot([s.value], [s.point.fixed_point[j]], "o", color=colors[s.kind])
+    _plot_fixed_points(axes[0], branch, lines)
+    floor = _plot_spectral_radius(axes[1], branch, lines)
+    _plot_multipliers(axes[2], branch, lines)
+    _mark_special_points(axes, branch, floor, lines)
     for ax in axes:
         ax.legend(fontsize=7, loc="best")
     axes[0].set_title(f"{branch.model}: fixed points of the true return map in {branch.parameter}")
