@@ -274,8 +274,11 @@ def _interp_arr(y, F, x, out):
         out[i] = y[i] + acc
 
 
+# Exempt from the C901 ceiling: a written-out reference integrator (DOP853 step, error norm, step-size
+# control and dense-output event location in one loop), kept whole so that it measures one plain
+# Numba loop, as the written-out tableaus are.
 @njit
-def hopper_map_arrays(a0, omega, k, beta, eps, g, rtol, atol, max_step, t_end, max_steps):
+def hopper_map_arrays(a0, omega, k, beta, eps, g, rtol, atol, max_step, t_end, max_steps):  # noqa: C901
     """hopper_map with arrays and tableau loops; the same steps and answers."""
     y = np.array([0.0, a0])
     ynew = np.empty(2)

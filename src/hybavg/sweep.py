@@ -283,36 +283,63 @@ def _radius(eig: np.ndarray) -> np.ndarray:
 
 
 # ====================================================================== the grid
-def _grid(system: HybridSystem, grid: Any) -> tuple[dict[str, np.ndarray], tuple[int, ...], list[str], np.ndarray]:
-    """(axes, shape, names, values (M, len(names))) of a grid mapping or a list of points."""
-    names_ok = tuple(system.params)
+@dataclass(frozen=True, eq=False)
+class _Grid:
+    """A grid as a list of points: its axes (``{}`` for a list of points), its shape, the parameters it
+    sets and their values, one row per point (M, len(names))."""
+
+    axes: dict[str, np.ndarray]
+    shape: tuple[int, ...]
+    names: list[str]
+    values: np.ndarray
+
+
+def _grid(system: HybridSystem, grid: Any) -> _Grid:
+    """The points of a grid mapping or a list of points."""
     if isinstance(grid, Mapping):
-        if not grid:
-            raise ParameterError("grid is empty: give at least one parameter NAME -> values")
-        axes: dict[str, np.ndarray] = {}
-        for k, v in grid.items():
-            if k not in names_ok:
-                raise ParameterError(f"grid parameter {k!r} is not a parameter of {system.name!r} "
-                                     f"(parameters: {', '.join(names_ok)})")
-            try:
-                a = np.atleast_1d(np.asarray(v, dtype=np.float64))
-            except (TypeError, ValueError):
-                raise ParameterError(f"grid values of {k!r} must be numbers, got {v!r}") from None
-            if a.ndim != 1 or a.size == 0:
-                raise ParameterError(f"grid values of {k!r} must be a non-empty 1-D array, got shape {a.shape}")
-            if not np.all(np.isfinite(a)):
-                raise ParameterError(f"grid values of {k!r} must be finite, got {a[~np.isfinite(a)][:3]}")
-            axes[k] = a
-        shape = tuple(len(a) for a in axes.values())
-        mesh = np.meshgrid(*axes.values(), indexing="ij")
-        vals = np.stack([m.ravel() for m in mesh], axis=1) if mesh else np.zeros((1, 0))
-        return axes, shape, list(axes), vals
+        return _grid_of_axes(system, grid)
     if isinstance(grid, str | bytes) or not isinstance(grid, Iterable):
         raise ParameterError(f"grid must map parameter names to arrays, or be a list of points "
                              f"(mappings name -> value); got {type(grid).__name__}")
-    points = list(grid)
-    if not points:
-        raise ParameterError("grid is an empty list of points")
+    return _grid_of_points(system, list(grid))
+
+
+def _check_grid_name(system: HybridSystem, k: Any) -> None:
+    names_ok = tuple(system.params)
+    if k not in names_ok:
+        raise ParameterError(f"grid parameter {k!r} is not a parameter of {system.name!r} "
+                             f"(parameters: {', '.join(names_ok)})")
+
+
+def _grid_axis(k: str, v: Any) -> np.ndarray:
+    """One axis of a grid mapping: a non-empty finite 1-D float array."""
+    try:
+        a = np.atleast_1d(np.asarray(v, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ParameterError(f"grid values of {k!r} must be numbers, got {v!r}") from None
+    if a.ndim != 1 or a.size == 0:
+        raise ParameterError(f"grid values of {k!r} must be a non-empty 1-D array, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"grid values of {k!r} must be finite, got {a[~np.isfinite(a)][:3]}")
+    return a
+
+
+def _grid_of_axes(system: HybridSystem, grid: Mapping[str, Any]) -> _Grid:
+    """The full product of a grid mapping's axes (first axis slowest, ``indexing='ij'``)."""
+    if not grid:
+        raise ParameterError("grid is empty: give at least one parameter NAME -> values")
+    axes: dict[str, np.ndarray] = {}
+    for k, v in grid.items():
+        _check_grid_name(system, k)
+        axes[k] = _grid_axis(k, v)
+    shape = tuple(len(a) for a in axes.values())
+    mesh = np.meshgrid(*axes.values(), indexing="ij")
+    vals = np.stack([m.ravel() for m in mesh], axis=1) if mesh else np.zeros((1, 0))
+    return _Grid(axes, shape, list(axes), vals)
+
+
+def _point_names(points: list[Any]) -> list[str]:
+    """The parameters a list of points sets, in order of first appearance."""
     names: list[str] = []
     for pt in points:
         if not isinstance(pt, Mapping):
@@ -320,10 +347,16 @@ def _grid(system: HybridSystem, grid: Any) -> tuple[dict[str, np.ndarray], tuple
         for k in pt:
             if k not in names:
                 names.append(k)
+    return names
+
+
+def _grid_of_points(system: HybridSystem, points: list[Any]) -> _Grid:
+    """A list of points (parameters a point leaves out keep the system's values)."""
+    if not points:
+        raise ParameterError("grid is an empty list of points")
+    names = _point_names(points)
     for k in names:
-        if k not in names_ok:
-            raise ParameterError(f"grid parameter {k!r} is not a parameter of {system.name!r} "
-                                 f"(parameters: {', '.join(names_ok)})")
+        _check_grid_name(system, k)
     vals = np.empty((len(points), len(names)))
     for i, pt in enumerate(points):
         for j, k in enumerate(names):
@@ -334,7 +367,7 @@ def _grid(system: HybridSystem, grid: Any) -> tuple[dict[str, np.ndarray], tuple
                 raise ParameterError(f"point {i}: {k} = {v!r} is not a number") from None
     if not np.all(np.isfinite(vals)):
         raise ParameterError("grid point values must be finite")
-    return {}, (len(points),), names, vals
+    return _Grid({}, (len(points),), names, vals)
 
 
 # ====================================================================== averaged fixed point, prediction
@@ -753,93 +786,179 @@ def sweep(model: Any, grid: Mapping[str, Any] | Sequence[Mapping[str, float]], *
     for bit to :meth:`ReturnMap.fixed_point`) on the same inputs, and chunks are whole continuation
     lines. Thm. 1's prediction is DP_bar = DR_bar(x2*) (I + eps x1* Df_bar(x2*)).
     """
-    from .model.files import load_model
-
-    q = tuple(quantities)
-    bad = [x for x in q if x not in QUANTITIES]
-    if bad or not q:
-        raise ParameterError(f"quantities must be a non-empty subset of {list(QUANTITIES)}, got {list(q)}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer)
-                                or workers < 1):
-        raise ParameterError(f"workers must be a positive integer or None, got {workers!r}")
-    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int | np.integer)
-                                   or chunk_size < 1):
-        raise ParameterError(f"chunk_size must be a positive integer or None, got {chunk_size!r}")
-    system = load_model(model) if not isinstance(model, HybridSystem) else model
-    if params:
-        system = system.with_params(**params)
-    axes, shape, gnames, gvals = _grid(system, grid)
+    q = _check_sweep_args(quantities, workers, chunk_size)
     options: dict[str, Any] = {
         "section": section, "coords": list(coords) if isinstance(coords, list | tuple) else coords, "on": on,
         "rtol": rtol, "atol": atol, "max_time": max_time, "max_step": max_step, "max_steps": max_steps,
         "max_events": max_events}
+    setup = _setup(model, grid, params, options)
+    starts = _starts(setup, guess)
+    line = setup.grid.shape[-1] if continuation else None
+    true = _truth(setup, starts, line, q, tol=tol, maxiter=maxiter, workers=workers, scheduler=scheduler,
+                  chunk_size=chunk_size, progress=progress)
+    pred = _prediction(setup, q, progress=progress)
+    return _result(setup, starts, true, pred, continuation=continuation, tol=tol, maxiter=maxiter)
+
+
+# ---------------------------------------------------------------------- the steps of a sweep
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """What the steps of :func:`sweep` share: the system at the base parameters, the grid, the return
+    map built once at the base parameters, its options as resolved by it (a worker builds its map from
+    them), and the full parameter vector at each point (M, NP)."""
+
+    system: HybridSystem
+    grid: _Grid
+    map: ReturnMap
+    options: dict[str, Any]
+    params: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Starts:
+    """Newton's starts: x2* at each point (the map's reference point for a model without averaging
+    data) and the start of each point's search (M, nc)."""
+
+    x2_star: np.ndarray
+    guesses: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Prediction:
+    """Thm. 1's prediction at each point: eigenvalues of DP_bar (M, nc), leading-order verdict, status of
+    the prediction, and how it was computed."""
+
+    eigenvalues: np.ndarray
+    verdict: np.ndarray
+    status: np.ndarray
+    method: str
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1):
+        raise ParameterError(f"{name} must be a positive integer or None, got {value!r}")
+
+
+def _check_sweep_args(quantities: Sequence[str], workers: int | None, chunk_size: int | None) -> tuple[str, ...]:
+    """The quantities as a tuple, after checking them, ``workers`` and ``chunk_size``."""
+    q = tuple(quantities)
+    bad = [x for x in q if x not in QUANTITIES]
+    if bad or not q:
+        raise ParameterError(f"quantities must be a non-empty subset of {list(QUANTITIES)}, got {list(q)}")
+    _check_positive_int("workers", workers)
+    _check_positive_int("chunk_size", chunk_size)
+    return q
+
+
+def _setup(model: Any, grid: Any, params: Mapping[str, float] | None, options: dict[str, Any]) -> _Setup:
+    """Load the model, read the grid, build the return map at the base parameters (``options`` then
+    holds what the map resolved: its section, side, coordinates and ``max_time``) and fill in the
+    parameter vector of every point."""
+    from .model.files import load_model
+
+    system = load_model(model) if not isinstance(model, HybridSystem) else model
+    if params:
+        system = system.with_params(**params)
+    g = _grid(system, grid)
     P = return_map(system, **options)
     options["max_time"] = P.max_time
     options["section"], options["on"], options["coords"] = P.section, P.on, list(P.coords)
     names = P.param_names
-    M = gvals.shape[0]
-    PP = np.tile(np.array([P.params[k] for k in names], dtype=np.float64), (M, 1))
-    for j, k in enumerate(gnames):
-        PP[:, names.index(k)] = gvals[:, j]
-    nc = P.dimension
+    PP = np.tile(np.array([P.params[k] for k in names], dtype=np.float64), (g.values.shape[0], 1))
+    for j, k in enumerate(g.names):
+        PP[:, names.index(k)] = g.values[:, j]
+    return _Setup(system=system, grid=g, map=P, options=options, params=PP)
 
-    # ---- Newton's starts: x2* at each point (or the reference point), or the given guess
+
+def _starts(setup: _Setup, guess: Any) -> _Starts:
+    """x2* at each point, and Newton's starts: x2*, or the given guess."""
+    system, P, PP = setup.system, setup.map, setup.params
+    M, nc = PP.shape[0], P.dimension
     if system.averaging is not None:
         xs = _fixed_point_fn(system)(PP)
         x2s = xs[:, [system.states.index(c) for c in P.coords]]
     else:
         x2s = np.broadcast_to(P.default_guess(), (M, nc)).copy()
     if isinstance(guess, Mapping):
-        unknown = [k for k in guess if k not in P.coords]
-        if unknown:
-            raise ReturnMapError(f"guess names {unknown}, which are not section coordinates "
-                                 f"(coordinates: {', '.join(P.coords)})")
-        U0 = x2s.copy()
-        for j, c in enumerate(P.coords):
-            if c in guess:
-                U0[:, j] = float(guess[c])
-        if not np.all(np.isfinite(U0)):
-            raise ReturnMapError("guess must be finite (and x2* finite for the coordinates it leaves out)")
+        U0 = _guess_of_mapping(P, x2s, guess)
     elif guess is None:
-        U0 = x2s.copy()
-        if not np.all(np.isfinite(U0)):
-            badrows = np.flatnonzero(~np.all(np.isfinite(U0), axis=1))
-            first = dict(zip(names, PP[badrows[0]].tolist(), strict=True))
-            raise ReturnMapError(f"the averaged fixed point x2* is not finite (or not real) at {badrows.size} "
-                                 f"grid point(s), e.g. {first}: give guess=")
+        U0 = _guess_x2_star(P, PP, x2s)
     else:
-        g = np.asarray(guess, dtype=np.float64)
-        if g.ndim == 1 and nc == 1 and g.shape[0] == M and M != 1:
-            g = g[:, None]
-        g = np.atleast_2d(g)
-        if g.shape not in ((1, nc), (M, nc)) or not np.all(np.isfinite(g)):
-            raise ReturnMapError(f"guess must be finite with shape ({nc},) or ({M}, {nc}), got {np.shape(guess)}")
-        U0 = np.ascontiguousarray(np.broadcast_to(g, (M, nc)))
-    line = shape[-1] if continuation else None
+        U0 = _guess_of_array(guess, M, nc)
+    return _Starts(x2_star=x2s, guesses=U0)
 
-    # ---- truth
+
+def _guess_of_mapping(P: ReturnMap, x2s: np.ndarray, guess: Mapping[str, Any]) -> np.ndarray:
+    """x2* with the coordinates the mapping names replaced by its values."""
+    unknown = [k for k in guess if k not in P.coords]
+    if unknown:
+        raise ReturnMapError(f"guess names {unknown}, which are not section coordinates "
+                             f"(coordinates: {', '.join(P.coords)})")
+    U0 = x2s.copy()
+    for j, c in enumerate(P.coords):
+        if c in guess:
+            U0[:, j] = float(guess[c])
+    if not np.all(np.isfinite(U0)):
+        raise ReturnMapError("guess must be finite (and x2* finite for the coordinates it leaves out)")
+    return U0
+
+
+def _guess_x2_star(P: ReturnMap, PP: np.ndarray, x2s: np.ndarray) -> np.ndarray:
+    """x2* itself, which must then be finite at every point."""
+    U0 = x2s.copy()
+    if not np.all(np.isfinite(U0)):
+        badrows = np.flatnonzero(~np.all(np.isfinite(U0), axis=1))
+        first = dict(zip(P.param_names, PP[badrows[0]].tolist(), strict=True))
+        raise ReturnMapError(f"the averaged fixed point x2* is not finite (or not real) at {badrows.size} "
+                             f"grid point(s), e.g. {first}: give guess=")
+    return U0
+
+
+def _guess_of_array(guess: Any, M: int, nc: int) -> np.ndarray:
+    """One start (nc,) for all points or one per point (M, nc)."""
+    g = np.asarray(guess, dtype=np.float64)
+    if g.ndim == 1 and nc == 1 and g.shape[0] == M and M != 1:
+        g = g[:, None]
+    g = np.atleast_2d(g)
+    if g.shape not in ((1, nc), (M, nc)) or not np.all(np.isfinite(g)):
+        raise ReturnMapError(f"guess must be finite with shape ({nc},) or ({M}, {nc}), got {np.shape(guess)}")
+    return np.ascontiguousarray(np.broadcast_to(g, (M, nc)))
+
+
+def _truth(setup: _Setup, starts: _Starts, line: int | None, q: tuple[str, ...], *, tol: float, maxiter: int,
+           workers: int | None, scheduler: Any, chunk_size: int | None, progress: bool) -> dict[str, np.ndarray]:
+    """The true fixed-point search at every point (the columns of :func:`_empty`; not computed: status -1
+    and the starts)."""
+    U0 = starts.guesses
     if "true" in q:
-        true = _run(P, system, options, PP, U0, line, tol=tol, maxiter=maxiter, workers=workers,
-                    scheduler=scheduler, chunk_size=chunk_size, progress=progress)
-    else:
-        true = _empty(M, nc)
-        true["guesses"][:] = U0
-        true["status"][:] = -1
+        return _run(setup.map, setup.system, setup.options, setup.params, U0, line, tol=tol, maxiter=maxiter,
+                    workers=workers, scheduler=scheduler, chunk_size=chunk_size, progress=progress)
+    true = _empty(*U0.shape)
+    true["guesses"][:] = U0
+    true["status"][:] = -1
+    return true
 
-    # ---- prediction
-    pred = np.full((M, nc), np.nan, dtype=complex)
-    verdict = np.full(M, "", dtype=object)
-    pstatus = np.full(M, "not computed", dtype=object)
-    method = "not computed"
+
+def _prediction(setup: _Setup, q: tuple[str, ...], *, progress: bool) -> _Prediction:
+    """Thm. 1's prediction at every point, or NaN eigenvalues and "not computed"."""
     if "prediction" in q:
-        pred, verdict, pstatus, method = _predict(system, P, PP, progress=progress)
-    return SweepResult(model=system.name, axes=axes, shape=shape, param_names=names, params=PP,
-                       coords=P.coords, guesses=true["guesses"], status=true["status"], x2=true["x2"],
+        pred, verdict, pstatus, method = _predict(setup.system, setup.map, setup.params, progress=progress)
+        return _Prediction(eigenvalues=pred, verdict=verdict, status=pstatus, method=method)
+    M, nc = setup.params.shape[0], setup.map.dimension
+    return _Prediction(eigenvalues=np.full((M, nc), np.nan, dtype=complex), verdict=np.full(M, "", dtype=object),
+                       status=np.full(M, "not computed", dtype=object), method="not computed")
+
+
+def _result(setup: _Setup, starts: _Starts, true: Mapping[str, np.ndarray], pred: _Prediction, *,
+            continuation: bool, tol: float, maxiter: int) -> SweepResult:
+    options = {**{k: v for k, v in setup.options.items() if k != "coords"}, "tol": tol, "maxiter": maxiter}
+    return SweepResult(model=setup.system.name, axes=setup.grid.axes, shape=setup.grid.shape,
+                       param_names=setup.map.param_names, params=setup.params, coords=setup.map.coords,
+                       guesses=true["guesses"], status=true["status"], x2=true["x2"],
                        eigenvalues=true["eigenvalues"], iterations=true["iterations"], residual=true["residual"],
-                       flow_time=true["flow_time"], x2_star=x2s, predicted_eigenvalues=pred,
-                       verdict=verdict.astype(str), prediction_status=pstatus.astype(str), prediction_method=method,
-                       continuation=bool(continuation),
-                       options={**{k: v for k, v in options.items() if k != "coords"}, "tol": tol, "maxiter": maxiter})
+                       flow_time=true["flow_time"], x2_star=starts.x2_star, predicted_eigenvalues=pred.eigenvalues,
+                       verdict=pred.verdict.astype(str), prediction_status=pred.status.astype(str),
+                       prediction_method=pred.method, continuation=bool(continuation), options=options)
 
 
 def _chunks(M: int, line: int | None, chunk_size: int) -> list[slice]:
