@@ -16,6 +16,7 @@ from numba import njit
 
 import hybavg
 from hybavg._engine import rmap
+from hybavg._engine.contract import RM_OP_MAP
 
 CLOCK = time.perf_counter
 
@@ -36,11 +37,12 @@ def median_time(fn, repeat: int, number: int) -> float:
 
 
 @njit
-def _loop(n, md, u, pk, icfg, fcfg, ref, jac, out_u, out_J, out_x, info):
+def _loop(n, md, U, PP, icfg, fcfg, ref, jac, out_U, out_J, out_X, info, st):
     acc = 0.0
     for _ in range(n):
-        rmap.rm_cycle_safe(md, u, pk, icfg, fcfg, ref, jac, out_u, out_J, out_x, info)
-        acc += out_u[0]
+        # one map evaluation: the batch entry point with one task, as P(x) calls it
+        rmap.rm_batch(md, RM_OP_MAP, U, PP, icfg, fcfg, ref, jac, 1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
+        acc += out_U[0, 0]
     return acc
 
 
@@ -56,15 +58,17 @@ def main() -> None:
     u = P.default_guess() * 1.1
     c = P._compiled
     nc = P.dimension
-    out_u, out_J, out_x, info = np.empty(nc), np.empty((nc, nc)), np.empty(len(P.reference)), np.zeros(3)
+    U, PP = u.reshape(1, nc), P._pk.reshape(1, -1)
+    out_U, out_J = np.empty((1, nc)), np.empty((1, nc, nc))
+    out_X, info, st = np.empty((1, len(P.reference))), np.zeros((1, 6)), np.zeros(1, dtype=np.int64)
+    args_ = (c.md, U, PP, P._icfg, P._fcfg, P.reference)
     rows = {}
     n = 2000
     for jac in (False, True):
-        _loop(1, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, jac, out_u, out_J, out_x, info)
-        t_loop = median_time(lambda j=jac: _loop(n, c.md, u, P._pk, P._icfg, P._fcfg, P.reference, j, out_u, out_J,
-                                                 out_x, info), 11, 1) / n
-        t_raw = median_time(lambda j=jac: rmap.rm_cycle_safe(c.md, u, P._pk, P._icfg, P._fcfg, P.reference, j,
-                                                             out_u, out_J, out_x, info), 11, 500)
+        _loop(1, *args_, jac, out_U, out_J, out_X, info, st)
+        t_loop = median_time(lambda j=jac: _loop(n, *args_, j, out_U, out_J, out_X, info, st), 11, 1) / n
+        t_raw = median_time(lambda j=jac: rmap.rm_batch(c.md, RM_OP_MAP, U, PP, P._icfg, P._fcfg, P.reference, j,
+                                                        1.0, 0, out_U, out_J, out_X, info, st, 0, 1), 11, 500)
         t_py = median_time((lambda: P.jacobian(u)) if jac else (lambda: P(u)), 11, 500)
         rows["P.jacobian(x)" if jac else "P(x)"] = (t_loop, t_raw, t_py)
     print(f"{args.model}: per call, median (us)        compiled loop   kernel from Python   hybavg API   API/loop")

@@ -9,6 +9,11 @@ NumPy, SciPy, SymPy and Numba start-up), with its own cache directory:
 - warm: `hybavg returnmap hopper` again (everything cached).
 
 Run: python benchmarks/bench_compile.py [--repeat 3]. Medians over the repeats.
+
+``--breakdown`` instead compiles the engine once in this process (empty cache) and prints, stage
+by stage of the warm-up, the CPU time (process time, steadier than the wall clock on a shared
+machine) and, per compiled function, the CPU time of its own compile (its callees' compiles
+subtracted) and the part of it spent in LLVM (optimisation and machine code).
 """
 
 from __future__ import annotations
@@ -59,10 +64,61 @@ def model_text(i: int) -> str:
     """)
 
 
+def breakdown() -> None:
+    """The engine compile, stage by stage and function by function (see the module docstring)."""
+    import collections
+
+    os.environ["HYBAVG_CACHE_DIR"] = tempfile.mkdtemp(prefix="hybavg-bench-")
+    sys.path.insert(0, SRC)
+    from numba.core import event
+
+    clock = time.process_time
+    own: dict[str, float] = collections.defaultdict(float)
+    llvm: dict[str, float] = collections.defaultdict(float)
+    stack: list[list] = []  # [name, start, time of nested compiles]
+    llvm_start: list[float] = []
+
+    class Listener(event.Listener):
+        def on_start(self, ev):  # type: ignore[no-untyped-def]
+            if ev.kind == "numba:compile":
+                f = ev.data["dispatcher"].py_func
+                stack.append([f"{f.__module__.rsplit('.', 1)[-1]}.{f.__name__}", clock(), 0.0])
+            else:
+                llvm_start.append(clock())
+
+        def on_end(self, ev):  # type: ignore[no-untyped-def]
+            if ev.kind == "numba:compile":
+                name, t0, nested = stack.pop()
+                dt = clock() - t0
+                own[name] += dt - nested
+                if stack:
+                    stack[-1][2] += dt
+            else:
+                llvm[stack[-1][0] if stack else "-"] += clock() - llvm_start.pop()
+
+    event.register("numba:compile", Listener())
+    event.register("numba:llvm_lock", Listener())
+    from hybavg._engine import warmup
+
+    warmup._done = True  # the stages below are the warm-up's, run one by one
+    total = clock()
+    for label, fn in warmup._stages():
+        t0, c0 = time.perf_counter(), clock()
+        fn()
+        print(f"stage {label:<16} {clock() - c0:6.1f} s CPU ({time.perf_counter() - t0:.1f} s wall)")
+    print(f"engine compile: {clock() - total:.1f} s CPU, of which LLVM {sum(llvm.values()):.1f} s")
+    for name, t in sorted(own.items(), key=lambda kv: -kv[1])[:15]:
+        print(f"  {name:<32} {t:6.2f} s CPU (LLVM {llvm[name]:5.2f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--breakdown", action="store_true", help="where the engine compile spends its time")
     args = ap.parse_args()
+    if args.breakdown:
+        breakdown()
+        return
     rows: dict[str, list[float]] = {"engine (once)": [], "first compare hopper": [], "first simulate, new model": [],
                                     "first returnmap, new model": [], "warm returnmap hopper": []}
     for rep in range(args.repeat):

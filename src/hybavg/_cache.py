@@ -32,6 +32,7 @@ import tempfile
 import threading
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 logger = logging.getLogger("hybavg")
 
@@ -168,14 +169,16 @@ def atomic_write(path: Path, data: bytes) -> None:
 _ENGINE_DIR_NAME = str(Path(__file__).resolve().parent / "_engine")
 
 
-def install_numba_hooks() -> None:
-    """Point Numba's cache of hybavg's own functions into the safe directory and make its cache
-    files self-checking. Other users of Numba in the process are not affected."""
-    from numba.core import caching
+def _ours(obj) -> bool:
+    """Whether a Numba cache object lives in hybavg's cache directory."""
+    try:
+        return str(obj._cache_path).startswith(str(cache_root()))
+    except Exception:  # noqa: BLE001
+        return False
 
-    if getattr(caching, "_hybavg_hooks", False):
-        return
 
+def _install_locator(caching: Any) -> None:
+    """hybavg's cache locator, first in Numba's list: engine and generated model modules only."""
     class _HybavgLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
         """Engine modules: cached in engine-<hash>/, stamped with the engine hash. Generated model
         modules (in models/): cached beside them, stamped with their content hash."""
@@ -210,12 +213,9 @@ def install_numba_hooks() -> None:
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # noqa: B009 (renamed in 0.61)
     impl._locator_classes.insert(0, _HybavgLocator)
 
-    def _ours(obj) -> bool:
-        try:
-            return str(obj._cache_path).startswith(str(cache_root()))
-        except Exception:  # noqa: BLE001
-            return False
 
+def _install_checked_files(caching: Any) -> None:
+    """Self-checking cache files (atomic writes, a SHA-256 per entry, damaged entries discarded)."""
     orig_load_index = caching.IndexDataCacheFile._load_index
     orig_load_data = caching.IndexDataCacheFile._load_data
     orig_save_data = caching.IndexDataCacheFile._save_data
@@ -260,5 +260,36 @@ def install_numba_hooks() -> None:
     setattr(cls, "_load_index", _load_index)  # noqa: B010
     setattr(cls, "_load_data", _load_data)  # noqa: B010
     setattr(cls, "_save_data", _save_data)  # noqa: B010
-    setattr(caching, "_hybavg_hooks", True)  # noqa: B010
 
+
+def _install_lean_load(caching: Any) -> None:
+    """Loads from hybavg's cache without refreshing Numba's compiler (see below)."""
+    orig_load_overload = caching.Cache.load_overload
+
+    def load_overload(self, sig, target_context):
+        if not _ours(self):
+            return orig_load_overload(self, sig, target_context)
+        # Numba refreshes its whole compiler before it looks into a cache (it imports every
+        # lowering module, SciPy's BLAS among them, and installs their registries: most of a warm
+        # process's start-up). Machine code loaded from the cache needs only the runtime (NRT);
+        # on a miss Numba compiles, and its compiler refreshes itself first.
+        from numba.core.runtime import rtsys
+
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    setattr(caching.Cache, "load_overload", load_overload)  # noqa: B010
+
+
+def install_numba_hooks() -> None:
+    """Point Numba's cache of hybavg's own functions into the safe directory, make its cache
+    files self-checking and its loads lean. Other users of Numba in the process are not affected."""
+    from numba.core import caching
+
+    if getattr(caching, "_hybavg_hooks", False):
+        return
+    _install_locator(caching)
+    _install_checked_files(caching)
+    _install_lean_load(caching)
+    setattr(caching, "_hybavg_hooks", True)  # noqa: B010

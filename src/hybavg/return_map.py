@@ -426,6 +426,10 @@ def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.
     import os
 
     rm = _rmap()
+    # writable C arrays, as the single-task path passes them: a read-only U (a broadcast view)
+    # would make Numba compile a second specialisation of the engine's batch entry point
+    U = np.require(U, np.float64, ("C", "W"))
+    PPk = np.require(PPk, np.float64, ("C", "W"))
     M = int(U.shape[0])
     if M == 0:
         return

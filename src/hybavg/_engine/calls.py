@@ -12,6 +12,8 @@ their leading slices): the function sees only the data pointer.
 
 from __future__ import annotations
 
+from typing import Any
+
 from .. import _cache
 
 _cache.install_numba_hooks()  # before any cached engine function is defined
@@ -32,6 +34,12 @@ from .contract import (  # noqa: E402
     MD_RESET,
     MD_RESET_JAC,
 )
+
+#: Decorator of the engine's kernels that only compiled code calls: they carry no CPython or C
+#: wrapper, so each compiles less code (the entry points called from Python use plain ``njit``).
+_INNER_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "no_cpython_wrapper": True,
+                                  "no_cfunc_wrapper": True}
+inner = njit(**_INNER_OPTIONS)
 
 _I64 = ir.IntType(64)
 _DBL = ir.DoubleType()
@@ -158,19 +166,19 @@ def mf_reset_jac(md, g, x, p, out):
     _call_v3(md[MD_RESET_JAC], g, x, p, out)
 
 
-@njit(cache=True, error_model="numpy")
+@inner
 def guard_mode(md, g):
     """The mode guard g belongs to."""
     return md[MD_HEADER + g]
 
 
-@njit(cache=True, error_model="numpy")
+@inner
 def guard_target(md, g):
     """The mode entered after guard g's reset."""
     return md[MD_HEADER + md[MD_NG] + g]
 
 
-@njit(cache=True, error_model="numpy")
+@inner
 def guard_direction(md, g):
     """+1 rising, -1 falling, 0 either."""
     return md[MD_HEADER + 2 * md[MD_NG] + g]

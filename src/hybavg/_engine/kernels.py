@@ -7,7 +7,8 @@ guard tables and the addresses of its compiled functions (called through
 
 Entry points for other compiled code (for instance the return maps of :mod:`hybavg._engine.rmap`) are
 :func:`segment`, :func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
-:func:`saltation_jacobian` and :func:`apply_reset`. Status codes are the ``SEG_*`` constants,
+:func:`apply_reset`, and the two factors of the event-to-event Jacobian, :func:`saltation` and
+:func:`reset_jacobian_product` (:func:`saltation_jacobian` composes them for Python callers). Status codes are the ``SEG_*`` constants,
 ``info`` slots the ``INFO_*`` constants of the contract. Pass every argument of :func:`segment` with
 the types hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` and
 ``nvar`` as int64), so that one specialisation serves every caller; ``fresh`` is 2 for the first
@@ -37,6 +38,7 @@ from .calls import (
     mf_reset,
     mf_reset_jac,
 )
+from .calls import inner as _inner
 from .contract import (
     GW_COLS as _GWCOLS,
 )
@@ -109,6 +111,10 @@ _EPS = 2.220446049250313e-16
 _NOISE_FACTOR = 64.0     # guard values within this many ulps of the natural scale count as zero
 _POLE_RATIO = 1e-2       # a root must shrink |gamma| by this factor relative to its bracket
 _GRAZE_FACTOR = 10.0     # tangential touch within this multiple of the integration tolerance
+
+# Kernels called only from compiled code are ``_inner`` (no CPython or C wrapper: less code to
+# compile and to link into every caller); the entry points (segment, make_workspace, apply_reset,
+# saltation_jacobian) keep theirs.
 
 
 
@@ -341,7 +347,7 @@ def rhs(md, m, y, p, nvar, out):
         mf_flow(md, m, y, p, out)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _all_finite(v, n):
     for i in range(n):
         if not math.isfinite(v[i]):
@@ -379,6 +385,8 @@ def _stages_d8(md, m, h, p, nvar, W, D):
     components run over blocks of N (the state, then each column of X), so that the inner loop
     has a compile-time length that LLVM unrolls; a plain loop to the run-time D costs ~30% more.
     """
+    # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
+    A = _D8_A
     y = W[_Y]
     ytmp = W[_YTMP]
     ynew = W[_YNEW]
@@ -396,50 +404,50 @@ def _stages_d8(md, m, h, p, nvar, W, D):
     K11 = W[11]
     K12 = W[12]
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[1, 0] * K0[i])
+        ytmp[i] = y[i] + h * (A[1, 0] * K0[i])
     rhs(md, m, ytmp, p, nvar, K1)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[2, 0] * K0[i] + _D8_A[2, 1] * K1[i])
+        ytmp[i] = y[i] + h * (A[2, 0] * K0[i] + A[2, 1] * K1[i])
     rhs(md, m, ytmp, p, nvar, K2)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[3, 0] * K0[i] + _D8_A[3, 2] * K2[i])
+        ytmp[i] = y[i] + h * (A[3, 0] * K0[i] + A[3, 2] * K2[i])
     rhs(md, m, ytmp, p, nvar, K3)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[4, 0] * K0[i] + _D8_A[4, 2] * K2[i] + _D8_A[4, 3] * K3[i])
+        ytmp[i] = y[i] + h * (A[4, 0] * K0[i] + A[4, 2] * K2[i] + A[4, 3] * K3[i])
     rhs(md, m, ytmp, p, nvar, K4)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[5, 0] * K0[i] + _D8_A[5, 3] * K3[i] + _D8_A[5, 4] * K4[i])
+        ytmp[i] = y[i] + h * (A[5, 0] * K0[i] + A[5, 3] * K3[i] + A[5, 4] * K4[i])
     rhs(md, m, ytmp, p, nvar, K5)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[6, 0] * K0[i] + _D8_A[6, 3] * K3[i] + _D8_A[6, 4] * K4[i] +
-            _D8_A[6, 5] * K5[i])
+        ytmp[i] = y[i] + h * (A[6, 0] * K0[i] + A[6, 3] * K3[i] + A[6, 4] * K4[i] +
+            A[6, 5] * K5[i])
     rhs(md, m, ytmp, p, nvar, K6)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[7, 0] * K0[i] + _D8_A[7, 3] * K3[i] + _D8_A[7, 4] * K4[i] +
-            _D8_A[7, 5] * K5[i] + _D8_A[7, 6] * K6[i])
+        ytmp[i] = y[i] + h * (A[7, 0] * K0[i] + A[7, 3] * K3[i] + A[7, 4] * K4[i] +
+            A[7, 5] * K5[i] + A[7, 6] * K6[i])
     rhs(md, m, ytmp, p, nvar, K7)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[8, 0] * K0[i] + _D8_A[8, 3] * K3[i] + _D8_A[8, 4] * K4[i] +
-            _D8_A[8, 5] * K5[i] + _D8_A[8, 6] * K6[i] + _D8_A[8, 7] * K7[i])
+        ytmp[i] = y[i] + h * (A[8, 0] * K0[i] + A[8, 3] * K3[i] + A[8, 4] * K4[i] +
+            A[8, 5] * K5[i] + A[8, 6] * K6[i] + A[8, 7] * K7[i])
     rhs(md, m, ytmp, p, nvar, K8)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[9, 0] * K0[i] + _D8_A[9, 3] * K3[i] + _D8_A[9, 4] * K4[i] +
-            _D8_A[9, 5] * K5[i] + _D8_A[9, 6] * K6[i] + _D8_A[9, 7] * K7[i] + _D8_A[9, 8] * K8[i])
+        ytmp[i] = y[i] + h * (A[9, 0] * K0[i] + A[9, 3] * K3[i] + A[9, 4] * K4[i] +
+            A[9, 5] * K5[i] + A[9, 6] * K6[i] + A[9, 7] * K7[i] + A[9, 8] * K8[i])
     rhs(md, m, ytmp, p, nvar, K9)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[10, 0] * K0[i] + _D8_A[10, 3] * K3[i] + _D8_A[10, 4] * K4[i] +
-            _D8_A[10, 5] * K5[i] + _D8_A[10, 6] * K6[i] + _D8_A[10, 7] * K7[i] + _D8_A[10, 8] * K8[i] +
-            _D8_A[10, 9] * K9[i])
+        ytmp[i] = y[i] + h * (A[10, 0] * K0[i] + A[10, 3] * K3[i] + A[10, 4] * K4[i] +
+            A[10, 5] * K5[i] + A[10, 6] * K6[i] + A[10, 7] * K7[i] + A[10, 8] * K8[i] +
+            A[10, 9] * K9[i])
     rhs(md, m, ytmp, p, nvar, K10)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[11, 0] * K0[i] + _D8_A[11, 3] * K3[i] + _D8_A[11, 4] * K4[i] +
-            _D8_A[11, 5] * K5[i] + _D8_A[11, 6] * K6[i] + _D8_A[11, 7] * K7[i] + _D8_A[11, 8] * K8[i] +
-            _D8_A[11, 9] * K9[i] + _D8_A[11, 10] * K10[i])
+        ytmp[i] = y[i] + h * (A[11, 0] * K0[i] + A[11, 3] * K3[i] + A[11, 4] * K4[i] +
+            A[11, 5] * K5[i] + A[11, 6] * K6[i] + A[11, 7] * K7[i] + A[11, 8] * K8[i] +
+            A[11, 9] * K9[i] + A[11, 10] * K10[i])
     rhs(md, m, ytmp, p, nvar, K11)
     for i in range(D):
-        ynew[i] = y[i] + h * (_D8_A[12, 0] * K0[i] + _D8_A[12, 5] * K5[i] + _D8_A[12, 6] * K6[i] +
-            _D8_A[12, 7] * K7[i] + _D8_A[12, 8] * K8[i] + _D8_A[12, 9] * K9[i] +
-            _D8_A[12, 10] * K10[i] + _D8_A[12, 11] * K11[i])
+        ynew[i] = y[i] + h * (A[12, 0] * K0[i] + A[12, 5] * K5[i] + A[12, 6] * K6[i] +
+            A[12, 7] * K7[i] + A[12, 8] * K8[i] + A[12, 9] * K9[i] +
+            A[12, 10] * K10[i] + A[12, 11] * K11[i])
     rhs(md, m, ynew, p, nvar, K12)
 
 
@@ -447,6 +455,8 @@ def _stages_d8(md, m, h, p, nvar, W, D):
 @njit(cache=True, error_model="numpy", inline="always")
 def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
+    # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
+    A = _D8_A
     y = W[_Y]
     ytmp = W[_YTMP]
     K0 = W[0]
@@ -462,24 +472,24 @@ def _extra_stages_d8(md, m, h, p, nvar, W, D):
     K14 = W[14]
     K15 = W[15]
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[13, 0] * K0[i] + _D8_A[13, 6] * K6[i] + _D8_A[13, 7] * K7[i] +
-            _D8_A[13, 8] * K8[i] + _D8_A[13, 9] * K9[i] + _D8_A[13, 10] * K10[i] +
-            _D8_A[13, 11] * K11[i] + _D8_A[13, 12] * K12[i])
+        ytmp[i] = y[i] + h * (A[13, 0] * K0[i] + A[13, 6] * K6[i] + A[13, 7] * K7[i] +
+            A[13, 8] * K8[i] + A[13, 9] * K9[i] + A[13, 10] * K10[i] +
+            A[13, 11] * K11[i] + A[13, 12] * K12[i])
     rhs(md, m, ytmp, p, nvar, K13)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[14, 0] * K0[i] + _D8_A[14, 5] * K5[i] + _D8_A[14, 6] * K6[i] +
-            _D8_A[14, 7] * K7[i] + _D8_A[14, 10] * K10[i] + _D8_A[14, 11] * K11[i] +
-            _D8_A[14, 12] * K12[i] + _D8_A[14, 13] * K13[i])
+        ytmp[i] = y[i] + h * (A[14, 0] * K0[i] + A[14, 5] * K5[i] + A[14, 6] * K6[i] +
+            A[14, 7] * K7[i] + A[14, 10] * K10[i] + A[14, 11] * K11[i] +
+            A[14, 12] * K12[i] + A[14, 13] * K13[i])
     rhs(md, m, ytmp, p, nvar, K14)
     for i in range(D):
-        ytmp[i] = y[i] + h * (_D8_A[15, 0] * K0[i] + _D8_A[15, 5] * K5[i] + _D8_A[15, 6] * K6[i] +
-            _D8_A[15, 7] * K7[i] + _D8_A[15, 8] * K8[i] + _D8_A[15, 12] * K12[i] +
-            _D8_A[15, 13] * K13[i] + _D8_A[15, 14] * K14[i])
+        ytmp[i] = y[i] + h * (A[15, 0] * K0[i] + A[15, 5] * K5[i] + A[15, 6] * K6[i] +
+            A[15, 7] * K7[i] + A[15, 8] * K8[i] + A[15, 12] * K12[i] +
+            A[15, 13] * K13[i] + A[15, 14] * K14[i])
     rhs(md, m, ytmp, p, nvar, K15)
 
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _combine_d5(W, s, h, out, D):
     """out = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
     for i in range(D):
@@ -489,7 +499,7 @@ def _combine_d5(W, s, h, out, D):
         out[i] = W[_Y, i] + h * acc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _stages(md, method, m, h, p, nvar, W, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
@@ -505,11 +515,15 @@ def _stages(md, method, m, h, p, nvar, W, D):
     return 6
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
     """Sums of the squared scaled error estimates over components lo..hi-1 (DOP853: the 5th- and
     3rd-order estimates; RK45: the 4th-order one and 0). DOP853's weights are written out (only
     K_0 and K_5 .. K_11 enter them): a loop over the 13 weights costs about twice as much."""
+    # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
+    E5 = _D8_E5
+    E3 = _D8_E3
+    E = _D5_E
     e5 = 0.0
     e3 = 0.0
     K0 = W[0]
@@ -523,10 +537,10 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
     if method == METHOD_DOP853:
         for i in range(lo, hi):
             sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-            a5 = (_D8_E5[0] * K0[i] + _D8_E5[5] * K5[i] + _D8_E5[6] * K6[i] + _D8_E5[7] * K7[i] +
-                  _D8_E5[8] * K8[i] + _D8_E5[9] * K9[i] + _D8_E5[10] * K10[i] + _D8_E5[11] * K11[i]) / sc
-            a3 = (_D8_E3[0] * K0[i] + _D8_E3[5] * K5[i] + _D8_E3[6] * K6[i] + _D8_E3[7] * K7[i] +
-                  _D8_E3[8] * K8[i] + _D8_E3[9] * K9[i] + _D8_E3[10] * K10[i] + _D8_E3[11] * K11[i]) / sc
+            a5 = (E5[0] * K0[i] + E5[5] * K5[i] + E5[6] * K6[i] + E5[7] * K7[i] +
+                  E5[8] * K8[i] + E5[9] * K9[i] + E5[10] * K10[i] + E5[11] * K11[i]) / sc
+            a3 = (E3[0] * K0[i] + E3[5] * K5[i] + E3[6] * K6[i] + E3[7] * K7[i] +
+                  E3[8] * K8[i] + E3[9] * K9[i] + E3[10] * K10[i] + E3[11] * K11[i]) / sc
             e5 += a5 * a5
             e3 += a3 * a3
         return e5, e3
@@ -534,19 +548,20 @@ def _error_sums(md, W, y, ynew, rtol, atol, lo, hi, method):
         sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
         a5 = 0.0
         for j in range(7):
-            a5 += _D5_E[j] * W[j, i]
+            a5 += E[j] * W[j, i]
         a5 /= sc
         e5 += a5 * a5
     return e5, 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     N = md[MD_N]
     y = W[_Y]
     ynew = W[_YNEW]
-    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, 0, N, method)
+    lo = D - D  # a run-time 0: a literal would give Numba a second specialisation to compile
+    e5, e3 = _error_sums(md, W, y, ynew, rtol, atol, lo, N, method)
     if D > N:
         f5, f3 = _error_sums(md, W, y, ynew, rtol, atol, N, D, method)
         e5 += f5
@@ -558,7 +573,7 @@ def _error_norm(md, method, h, rtol, atol, W, D):
     return abs(h) * math.sqrt(e5 / D)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _dense_rows(W, h, lo, hi, method):
     y = W[_Y]
     ynew = W[_YNEW]
@@ -591,23 +606,20 @@ def _dense_rows(W, h, lo, hi, method):
         W[_F0 + 3, i] = h * acc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _dense_coefficients(md, method, m, h, p, nvar, W, D):
     """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
     """
-    N = md[MD_N]
     if method == METHOD_DOP853:
         _extra_stages_d8(md, m, h, p, nvar, W, D)
-    _dense_rows(W, h, 0, N, method)
-    if nvar > 0:
-        _dense_rows(W, h, N, D, method)
+    _dense_rows(W, h, 0, D, method)  # state and variational columns alike, component by component
     return 7 if method == METHOD_DOP853 else 4
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def dense_eval(W, nf, theta, n, out):
     """out[:n] = interpolant of the last accepted step at theta in [0, 1]."""
     y0 = W[_Y]
@@ -621,7 +633,7 @@ def dense_eval(W, nf, theta, n, out):
         out[i] = y0[i] + acc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _dense_deriv(W, nf, theta, n, out):
     """out[:n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
     for i in range(n):
@@ -637,7 +649,7 @@ def _dense_deriv(W, nf, theta, n, out):
         out[i] = dacc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
     y = W[_Y]
@@ -678,7 +690,7 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
 # ---------------------------------------------------------------------------------------------
 # Guards.
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@_inner
 def _guard_rate(md, g, x, f, p, gg):
     """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
     N = md[MD_N]
@@ -691,7 +703,7 @@ def _guard_rate(md, g, x, f, p, gg):
     return rate, scale
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _guard_tol(md, g, x, p, gg, rtol, atol):
     """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
     N = md[MD_N]
@@ -702,7 +714,7 @@ def _guard_tol(md, g, x, p, gg, rtol, atol):
     return s
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _sign(v):
     if v > 0.0:
         return 1.0
@@ -711,7 +723,7 @@ def _sign(v):
     return 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _gamma_at(md, g, W, nf, theta, p):
     """gamma on the interpolant at theta (theta = 1: the new state itself)."""
     N = md[MD_N]
@@ -732,7 +744,7 @@ def _gamma_at(md, g, W, nf, theta, p):
     return mf_guard(md, g, xs, p)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _gamma_dtheta(md, g, W, nf, theta, p, gg):
     """d gamma(x(theta))/d theta on the interpolant."""
     N = md[MD_N]
@@ -747,7 +759,7 @@ def _gamma_dtheta(md, g, W, nf, theta, p, gg):
     return acc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
     """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
 
@@ -795,7 +807,7 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
     return b, fb_true
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _extremum(md, g, W, nf, a, b, p, gg):
     """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
     fa = _gamma_dtheta(md, g, W, nf, a, p, gg)
@@ -832,13 +844,13 @@ def _extremum(md, g, W, nf, a, b, p, gg):
     return 0.5 * (a + b)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _direction_ok(md, g, new_sign):
     d = guard_direction(md, g)
     return d == 0 or (d > 0 and new_sign > 0.0) or (d < 0 and new_sign < 0.0)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _active_at(md, g, W, nf, theta, p):
     N = md[MD_N]
     xs = W[_YS]
@@ -850,7 +862,7 @@ def _active_at(md, g, W, nf, theta, p):
     return mf_guard_active(md, g, xs, p)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
     """Look for the first event of guard g inside the accepted step.
 
@@ -960,7 +972,7 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
     return 0, 1.0, s_ref
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     """Cheap test whether guard g may cross or touch zero in the step just accepted.
 
@@ -1004,7 +1016,7 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1085,7 +1097,7 @@ def _step_cap(g, GW, gval, gdot, h):
     return cap
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _store(md, out_t, out_y, n_out, t, x):
     N = md[MD_N]
     out_t[n_out] = t
@@ -1382,35 +1394,63 @@ def apply_reset(md, g, x, p, out):
     return _all_finite(out, N)
 
 
+@_inner
+def saltation(md, m, g, x, p, X, ncol, f, gg):
+    """Apply the saltation of guard g of mode m at the event state x = x^- to the columns of X:
+    X[:, :ncol] <- (I - F Dgamma / (Dgamma . F)) X[:, :ncol], F = F_m(x) and Dgamma = Dgamma_g(x)
+    (f and gg receive them). Returns Dgamma . F; when it is zero or not finite (grazing: the
+    saltation is undefined) X is left as it is.
+
+    Derivation (the paper's eq. (gradTTI) at a point of the orbit rather than at t = 0): the event
+    time tau(x0) of gamma(Phi(tau(x0), x0)) = 0 has Dtau = -Dgamma Phi_x / (Dgamma . F), so the event
+    state x^- = Phi(tau(x0), x0) has D x^- = F Dtau + Phi_x = (I - F Dgamma / (Dgamma . F)) Phi_x
+    (Aizerman & Gantmacher's saltation; e.g. Burden, Revzen & Sastry, IEEE TAC 60 (2015), eq. (20)).
+    """
+    N = md[MD_N]
+    mf_flow(md, m, x, p, f)
+    mf_guard_grad(md, g, x, p, gg)
+    den = 0.0
+    for i in range(N):
+        den += gg[i] * f[i]
+    if not (math.isfinite(den) and den != 0.0):
+        return den
+    for k in range(ncol):
+        w = 0.0
+        for i in range(N):
+            w += gg[i] * X[i, k]
+        w /= den
+        for i in range(N):
+            X[i, k] -= f[i] * w
+    return den
+
+
+@_inner
+def reset_jacobian_product(md, g, x, p, X, out, ncol, DR):
+    """out[:, :ncol] = DR_g(x) X[:, :ncol] (DR receives the reset's Jacobian): the chain rule through
+    the reset, D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x (eq. (npDRgeneral))."""
+    N = md[MD_N]
+    mf_reset_jac(md, g, x, p, DR)
+    for i in range(N):
+        for k in range(ncol):
+            s = 0.0
+            for j in range(N):
+                s += DR[i, j] * X[j, k]
+            out[i, k] = s
+
+
 @njit(cache=True, error_model="numpy")
 def saltation_jacobian(md, m, g, x, X, p, out):
-    """Jacobian of the event-to-event map across guard g of mode m at the event state x.
-
+    """Jacobian of the event-to-event map across guard g of mode m at the event state x:
     out = DR_g(x) (I - F Dgamma / (Dgamma . F)) X, with F = F_m(x) and X the flow's state-transition
-    matrix up to the event (Aizerman & Gantmacher's saltation correction; e.g. Burden, Revzen &
-    Sastry, IEEE TAC 60 (2015), eq. (20)). Returns Dgamma . F (zero or tiny: grazing).
+    matrix up to the event (:func:`saltation`, then :func:`reset_jacobian_product`; the return-map
+    cycle uses the same two steps). Returns Dgamma . F; when it is zero or not finite (grazing) out
+    is DR_g(x) X, without the undefined saltation.
     """
     N = md[MD_N]
     f = np.empty(N)
     gg = np.empty(N)
-    tmp = np.empty((N, N))
-    RJ = np.empty((N, N))
-    mf_flow(md, m, x, p, f)
-    mf_guard_grad(md, g, x, p, gg)
-    denom = 0.0
-    for i in range(N):
-        denom += gg[i] * f[i]
-    for j in range(N):
-        gx = 0.0
-        for k in range(N):
-            gx += gg[k] * X[k, j]
-        for i in range(N):
-            tmp[i, j] = X[i, j] - f[i] * gx / denom
-    mf_reset_jac(md, g, x, p, RJ)
-    for i in range(N):
-        for j in range(N):
-            acc = 0.0
-            for k in range(N):
-                acc += RJ[i, k] * tmp[k, j]
-            out[i, j] = acc
-    return denom
+    S = X.copy()
+    DR = np.empty((N, N))
+    den = saltation(md, m, g, x, p, S, N, f, gg)
+    reset_jacobian_product(md, g, x, p, S, out, N, DR)
+    return den

@@ -19,6 +19,8 @@ Hence D x^- = F Dtau + Phi_x = (I - F Dgamma / (Dgamma . F)) Phi_x and, through 
 D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x. At t = 0 (Phi_x = I) restricted to the slow
 columns this is the paper's eq. (npDRgeneral). The chain rule composes these factors over the
 events of one cycle (the Remark "Multiple hybrid modes": the product of the DR_bar_i).
+The engine has one implementation of each factor, :func:`hybavg._engine.kernels.saltation` and
+:func:`hybavg._engine.kernels.reset_jacobian_product`.
 
 Charts: on the reset-image section {x1 = 0} (Def. 1(v)(a)) the coordinates are the slow states and
 Dx/dx2 is the embedding; on a guard section {gamma = 0} one state x_j is solved from gamma = 0 by
@@ -34,7 +36,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .calls import guard_target, mf_flow, mf_guard, mf_guard_active, mf_guard_grad, mf_reset, mf_reset_jac
+from .calls import guard_target, inner, mf_flow, mf_guard, mf_guard_active, mf_guard_grad, mf_reset, mf_reset_jac
 from .contract import (
     INFO_GUARD,
     INFO_NOUT,
@@ -57,7 +59,6 @@ from .contract import (
     RM_I_NC,
     RM_MAX_EVENTS,
     RM_MAX_STEPS,
-    RM_MODEL_RAISED,
     RM_NEWTON_DIVERGED,
     RM_NEWTON_MAXITER,
     RM_NEWTON_SINGULAR,
@@ -79,13 +80,19 @@ from .contract import (
     SEG_T_END,
 )
 from .contract import W_Y as _Y
-from .kernels import make_workspace, segment
+from .kernels import _all_finite, make_workspace, reset_jacobian_product, saltation, segment
 
 RM_EPS = 2.220446049250313e-16
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
+# Kernels called only from compiled code carry no CPython or C wrapper (``inner``). A kernel called
+# from one place is inlined into it by Numba (``_inline``), so that it is not compiled, optimised and
+# linked as a library of its own and then optimised again in its caller (Numba links every callee's
+# module into its caller's and optimises the whole module again).
+_inline = njit(cache=True, error_model="numpy", inline="always")
 
-@njit(cache=True, error_model="numpy")
+
+@inner
 def rm_workspace(md, n, nc):
     """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
     once per Newton search or evaluation: a cycle itself allocates nothing)."""
@@ -94,7 +101,156 @@ def rm_workspace(md, n, nc):
             np.zeros((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
 
 
-@njit(cache=True, error_model="numpy")
+@_inline
+def _solve_onto_guard(md, gs, jel, x, p, grad):
+    """Place x on the section guard gamma_gs = 0 by Newton's method in x_jel alone, from the value
+    x holds; True when it converged and the guard's region holds there."""
+    ok = False
+    for _it in range(60):
+        gv = mf_guard(md, gs, x, p)
+        mf_guard_grad(md, gs, x, p, grad)
+        if not (math.isfinite(gv) and math.isfinite(grad[jel])) or grad[jel] == 0.0:
+            break
+        dxj = gv / grad[jel]
+        x[jel] -= dxj
+        if gv == 0.0 or abs(dxj) <= 4.0 * RM_EPS * abs(x[jel]):
+            ok = True
+            break
+    return ok and mf_guard_active(md, gs, x, p)
+
+
+@_inline
+def _start_on_guard(md, p, icfg, n, nc, x, X, grad, xo, DR):
+    """The start of a cycle on a guard section: x(u) on gamma_gs = 0 (the chart u -> x(u)) and,
+    through the section guard's reset, x <- R_gs(x(u)), X <- DR_gs Dx/du. Returns a status."""
+    gs = icfg[RM_I_GUARD]
+    jel = icfg[RM_I_ELIM]
+    if not _solve_onto_guard(md, gs, jel, x, p, grad):
+        return RM_SECTION_START
+    # Dx/du: column c is e_{coord c} - e_jel (dgamma/dx_coord) / (dgamma/dx_jel), tangent to G;
+    # then through the section's reset: X0 = DR_gs Dx/du
+    mf_guard_grad(md, gs, x, p, grad)
+    mf_reset(md, gs, x, p, xo)
+    if not _all_finite(xo, n):
+        return RM_RESET_NONFINITE
+    mf_reset_jac(md, gs, x, p, DR)
+    for c in range(nc):
+        jc = icfg[RM_I_COORDS + c]
+        s = -grad[jc] / grad[jel]
+        for i in range(n):
+            X[i, c] = DR[i, jc] + DR[i, jel] * s
+    for i in range(n):
+        x[i] = xo[i]
+    return RM_OK
+
+
+@_inline
+def _start(md, u, p, icfg, fcfg, xref, n, nc, x, X, grad, xo, DR):
+    """The state x and its derivative X (N x nc) with respect to the section coordinates u where
+    the cycle starts. Returns a status."""
+    for i in range(n):
+        for j in range(n):
+            X[i, j] = 0.0
+    for i in range(n):
+        x[i] = xref[i]
+    for c in range(nc):
+        x[icfg[RM_I_COORDS + c]] = u[c]
+    if icfg[RM_I_KIND] == 0:
+        # Def. 1(v)(a): the reset image of the section guard is {x1 = const}; chart x2 -> (c, x2)
+        x[icfg[RM_I_ELIM]] = fcfg[RM_F_PHASE]
+        for c in range(nc):
+            X[icfg[RM_I_COORDS + c], c] = 1.0
+        return RM_OK
+    return _start_on_guard(md, p, icfg, n, nc, x, X, grad, xo, DR)
+
+
+@_inline
+def _segment_failure(md, m, code, want_jac, x, p, fx, n):
+    """The return-map status of a segment that ended without an event (``code`` != SEG_EVENT)."""
+    if code == SEG_T_END:
+        return RM_GUARD_NOT_REACHED
+    if code == SEG_MAX_STEPS:
+        return RM_MAX_STEPS
+    if code == SEG_FLOW_NONFINITE:
+        if want_jac:
+            # a finite state with a finite field: only the variational matrix overflowed
+            mf_flow(md, m, x, p, fx)
+            if _all_finite(x, n) and _all_finite(fx, n):
+                return RM_VAR_OVERFLOW
+        return RM_FLOW_NONFINITE
+    if code == SEG_PHASE_RATE:
+        return RM_PHASE_RATE
+    if code == SEG_GRAZING:
+        return RM_TANGENTIAL
+    return RM_STEP_UNDERFLOW
+
+
+@_inline
+def _flow_segment(md, m, t, p, icfg, fcfg, want_jac, n, nc, nsteps, x, X, ws):
+    """Flow mode m from (t, x, X) to its first event, or to the end of the time or step budget;
+    x receives the final state, the workspace's W[_Y] the augmented one. Returns the SEG_* code."""
+    W, GW, gg, sinfo, out_t, out_y = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
+    # run-time (not literal) values, so that segment is the same specialisation simulate() uses
+    zero = nc - nc
+    nvar = nc if want_jac else zero
+    for i in range(n):
+        W[_Y, i] = x[i]
+    if want_jac:
+        for i in range(n):
+            for j in range(nc):
+                W[_Y, n * (1 + j) + i] = X[i, j]
+    sinfo[INFO_NOUT] = 0.0
+    code = segment(md, m, t, fcfg[RM_F_MAXTIME], p, fcfg[RM_F_RTOL], fcfg[RM_F_ATOL], fcfg[RM_F_MAXSTEP], -1.0,
+                   zero + METHOD_DOP853, nvar, zero + RM_NSAMP, icfg[RM_I_MAXSTEPS] - nsteps, int(nc >= 0),
+                   W, GW, gg, sinfo, out_t, out_y)
+    for i in range(n):
+        x[i] = W[_Y, i]
+    return code
+
+
+@_inline
+def _cross(md, m, g, p, want_jac, end_here, n, nc, x, X, ws):
+    """The event of guard g at x = x^-: with the Jacobian, the saltation (eq. (gradTTI)) of the
+    variational columns the segment carried; then, unless the cycle ends here (before the section
+    guard's reset), the reset x <- R_g(x^-) and X <- DR_g X (eq. (npDRgeneral)). Returns a status."""
+    W, Xs, xo, DR, grad, fx = ws[0], ws[8], ws[9], ws[10], ws[11], ws[12]
+    if want_jac:
+        for i in range(n):
+            for j in range(nc):
+                Xs[i, j] = W[_Y, n * (1 + j) + i]
+        den = saltation(md, m, g, x, p, Xs, nc, fx, grad)
+        if not (math.isfinite(den) and den != 0.0):
+            return RM_TANGENTIAL
+    if end_here:
+        if want_jac:
+            for i in range(n):
+                for k in range(nc):
+                    X[i, k] = Xs[i, k]
+        return RM_OK
+    mf_reset(md, g, x, p, xo)
+    if not _all_finite(xo, n):
+        return RM_RESET_NONFINITE
+    if want_jac:
+        reset_jacobian_product(md, g, x, p, Xs, X, nc, DR)
+    for i in range(n):
+        x[i] = xo[i]
+    return RM_OK
+
+
+@_inline
+def _read_off(icfg, fcfg, want_jac, nc, x, X, out_u, out_J):
+    """P(u) and DP(u) in the section's coordinates from the state where the cycle ended."""
+    if icfg[RM_I_KIND] == 0 and abs(x[icfg[RM_I_ELIM]] - fcfg[RM_F_PHASE]) > 1e-9 * (1.0 + abs(fcfg[RM_F_PHASE])):
+        return RM_OFF_SECTION
+    for c in range(nc):
+        out_u[c] = x[icfg[RM_I_COORDS + c]]
+        if want_jac:
+            for k in range(nc):
+                out_J[c, k] = X[icfg[RM_I_COORDS + c], k]
+    return RM_OK
+
+
+@inner
 def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
     """Evaluate the return map at section coordinates u, with the work arrays ``ws`` of
     :func:`rm_workspace` (every entry that is read is written first, so a reused workspace gives
@@ -109,169 +265,35 @@ def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
     to the nc section coordinates, is carried as N x nc (the engine integrates only those columns).
     """
     n = xref.shape[0]  # == N, but a run-time size: LLVM then does not unroll every loop (compile time)
-    kind = icfg[RM_I_KIND]
-    gs = icfg[RM_I_GUARD]
-    jel = icfg[RM_I_ELIM]
-    max_steps = icfg[RM_I_MAXSTEPS]
-    max_events = icfg[RM_I_MAXEVENTS]
     nc = icfg[RM_I_NC]
-    rtol = fcfg[RM_F_RTOL]
-    atol = fcfg[RM_F_ATOL]
-    max_time = fcfg[RM_F_MAXTIME]
-    max_step = fcfg[RM_F_MAXSTEP]
-    # run-time (not literal) values, so that segment is the same specialisation simulate() uses
-    zero = nc - nc
-    meth = zero + METHOD_DOP853
-    nsamp = zero + RM_NSAMP
-    fresh = int(nc >= 0)
-    nvar = nc if want_jac else zero
-    W, GW, gg, sinfo, out_t, out_y, x, X, Xs, xo, DR, grad, fx = ws
-    for i in range(n):
-        for j in range(n):
-            X[i, j] = 0.0
+    gs = icfg[RM_I_GUARD]
+    x, X = ws[6], ws[7]
     info[0] = 0.0
     info[1] = 0.0
     info[2] = 0.0
-    for i in range(n):
-        x[i] = xref[i]
-    for c in range(nc):
-        x[icfg[RM_I_COORDS + c]] = u[c]
-    # ------------------------------------------------------------ place the start point
-    if kind == 0:
-        # Def. 1(v)(a): the reset image of the section guard is {x1 = const}; chart x2 -> (c, x2)
-        x[jel] = fcfg[RM_F_PHASE]
-        for c in range(nc):
-            X[icfg[RM_I_COORDS + c], c] = 1.0
-    else:
-        # chart u -> x(u) on gamma_gs = 0: solve for x_jel by Newton from the reference value
-        ok = False
-        for _it in range(60):
-            gv = mf_guard(md, gs, x, p)
-            mf_guard_grad(md, gs, x, p, grad)
-            if not (math.isfinite(gv) and math.isfinite(grad[jel])) or grad[jel] == 0.0:
-                break
-            dxj = gv / grad[jel]
-            x[jel] -= dxj
-            if gv == 0.0 or abs(dxj) <= 4.0 * RM_EPS * abs(x[jel]):
-                ok = True
-                break
-        if not ok or not mf_guard_active(md, gs, x, p):
-            for i in range(n):
-                out_x[i] = x[i]
-            return RM_SECTION_START
-        # Dx/du: column c is e_{coord c} - e_jel (dgamma/dx_coord) / (dgamma/dx_jel), tangent to G;
-        # then through the section's reset: X0 = DR_gs Dx/du
-        mf_guard_grad(md, gs, x, p, grad)
-        mf_reset(md, gs, x, p, xo)
+    status = _start(md, u, p, icfg, fcfg, xref, n, nc, x, X, ws[11], ws[9], ws[10])
+    if status != RM_OK:
         for i in range(n):
-            if not math.isfinite(xo[i]):
-                for i2 in range(n):
-                    out_x[i2] = x[i2]
-                return RM_RESET_NONFINITE
-        mf_reset_jac(md, gs, x, p, DR)
-        for c in range(nc):
-            jc = icfg[RM_I_COORDS + c]
-            s = -grad[jc] / grad[jel]
-            for i in range(n):
-                X[i, c] = DR[i, jc] + DR[i, jel] * s
-        for i in range(n):
-            x[i] = xo[i]
+            out_x[i] = x[i]
+        return status
     m = guard_target(md, gs)
-    # ------------------------------------------------------------ flow through the guards
     t = 0.0
     nsteps = 0
     nevents = 0
-    status = RM_GUARD_NOT_REACHED
     while True:
-        for i in range(n):
-            W[_Y, i] = x[i]
-        if want_jac:
-            for i in range(n):
-                for j in range(nc):
-                    W[_Y, n * (1 + j) + i] = X[i, j]
-        sinfo[INFO_NOUT] = 0.0
-        code = segment(md, m, t, max_time, p, rtol, atol, max_step, -1.0, meth, nvar, nsamp,
-                       max_steps - nsteps, fresh, W, GW, gg, sinfo, out_t, out_y)
-        t = sinfo[INFO_T]
-        nsteps += int(sinfo[INFO_NSTEPS])
-        for i in range(n):
-            x[i] = W[_Y, i]
+        code = _flow_segment(md, m, t, p, icfg, fcfg, want_jac, n, nc, nsteps, x, X, ws)
+        t = ws[3][INFO_T]
+        nsteps += int(ws[3][INFO_NSTEPS])
         if code != SEG_EVENT:
-            if code == SEG_T_END:
-                status = RM_GUARD_NOT_REACHED
-            elif code == SEG_MAX_STEPS:
-                status = RM_MAX_STEPS
-            elif code == SEG_FLOW_NONFINITE:
-                status = RM_FLOW_NONFINITE
-                if want_jac:
-                    # a finite state with a finite field: only the variational matrix overflowed
-                    mf_flow(md, m, x, p, fx)
-                    okx = True
-                    for i in range(n):
-                        if not (math.isfinite(x[i]) and math.isfinite(fx[i])):
-                            okx = False
-                    if okx:
-                        status = RM_VAR_OVERFLOW
-            elif code == SEG_PHASE_RATE:
-                status = RM_PHASE_RATE
-            elif code == SEG_GRAZING:
-                status = RM_TANGENTIAL
-            else:
-                status = RM_STEP_UNDERFLOW
+            status = _segment_failure(md, m, code, want_jac, x, p, ws[12], n)
             break
-        g = int(sinfo[INFO_GUARD])
+        g = int(ws[3][INFO_GUARD])
         nevents += 1
-        if want_jac:
-            for i in range(n):
-                for j in range(nc):
-                    Xs[i, j] = W[_Y, n * (1 + j) + i]
-            # saltation, eq. (gradTTI): X <- (I - F Dgamma / (Dgamma . F)) X, F and Dgamma at x^-
-            mf_flow(md, m, x, p, fx)
-            mf_guard_grad(md, g, x, p, grad)
-            den = 0.0
-            for i in range(n):
-                den += grad[i] * fx[i]
-            if not (math.isfinite(den) and den != 0.0):
-                status = RM_TANGENTIAL
-                break
-            for k in range(nc):
-                w = 0.0
-                for i in range(n):
-                    w += grad[i] * Xs[i, k]
-                w /= den
-                for i in range(n):
-                    Xs[i, k] -= fx[i] * w
-        if g == gs and kind == 1:
-            # the cycle ends on the section guard itself, before its reset
-            if want_jac:
-                for i in range(n):
-                    for k in range(nc):
-                        X[i, k] = Xs[i, k]
-            status = RM_OK
+        # the cycle ends on the section guard: before its reset on a guard section (kind 1)
+        status = _cross(md, m, g, p, want_jac, g == gs and icfg[RM_I_KIND] == 1, n, nc, x, X, ws)
+        if status != RM_OK or g == gs:
             break
-        # reset; D(R o Phi) = DR (I - F Dgamma/(Dgamma . F)) Phi_x, eq. (npDRgeneral)
-        mf_reset(md, g, x, p, xo)
-        bad = False
-        for i in range(n):
-            if not math.isfinite(xo[i]):
-                bad = True
-        if bad:
-            status = RM_RESET_NONFINITE
-            break
-        if want_jac:
-            mf_reset_jac(md, g, x, p, DR)
-            for i in range(n):
-                for k in range(nc):
-                    s = 0.0
-                    for l in range(n):
-                        s += DR[i, l] * Xs[l, k]
-                    X[i, k] = s
-        for i in range(n):
-            x[i] = xo[i]
-        if g == gs:
-            status = RM_OK
-            break
-        if nevents >= max_events:
+        if nevents >= icfg[RM_I_MAXEVENTS]:
             status = RM_MAX_EVENTS
             break
         m = guard_target(md, g)
@@ -282,37 +304,10 @@ def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
         out_x[i] = x[i]
     if status != RM_OK:
         return status
-    if kind == 0 and abs(x[jel] - fcfg[RM_F_PHASE]) > 1e-9 * (1.0 + abs(fcfg[RM_F_PHASE])):
-        return RM_OFF_SECTION
-    for c in range(nc):
-        out_u[c] = x[icfg[RM_I_COORDS + c]]
-        if want_jac:
-            for k in range(nc):
-                out_J[c, k] = X[icfg[RM_I_COORDS + c], k]
-    return RM_OK
+    return _read_off(icfg, fcfg, want_jac, nc, x, X, out_u, out_J)
 
 
-@njit(cache=True, error_model="numpy")
-def rm_cycle_safe(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info):
-    """:func:`rm_cycle_safe_ws` with a fresh workspace: the entry point of single evaluations
-    (called from Python). rm_batch calls rm_cycle_safe_ws itself, with a workspace per chunk of
-    tasks; the bits are the same."""
-    return rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
-                            rm_workspace(md, xref.shape[0], icfg[RM_I_NC]))
-
-
-@njit(cache=True, error_model="numpy")
-def rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws):
-    """rm_cycle_ws, with an exception raised by a model function (e.g. a float division by zero
-    under Numba's default error model) reported as RM_MODEL_RAISED instead of aborting a Newton
-    iteration or a whole parallel batch."""
-    try:
-        return rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info, ws)
-    except Exception:  # noqa: BLE001
-        return RM_MODEL_RAISED
-
-
-@njit(cache=True, error_model="numpy")
+@inner
 def rm_solve(A, b, out):
     """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
     n = b.shape[0]
@@ -350,7 +345,7 @@ def rm_solve(A, b, out):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@inner
 def rm_norm(v):
     s = 0.0
     for i in range(v.shape[0]):
@@ -358,7 +353,51 @@ def rm_norm(v):
     return s
 
 
-@njit(cache=True, error_model="numpy")
+@_inline
+def _newton_correction(Jm, res, A, b, d, nc):
+    """Newton's correction d solving (DP - I) d = -(P(u) - u); False when the system is singular."""
+    for i in range(nc):
+        for j in range(nc):
+            A[i, j] = Jm[i, j] - (1.0 if i == j else 0.0)
+        b[i] = -res[i]
+    return rm_solve(A, b, d)
+
+
+@_inline
+def _line_search(md, p, icfg, fcfg, xref, tol, jac, nres, u, d, res, Jm, out_x, inf_, tr, ws):
+    """The full Newton step u + d when it reduces the residual, else the step halved (up to 20
+    times; a trial point where the map fails counts as no reduction). On success u, res, Jm, out_x
+    and inf_ take the accepted point's values. Returns (accepted, residual, last failing status)."""
+    ut, rt, Jt, xt, inf_t = tr
+    nc = u.shape[0]
+    lam = 1.0
+    last_st = RM_OK
+    for _h in range(21):
+        for i in range(nc):
+            ut[i] = u[i] + lam * d[i]
+        st = rm_cycle_ws(md, ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t, ws)
+        if st == RM_OK:
+            nt = 0.0
+            for i in range(nc):
+                nt = max(nt, abs(rt[i] - ut[i]))
+            if nt < nres or nt <= tol * max(1.0, rm_norm(ut)):
+                for i in range(nc):
+                    u[i] = ut[i]
+                    res[i] = rt[i] - ut[i]
+                    for j in range(nc):
+                        Jm[i, j] = Jt[i, j]
+                for i in range(xt.shape[0]):
+                    out_x[i] = xt[i]
+                for i in range(3):
+                    inf_[i] = inf_t[i]
+                return True, nt, last_st
+        else:
+            last_st = st
+        lam *= 0.5
+    return False, nres, last_st
+
+
+@_inline
 def rm_newton(md, u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, info):
     """Newton's method for P(u) = u with the exact Jacobian and a backtracking (damped) fallback.
 
@@ -366,30 +405,27 @@ def rm_newton(md, u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, in
     distance to the fixed point) is that small too, or after one more full step once the residual is
     (so a multiplier near 1 cannot stop the iteration far from the fixed point, and integration
     noise cannot keep it going). A full Newton step is taken when it reduces the residual;
-    otherwise the step is halved (up to 20 times; a trial point where the map fails counts as no
-    reduction). info: [iterations, residual, flow time, inner status, steps, events]. Returns a
-    status code; on RM_OK out_u, out_J, out_x belong to the converged point.
+    otherwise the step is halved (`_line_search`). info: [iterations, residual, flow time, inner
+    status, steps, events]. Returns a status code; on RM_OK out_u, out_J, out_x belong to the
+    converged point.
     """
     nc = u0.shape[0]
+    n = xref.shape[0]
     u = u0.copy()
     r = np.empty(nc)
     Jm = np.empty((nc, nc))
-    ut = np.empty(nc)
-    rt = np.empty(nc)
-    Jt = np.empty((nc, nc))
-    n = xref.shape[0]
-    xt = np.empty(n)
+    trial = (np.empty(nc), np.empty(nc), np.empty((nc, nc)), np.empty(n), np.zeros(3))
     A = np.empty((nc, nc))
+    b = np.empty(nc)
     res = np.empty(nc)
     dvec = np.empty(nc)
     inf_ = np.zeros(3)
-    inf_t = np.zeros(3)
     info[0] = 0.0
     info[1] = math.inf
     info[3] = 0.0
     jac = nc >= 0  # a run-time True (a literal would make Numba compile rm_cycle_ws twice)
     ws = rm_workspace(md, n, nc)  # one workspace for every cycle of the search
-    st = rm_cycle_safe_ws(md, u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_, ws)
+    st = rm_cycle_ws(md, u, p, icfg, fcfg, xref, jac, r, Jm, out_x, inf_, ws)
     if st != RM_OK:
         info[3] = st
         return st
@@ -402,13 +438,9 @@ def rm_newton(md, u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, in
     while True:
         info[1] = nres
         scale = tol * max(1.0, rm_norm(u))
-        # Newton's correction d solves (DP - I) d = -(P(u) - u); |d| estimates the distance to the
-        # fixed point, which exceeds the residual by 1/|1 - lambda| for a multiplier lambda near 1
-        for i in range(nc):
-            for j in range(nc):
-                A[i, j] = Jm[i, j] - (1.0 if i == j else 0.0)
-            rt[i] = -res[i]
-        solved = rm_solve(A, rt, dvec)
+        # |d| estimates the distance to the fixed point, which exceeds the residual by
+        # 1/|1 - lambda| for a multiplier lambda near 1
+        solved = _newton_correction(Jm, res, A, b, dvec, nc)
         if nres <= scale and (polished or (solved and rm_norm(dvec) <= scale)):
             status = RM_OK
             break
@@ -421,33 +453,8 @@ def rm_newton(md, u0, p, icfg, fcfg, xref, tol, maxiter, out_u, out_J, out_x, in
         if nres <= scale:
             polished = True  # one more full step, then stop (the residual is at the tolerance)
         it += 1
-        lam = 1.0
-        accepted = False
-        last_st = RM_OK
-        for _h in range(21):
-            for i in range(nc):
-                ut[i] = u[i] + lam * dvec[i]
-            st = rm_cycle_safe_ws(md, ut, p, icfg, fcfg, xref, jac, rt, Jt, xt, inf_t, ws)
-            if st == RM_OK:
-                nt = 0.0
-                for i in range(nc):
-                    nt = max(nt, abs(rt[i] - ut[i]))
-                if nt < nres or nt <= tol * max(1.0, rm_norm(ut)):
-                    accepted = True
-                    nres = nt
-                    for i in range(nc):
-                        u[i] = ut[i]
-                        res[i] = rt[i] - ut[i]
-                        for j in range(nc):
-                            Jm[i, j] = Jt[i, j]
-                    for i in range(n):
-                        out_x[i] = xt[i]
-                    for i in range(3):
-                        inf_[i] = inf_t[i]
-                    break
-            else:
-                last_st = st
-            lam *= 0.5
+        accepted, nres, last_st = _line_search(md, p, icfg, fcfg, xref, tol, jac, nres, u, dvec, res, Jm, out_x,
+                                               inf_, trial, ws)
         if not accepted:
             if polished:
                 status = RM_OK  # the polishing step did not help: keep the converged point
@@ -475,7 +482,7 @@ def rm_batch(md, op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out
              q0, q1):
     """Tasks q0 .. q1-1 of a batch, without the GIL (the Python layer runs ranges of tasks on a
     pool of threads, checking for interrupts and reporting progress between them):
-    op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_safe_ws),
+    op RM_OP_MAP evaluates the map at U[q] with parameters PP[q] (rm_cycle_ws),
     op RM_OP_NEWTON runs rm_newton from the guess U[q]. Outputs are indexed by task; out_info has
     6 columns (the map uses the first 3). One workspace serves the range (a reused workspace gives
     the same bits as a fresh one, so no result depends on how the tasks are split or on the number
@@ -483,7 +490,7 @@ def rm_batch(md, op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out
     ws = rm_workspace(md, xref.shape[0], icfg[RM_I_NC])
     for q in range(q0, q1):
         if op == RM_OP_MAP:
-            out_status[q] = rm_cycle_safe_ws(md, U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
+            out_status[q] = rm_cycle_ws(md, U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
                                              out_X[q], out_info[q], ws)
         else:
             out_status[q] = rm_newton(md, U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
