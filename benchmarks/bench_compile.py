@@ -19,7 +19,9 @@ subtracted) and the part of it spent in LLVM (optimisation and machine code).
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -32,12 +34,22 @@ from pathlib import Path
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 
-def run(cache: Path, *args: str) -> float:
+CPU: dict[str, list[float]] = {}
+
+
+def run(cache: Path, *args: str, label: str = "") -> float:
+    """Wall-clock seconds of one command in a new process (its CPU seconds, user + system, are
+    recorded under ``label``: steadier than the wall clock on a shared machine)."""
     env = dict(os.environ, HYBAVG_CACHE_DIR=str(cache), PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run([sys.executable, "-m", "hybavg", "--quiet", *args], env=env, check=True,
                    stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if label:
+        CPU.setdefault(label, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return wall
 
 
 def model_text(i: int) -> str:
@@ -125,24 +137,27 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             base = Path(tmp)
             cache = base / "cache"
-            rows["engine (once)"].append(run(cache, "warmup"))
+            rows["engine (once)"].append(run(cache, "warmup", label="engine (once)"))
             engine = next(cache.glob("engine-*"))
             seeded = base / "seeded"
             seeded.mkdir(mode=0o700)
             shutil.copytree(engine, seeded / engine.name)
-            rows["first compare hopper"].append(run(seeded, "compare", "hopper"))
+            rows["first compare hopper"].append(run(seeded, "compare", "hopper", label="first compare hopper"))
             m = base / f"m{rep}.toml"
             m.write_text(model_text(rep))
             rows["first simulate, new model"].append(run(seeded, "simulate", str(m), "--x0", "th=0,r=1.5",
-                                                         "--t-max", "20"))
+                                                         "--t-max", "20", label="first simulate, new model"))
             m2 = base / f"n{rep}.toml"
             m2.write_text(model_text(rep + 100))
-            rows["first returnmap, new model"].append(run(seeded, "returnmap", str(m2)))
+            rows["first returnmap, new model"].append(run(seeded, "returnmap", str(m2),
+                                                          label="first returnmap, new model"))
             run(seeded, "returnmap", "hopper")
-            rows["warm returnmap hopper"].append(run(seeded, "returnmap", "hopper"))
+            rows["warm returnmap hopper"].append(run(seeded, "returnmap", "hopper", label="warm returnmap hopper"))
     print(f"time to first result (wall clock, median of {args.repeat}; each a new process)")
     for k, v in rows.items():
-        print(f"  {k:<30} {statistics.median(v):7.2f} s   (runs: {', '.join(f'{x:.2f}' for x in v)})")
+        cpu = CPU.get(k, [math.nan])
+        print(f"  {k:<30} {statistics.median(v):7.2f} s   (runs: {', '.join(f'{x:.2f}' for x in v)}; "
+              f"CPU {statistics.median(cpu):.2f} s)")
 
 
 if __name__ == "__main__":

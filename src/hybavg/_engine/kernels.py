@@ -8,10 +8,11 @@ guard tables and the addresses of its compiled functions (called through
 Entry points for other compiled code (for instance the return maps of :mod:`hybavg._engine.rmap`) are
 :func:`segment`, :func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
 :func:`apply_reset`, and the two factors of the event-to-event Jacobian, :func:`saltation` and
-:func:`reset_jacobian_product` (:func:`saltation_jacobian` composes them for Python callers). Status codes are the ``SEG_*`` constants,
-``info`` slots the ``INFO_*`` constants of the contract. Pass every argument of :func:`segment` with
-the types hybavg.simulate uses (floats as float64, ``method``/``nsamp``/``max_steps``/``fresh`` and
-``nvar`` as int64), so that one specialisation serves every caller; ``fresh`` is 2 for the first
+:func:`reset_jacobian_product` (:func:`saltation_jacobian` composes them for Python callers).
+Status codes are the ``SEG_*`` constants, ``info`` slots the ``INFO_*`` constants of the contract.
+Pass every argument of :func:`segment` with the types hybavg.simulate uses (floats as float64,
+``method``/``nsamp``/``max_steps``/``fresh`` and ``nvar`` as int64), so that one specialisation
+serves every caller; ``fresh`` is 2 for the first
 segment of a run, 1 for a segment that starts from a reset (or on a section), 0 to resume.
 
 Algorithms: DOP853 and Dormand-Prince 5(4) with the step-size control and the starting step of
