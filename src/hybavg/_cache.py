@@ -42,6 +42,13 @@ _root_env: tuple[str | None, str | None, str | None] | None = None
 _warned: set[str] = set()
 
 ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py")
+#: How the engine is compiled beyond Numba's defaults (part of the engine hash, so that a cache holds
+#: the code of one setting): LLVM's loop vectoriser is off for the engine's modules. Its loops run
+#: over a model's few states (N + N nc components), too few for the vectorised loop to run, so its
+#: run-time checks only cost time: measured, the return-map paths run 7-15% faster without it, the
+#: stance loop the same, and the compile is no slower (benchmarks/RESULTS.md).
+ENGINE_CODEGEN = "loop-vectorize=0"
+_ENGINE_SYMBOL = "6hybavg7_engine"  # in the mangled name of every function of hybavg._engine
 _MAGIC = b"HYBAVG-NBC1\n"
 
 
@@ -138,6 +145,7 @@ def engine_hash() -> str:
     for name in ENGINE_MODULES:
         h.update(name.encode())
         h.update(pkg.joinpath(name).read_bytes())
+    h.update(ENGINE_CODEGEN.encode())
     h.update(numba.__version__.encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:20]
@@ -282,9 +290,42 @@ def _install_lean_load(caching: Any) -> None:
     setattr(caching.Cache, "load_overload", load_overload)  # noqa: B010
 
 
+def _install_engine_codegen() -> None:
+    """Compile LLVM modules that hold engine code with the options of ``ENGINE_CODEGEN``."""
+    from numba.core import codegen, config
+
+    lib = codegen.CPUCodeLibrary
+    orig_functions = lib._optimize_functions
+    orig_final = lib._optimize_final_module
+
+    @contextlib.contextmanager
+    def engine_options(module: Any) -> Any:
+        if not any(_ENGINE_SYMBOL in f.name for f in module.functions if not f.is_declaration):
+            yield
+            return
+        saved = getattr(config, "LOOP_VECTORIZE")  # noqa: B009
+        setattr(config, "LOOP_VECTORIZE", 0)  # noqa: B010 (read when a pass manager is built; under Numba's lock)
+        try:
+            yield
+        finally:
+            setattr(config, "LOOP_VECTORIZE", saved)  # noqa: B010
+
+    def _optimize_functions(self, ll_module):
+        with engine_options(ll_module):
+            return orig_functions(self, ll_module)
+
+    def _optimize_final_module(self):
+        with engine_options(self._final_module):
+            return orig_final(self)
+
+    setattr(lib, "_optimize_functions", _optimize_functions)  # noqa: B010
+    setattr(lib, "_optimize_final_module", _optimize_final_module)  # noqa: B010
+
+
 def install_numba_hooks() -> None:
     """Point Numba's cache of hybavg's own functions into the safe directory, make its cache
-    files self-checking and its loads lean. Other users of Numba in the process are not affected."""
+    files self-checking and its loads lean, and compile the engine with ``ENGINE_CODEGEN``. Other
+    users of Numba in the process are not affected."""
     from numba.core import caching
 
     if getattr(caching, "_hybavg_hooks", False):
@@ -292,4 +333,5 @@ def install_numba_hooks() -> None:
     _install_locator(caching)
     _install_checked_files(caching)
     _install_lean_load(caching)
+    _install_engine_codegen()
     setattr(caching, "_hybavg_hooks", True)  # noqa: B010
