@@ -30,3 +30,22 @@ def test_every_simulation_path_shares_one_segment_specialisation() -> None:
     for method in ("DOP853", "RK45"):
         hybavg.simulate(system, x0, t_max=0.5, method=method)
     assert len(kernels.segment.signatures) == 1, kernels.segment.signatures
+
+
+def test_engine_codegen_options_are_part_of_the_engine_hash_and_leave_numba_as_it_was(monkeypatch) -> None:
+    from numba.core import config
+
+    from hybavg import _cache
+
+    before = config.LOOP_VECTORIZE
+    hybavg.simulate(hybavg.load_model("bouncing-ball"), {"h": 1.0, "v": 0.0}, t_max=0.5)
+    assert config.LOOP_VECTORIZE == before  # set only while an engine module is optimised
+    h = _cache.engine_hash()
+    _cache.engine_hash.cache_clear()
+    monkeypatch.setattr(_cache, "ENGINE_CODEGEN", _cache.ENGINE_CODEGEN + ",other")
+    try:
+        assert _cache.engine_hash() != h
+    finally:
+        _cache.engine_hash.cache_clear()
+        monkeypatch.undo()
+        assert _cache.engine_hash() == h
