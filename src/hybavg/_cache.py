@@ -32,6 +32,7 @@ import tempfile
 import threading
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 logger = logging.getLogger("hybavg")
 
@@ -41,6 +42,13 @@ _root_env: tuple[str | None, str | None, str | None] | None = None
 _warned: set[str] = set()
 
 ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py")
+#: How the engine is compiled beyond Numba's defaults (part of the engine hash, so that a cache holds
+#: the code of one setting): LLVM's loop vectoriser is off for the engine's modules. Its loops run
+#: over a model's few states (N + N nc components), too few for the vectorised loop to run, so its
+#: run-time checks only cost time: measured, the return-map paths run 7-15% faster without it, the
+#: stance loop the same, and the compile is no slower (benchmarks/RESULTS.md).
+ENGINE_CODEGEN = "loop-vectorize=0"
+_ENGINE_SYMBOL = "6hybavg7_engine"  # in the mangled name of every function of hybavg._engine
 _MAGIC = b"HYBAVG-NBC1\n"
 
 
@@ -137,6 +145,7 @@ def engine_hash() -> str:
     for name in ENGINE_MODULES:
         h.update(name.encode())
         h.update(pkg.joinpath(name).read_bytes())
+    h.update(ENGINE_CODEGEN.encode())
     h.update(numba.__version__.encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:20]
@@ -168,14 +177,16 @@ def atomic_write(path: Path, data: bytes) -> None:
 _ENGINE_DIR_NAME = str(Path(__file__).resolve().parent / "_engine")
 
 
-def install_numba_hooks() -> None:
-    """Point Numba's cache of hybavg's own functions into the safe directory and make its cache
-    files self-checking. Other users of Numba in the process are not affected."""
-    from numba.core import caching
+def _ours(obj) -> bool:
+    """Whether a Numba cache object lives in hybavg's cache directory."""
+    try:
+        return str(obj._cache_path).startswith(str(cache_root()))
+    except Exception:  # noqa: BLE001
+        return False
 
-    if getattr(caching, "_hybavg_hooks", False):
-        return
 
+def _install_locator(caching: Any) -> None:
+    """hybavg's cache locator, first in Numba's list: engine and generated model modules only."""
     class _HybavgLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
         """Engine modules: cached in engine-<hash>/, stamped with the engine hash. Generated model
         modules (in models/): cached beside them, stamped with their content hash."""
@@ -210,12 +221,9 @@ def install_numba_hooks() -> None:
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # noqa: B009 (renamed in 0.61)
     impl._locator_classes.insert(0, _HybavgLocator)
 
-    def _ours(obj) -> bool:
-        try:
-            return str(obj._cache_path).startswith(str(cache_root()))
-        except Exception:  # noqa: BLE001
-            return False
 
+def _install_checked_files(caching: Any) -> None:
+    """Self-checking cache files (atomic writes, a SHA-256 per entry, damaged entries discarded)."""
     orig_load_index = caching.IndexDataCacheFile._load_index
     orig_load_data = caching.IndexDataCacheFile._load_data
     orig_save_data = caching.IndexDataCacheFile._save_data
@@ -260,5 +268,70 @@ def install_numba_hooks() -> None:
     setattr(cls, "_load_index", _load_index)  # noqa: B010
     setattr(cls, "_load_data", _load_data)  # noqa: B010
     setattr(cls, "_save_data", _save_data)  # noqa: B010
-    setattr(caching, "_hybavg_hooks", True)  # noqa: B010
 
+
+def _install_lean_load(caching: Any) -> None:
+    """Loads from hybavg's cache without refreshing Numba's compiler (see below)."""
+    orig_load_overload = caching.Cache.load_overload
+
+    def load_overload(self, sig, target_context):
+        if not _ours(self):
+            return orig_load_overload(self, sig, target_context)
+        # Numba refreshes its whole compiler before it looks into a cache (it imports every
+        # lowering module, SciPy's BLAS among them, and installs their registries: most of a warm
+        # process's start-up). Machine code loaded from the cache needs only the runtime (NRT);
+        # on a miss Numba compiles, and its compiler refreshes itself first.
+        from numba.core.runtime import rtsys
+
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    setattr(caching.Cache, "load_overload", load_overload)  # noqa: B010
+
+
+def _install_engine_codegen() -> None:
+    """Compile LLVM modules that hold engine code with the options of ``ENGINE_CODEGEN``."""
+    from numba.core import codegen, config
+
+    lib = codegen.CPUCodeLibrary
+    orig_functions = lib._optimize_functions
+    orig_final = lib._optimize_final_module
+
+    @contextlib.contextmanager
+    def engine_options(module: Any) -> Any:
+        if not any(_ENGINE_SYMBOL in f.name for f in module.functions if not f.is_declaration):
+            yield
+            return
+        saved = getattr(config, "LOOP_VECTORIZE")  # noqa: B009
+        setattr(config, "LOOP_VECTORIZE", 0)  # noqa: B010 (read when a pass manager is built; under Numba's lock)
+        try:
+            yield
+        finally:
+            setattr(config, "LOOP_VECTORIZE", saved)  # noqa: B010
+
+    def _optimize_functions(self, ll_module):
+        with engine_options(ll_module):
+            return orig_functions(self, ll_module)
+
+    def _optimize_final_module(self):
+        with engine_options(self._final_module):
+            return orig_final(self)
+
+    setattr(lib, "_optimize_functions", _optimize_functions)  # noqa: B010
+    setattr(lib, "_optimize_final_module", _optimize_final_module)  # noqa: B010
+
+
+def install_numba_hooks() -> None:
+    """Point Numba's cache of hybavg's own functions into the safe directory, make its cache
+    files self-checking and its loads lean, and compile the engine with ``ENGINE_CODEGEN``. Other
+    users of Numba in the process are not affected."""
+    from numba.core import caching
+
+    if getattr(caching, "_hybavg_hooks", False):
+        return
+    _install_locator(caching)
+    _install_checked_files(caching)
+    _install_lean_load(caching)
+    _install_engine_codegen()
+    setattr(caching, "_hybavg_hooks", True)  # noqa: B010
