@@ -54,11 +54,11 @@ from .return_map import FixedPoint as FixedPoint
 from .return_map import FixedPointBatch as FixedPointBatch
 from .return_map import ReturnMap as ReturnMap
 from .return_map import ReturnMapResult as ReturnMapResult
-from .return_map import Status as ReturnMapStatus
+from .return_map import ReturnMapStatus as ReturnMapStatus
 from .return_map import return_map as return_map
 from .simulate import Event as Event
 from .simulate import HybridTrajectory as HybridTrajectory
-from .simulate import Status as Status
+from .simulate import SimulationStatus as SimulationStatus
 from .simulate import simulate as simulate
 from .sweep import SweepPlot as SweepPlot
 from .sweep import SweepResult as SweepResult
@@ -92,7 +92,7 @@ __all__ = [
     "ReturnMap",
     "ReturnMapResult",
     "ReturnMapStatus",
-    "Status",
+    "SimulationStatus",
     "SweepPlot",
     "SweepResult",
     "__version__",

@@ -67,10 +67,11 @@ if TYPE_CHECKING:
     from ._codegen import CompiledModel
     from .model import HybridSystem
 
-__all__ = ["BatchResult", "FixedPoint", "FixedPointBatch", "ReturnMap", "ReturnMapResult", "Status", "return_map"]
+__all__ = ["BatchResult", "FixedPoint", "FixedPointBatch", "ReturnMap", "ReturnMapResult", "ReturnMapStatus",
+           "return_map"]
 
 
-class Status(enum.IntEnum):
+class ReturnMapStatus(enum.IntEnum):
     """Outcome of one return-map evaluation or fixed-point search (the ``RM_*`` codes of
     :mod:`hybavg._engine.contract`)."""
 
@@ -106,54 +107,55 @@ class Status(enum.IntEnum):
 
 
 _MESSAGES = {
-    Status.OK: "success",
-    Status.GUARD_NOT_REACHED: "the section guard was not reached within max_time",
-    Status.MAX_STEPS: "the section guard was not reached within max_steps integration steps",
-    Status.FLOW_NONFINITE: "the vector field became non-finite (the orbit left the model's domain)",
-    Status.RESET_NONFINITE: "a reset gave a non-finite state (the orbit left the reset's domain)",
-    Status.STEP_UNDERFLOW: "the step size underflowed (singular or non-smooth vector field)",
-    Status.MAX_EVENTS: "more than max_events resets before the section guard fired",
-    Status.SECTION_START: "the point cannot be placed on the section (gamma = 0 not solvable there, or "
+    ReturnMapStatus.OK: "success",
+    ReturnMapStatus.GUARD_NOT_REACHED: "the section guard was not reached within max_time",
+    ReturnMapStatus.MAX_STEPS: "the section guard was not reached within max_steps integration steps",
+    ReturnMapStatus.FLOW_NONFINITE: "the vector field became non-finite (the orbit left the model's domain)",
+    ReturnMapStatus.RESET_NONFINITE: "a reset gave a non-finite state (the orbit left the reset's domain)",
+    ReturnMapStatus.STEP_UNDERFLOW: "the step size underflowed (singular or non-smooth vector field)",
+    ReturnMapStatus.MAX_EVENTS: "more than max_events resets before the section guard fired",
+    ReturnMapStatus.SECTION_START: "the point cannot be placed on the section (gamma = 0 not solvable there, or "
                           "outside the guard's 'where' region)",
-    Status.OFF_SECTION: "the cycle does not end on the section x1 = 0 (pi_1 R is not 0, Def. 1(v)(a))",
-    Status.PHASE_RATE: "the phase rate became <= 0 (the averaging form needs it positive; docs/paper-notes.md#6)",
-    Status.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
-    Status.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
+    ReturnMapStatus.OFF_SECTION: "the cycle does not end on the section x1 = 0 (pi_1 R is not 0, Def. 1(v)(a))",
+    ReturnMapStatus.PHASE_RATE: ("the phase rate became <= 0 (the averaging form needs it positive; "
+                                 "docs/paper-notes.md#6)"),
+    ReturnMapStatus.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
+    ReturnMapStatus.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
                          "the model's domain",
-    Status.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
+    ReturnMapStatus.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
                          "(an unstable orbit that does not return?)",
-    Status.SLIDING: "the orbit reached a sliding (chattering) surface: both sides' flows point into a guard, "
+    ReturnMapStatus.SLIDING: "the orbit reached a sliding (chattering) surface: both sides' flows point into a guard, "
                     "so the modes would switch without time advancing",
-    Status.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
-    Status.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
+    ReturnMapStatus.NEWTON_MAXITER: "Newton's method did not converge within maxiter iterations",
+    ReturnMapStatus.NEWTON_STAGNATED: "Newton's method stalled: no damped step reduced the residual (integration "
                              "noise above tol?)",
-    Status.NEWTON_SINGULAR: "DP - I is singular (a unit multiplier): Newton's step is undefined",
-    Status.NEWTON_DIVERGED: "Newton's method diverged",
+    ReturnMapStatus.NEWTON_SINGULAR: "DP - I is singular (a unit multiplier): Newton's step is undefined",
+    ReturnMapStatus.NEWTON_DIVERGED: "Newton's method diverged",
 }
 
 _REASONS = {
-    Status.OK: "ok",
-    Status.GUARD_NOT_REACHED: "guard not reached",
-    Status.MAX_STEPS: "guard not reached",
-    Status.MAX_EVENTS: "guard not reached",
-    Status.VAR_OVERFLOW: "guard not reached",
-    Status.FLOW_NONFINITE: "left the domain",
-    Status.RESET_NONFINITE: "left the domain",
-    Status.STEP_UNDERFLOW: "left the domain",
-    Status.PHASE_RATE: "left the domain",
-    Status.MODEL_RAISED: "left the domain",
-    Status.SECTION_START: "off the section",
-    Status.OFF_SECTION: "off the section",
-    Status.TANGENTIAL: "grazing",
-    Status.SLIDING: "sliding",
-    Status.NEWTON_MAXITER: "diverged",
-    Status.NEWTON_STAGNATED: "diverged",
-    Status.NEWTON_DIVERGED: "diverged",
-    Status.NEWTON_SINGULAR: "singular",
+    ReturnMapStatus.OK: "ok",
+    ReturnMapStatus.GUARD_NOT_REACHED: "guard not reached",
+    ReturnMapStatus.MAX_STEPS: "guard not reached",
+    ReturnMapStatus.MAX_EVENTS: "guard not reached",
+    ReturnMapStatus.VAR_OVERFLOW: "guard not reached",
+    ReturnMapStatus.FLOW_NONFINITE: "left the domain",
+    ReturnMapStatus.RESET_NONFINITE: "left the domain",
+    ReturnMapStatus.STEP_UNDERFLOW: "left the domain",
+    ReturnMapStatus.PHASE_RATE: "left the domain",
+    ReturnMapStatus.MODEL_RAISED: "left the domain",
+    ReturnMapStatus.SECTION_START: "off the section",
+    ReturnMapStatus.OFF_SECTION: "off the section",
+    ReturnMapStatus.TANGENTIAL: "grazing",
+    ReturnMapStatus.SLIDING: "sliding",
+    ReturnMapStatus.NEWTON_MAXITER: "diverged",
+    ReturnMapStatus.NEWTON_STAGNATED: "diverged",
+    ReturnMapStatus.NEWTON_DIVERGED: "diverged",
+    ReturnMapStatus.NEWTON_SINGULAR: "singular",
 }
 
 
-def _map_error(status: Status, where: str) -> ReturnMapError:
+def _map_error(status: ReturnMapStatus, where: str) -> ReturnMapError:
     """The exception for a failed evaluation."""
     msg = f"{where}: {status.message}"
     if status.reason == "guard not reached":
@@ -201,7 +203,7 @@ class ReturnMapResult:
     x_end : ndarray (N,)
         The full state where the cycle ended (after the section reset for a reset-image section,
         before it for a guard section; where it stopped on failure).
-    status : Status
+    status : ReturnMapStatus
     steps, events : int
         Accepted integration steps and resets of the cycle.
     """
@@ -211,14 +213,14 @@ class ReturnMapResult:
     jacobian: np.ndarray | None
     flow_time: float
     x_end: np.ndarray
-    status: Status
+    status: ReturnMapStatus
     steps: int
     events: int
 
     @property
     def success(self) -> bool:
         """True when the cycle reached the section."""
-        return self.status == Status.OK
+        return self.status == ReturnMapStatus.OK
 
     @property
     def message(self) -> str:
@@ -264,7 +266,7 @@ class FixedPoint:
         Where the section lies (see :func:`return_map`).
     steps, events : int
         Integration steps and resets of the final cycle.
-    status : Status
+    status : ReturnMapStatus
         The return map's status at the fixed point (OK when it was found).
     """
 
@@ -282,12 +284,12 @@ class FixedPoint:
     model: str
     steps: int = 0
     events: int = 0
-    status: Status = Status.OK
+    status: ReturnMapStatus = ReturnMapStatus.OK
 
     @property
     def success(self) -> bool:
         """Always True: a failed search raises :class:`~hybavg.errors.FixedPointError`."""
-        return self.status == Status.OK
+        return self.status == ReturnMapStatus.OK
 
     @property
     def message(self) -> str:
@@ -314,7 +316,7 @@ class FixedPoint:
         Strict JSON: a number that is not finite (a Jacobian entry that overflowed, say, and the
         multipliers and spectral radius computed from it) is ``null``, and ``"non_finite"`` then maps
         the path of each null to why (``"nan"``, ``"inf"``, ``"-inf"``); ``"status"`` is the search's
-        :class:`Status` name.
+        :class:`ReturnMapStatus` name.
         """
         from ._json import json_safe
 
@@ -365,7 +367,7 @@ class BatchResult:
     flow_time : ndarray (M,)
     x_end : ndarray (M, N)
     status : ndarray (M,) of int
-        :class:`Status` codes.
+        :class:`ReturnMapStatus` codes.
     param_names : tuple of str
     """
 
@@ -381,7 +383,7 @@ class BatchResult:
     @property
     def ok(self) -> np.ndarray:
         """Boolean mask of the successful evaluations."""
-        return self.status == Status.OK
+        return self.status == ReturnMapStatus.OK
 
     @property
     def success(self) -> bool:
@@ -406,7 +408,7 @@ class FixedPointBatch:
     flow_time, residual : ndarray (M,)
     iterations : ndarray (M,) of int
     status : ndarray (M,) of int
-        :class:`Status` codes: OK, a NEWTON_* code, or the map's code where it failed.
+        :class:`ReturnMapStatus` codes: OK, a NEWTON_* code, or the map's code where it failed.
     param_names : tuple of str
     """
 
@@ -424,7 +426,7 @@ class FixedPointBatch:
     @property
     def ok(self) -> np.ndarray:
         """Boolean mask of the converged searches."""
-        return self.status == Status.OK
+        return self.status == ReturnMapStatus.OK
 
     @property
     def spectral_radius(self) -> np.ndarray:
@@ -644,7 +646,7 @@ class ReturnMap:
         u = self._point(x2)
         code, out_u, out_J, out_x, info6 = self._one(_OP_MAP, u, bool(jacobian))
         info = info6[:3]
-        st = Status.OK if code == 0 else Status(int(code))
+        st = ReturnMapStatus.OK if code == 0 else ReturnMapStatus(int(code))
         if code != 0:
             out_u[:] = np.nan
             out_J[:] = np.nan
@@ -662,14 +664,14 @@ class ReturnMap:
         """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
         code, u, out_u, _ = self._cycle(x2, False)
         if code != 0:
-            raise _map_error(Status(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
+            raise _map_error(ReturnMapStatus(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
         return out_u
 
     def jacobian(self, x2: Any) -> np.ndarray:
         """DP(x2) from the variational equations with the saltation correction at each event."""
         code, u, _, out_J = self._cycle(x2, True)
         if code != 0:
-            raise _map_error(Status(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
+            raise _map_error(ReturnMapStatus(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
                                                 f"{self._named(u)}")
         return out_J
 
@@ -701,7 +703,7 @@ class ReturnMap:
         ------
         FixedPointError
             With ``reason`` 'diverged', 'left the domain', 'guard not reached', 'off the section',
-            'grazing', 'sliding' or 'singular', and ``status`` (a :class:`Status`).
+            'grazing', 'sliding' or 'singular', and ``status`` (a :class:`ReturnMapStatus`).
         """
         if not (tol > 0 and math.isfinite(tol)):
             raise FixedPointError(f"tol must be positive and finite, got {tol!r}")
@@ -709,14 +711,14 @@ class ReturnMap:
         nc = self.dimension
         code, out_u, out_J, out_x, info = self._one(_OP_NEWTON, u0, True, float(tol), int(maxiter))
         if code != 0:
-            st = Status(int(code))
-            inner = Status(int(info[3])) if int(info[3]) else st
+            st = ReturnMapStatus(int(code))
+            inner = ReturnMapStatus(int(info[3])) if int(info[3]) else st
             what = (f"fixed point of the return map of {self.system.name!r} from "
                     f"{self._named(u0)}")
             if int(info[0]) == 0 and inner.reason not in ("diverged", "singular"):
                 detail = f"the map fails at the guess: {inner.message}"
-            elif st in (Status.NEWTON_MAXITER, Status.NEWTON_STAGNATED, Status.NEWTON_DIVERGED,
-                        Status.NEWTON_SINGULAR):
+            elif st in (ReturnMapStatus.NEWTON_MAXITER, ReturnMapStatus.NEWTON_STAGNATED,
+                        ReturnMapStatus.NEWTON_DIVERGED, ReturnMapStatus.NEWTON_SINGULAR):
                 detail = f"{st.message} (after {int(info[0])} iteration(s), residual {info[1]:.3g})"
             else:
                 detail = (f"Newton's iterates left the map's domain ({inner.message}); "
@@ -732,7 +734,7 @@ class ReturnMap:
     def _fixed_point_common(self) -> dict[str, Any]:
         """The fields of a :class:`FixedPoint` that are the same for every fixed point of this map."""
         return {"coords": self.coords, "section": self.section, "on": self.on, "model": self.system.name,
-                "status": Status.OK}
+                "status": ReturnMapStatus.OK}
 
     # ------------------------------------------------------------------ batches
     def batch(self, points: Any, params: Any = None, *, jacobian: bool = False,
@@ -785,7 +787,7 @@ class ReturnMap:
             run_batch(self._compiled.md, _OP_MAP, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, bool(jacobian), 1.0, 0, out_U, out_J, out_X, out_info,
                       out_status, workers=workers, progress=progress)
-        bad = out_status != Status.OK
+        bad = out_status != ReturnMapStatus.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
         return BatchResult(points=U, params=PP, values=out_U, jacobians=out_J if jacobian else None,
@@ -827,7 +829,7 @@ class ReturnMap:
             run_batch(self._compiled.md, _OP_NEWTON, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, True, float(tol), int(maxiter), out_U, out_J, out_X,
                       out_info, out_status, workers=workers, progress=progress)
-        bad = out_status != Status.OK
+        bad = out_status != ReturnMapStatus.OK
         out_U[bad] = np.nan
         out_J[bad] = np.nan
         eig = np.full((M, nc), np.nan, dtype=complex)

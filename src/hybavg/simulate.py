@@ -68,7 +68,7 @@ from .errors import FlowError, PhaseRateError, ResetError, SimulationError
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-__all__ = ["Event", "HybridTrajectory", "Segment", "Status", "simulate", "resolve_compiled"]
+__all__ = ["Event", "HybridTrajectory", "Segment", "SimulationStatus", "simulate", "resolve_compiled"]
 
 from ._engine.contract import (
     INFO_AUX,
@@ -116,7 +116,7 @@ _ZENO_SPREAD = 0.05
 _T = TypeVar("_T")
 
 
-class Status(enum.Enum):
+class SimulationStatus(enum.Enum):
     """Why a simulation stopped."""
 
     T_MAX = "t_max"                          # reached t_max
@@ -133,7 +133,7 @@ class Status(enum.Enum):
     @property
     def success(self) -> bool:
         """True for the statuses that mean "ran as asked"."""
-        return self in (Status.T_MAX, Status.MAX_EVENTS, Status.GUARD_REACHED)
+        return self in (SimulationStatus.T_MAX, SimulationStatus.MAX_EVENTS, SimulationStatus.GUARD_REACHED)
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -201,7 +201,7 @@ class HybridTrajectory:
         The model's name.
     state_names, mode_names : tuple of str
         The system's states (the columns of ``x``) and modes.
-    status : Status
+    status : SimulationStatus
         Why the run stopped (``success`` tells whether that was a requested reason).
     message : str
         The same in words.
@@ -234,7 +234,7 @@ class HybridTrajectory:
     model: str
     state_names: tuple[str, ...]
     mode_names: tuple[str, ...]
-    status: Status
+    status: SimulationStatus
     message: str
     t0: float
     t_final: float
@@ -687,7 +687,7 @@ class _Context:
 class _Stop:
     """Why and where a run stopped."""
 
-    status: Status
+    status: SimulationStatus
     message: str
     zeno_time: float | None = None
     grazing_guard: str | None = None
@@ -730,13 +730,13 @@ def _stop_status(ctx: _Context, code: int, t: float, x: np.ndarray, m: int, info
     names, mode_names, guard_names = ctx.names, ctx.mode_names, ctx.guard_names
     if code == SEG_T_END:
         if ctx.until is not None:
-            return _Stop(Status.GUARD_NOT_REACHED, f"guard {ctx.until!r} was not reached before t_max = "
+            return _Stop(SimulationStatus.GUARD_NOT_REACHED, f"guard {ctx.until!r} was not reached before t_max = "
                          f"{ctx.t_max:g} ({n_events} other events)")
-        return _Stop(Status.T_MAX, f"reached t_max = {ctx.t_max:g} after {n_events} events")
+        return _Stop(SimulationStatus.T_MAX, f"reached t_max = {ctx.t_max:g} after {n_events} events")
     if code == SEG_MAX_STEPS:
-        return _Stop(Status.MAX_STEPS, f"step budget max_steps = {ctx.max_steps} spent at t = {t:.17g}")
+        return _Stop(SimulationStatus.MAX_STEPS, f"step budget max_steps = {ctx.max_steps} spent at t = {t:.17g}")
     if code == SEG_STEP_TOO_SMALL:
-        return _Stop(Status.STEP_TOO_SMALL, f"step size fell below the time resolution at t = {t:.17g}, "
+        return _Stop(SimulationStatus.STEP_TOO_SMALL, f"step size fell below the time resolution at t = {t:.17g}, "
                      f"x = {_fmt_state(names, x)} in mode {mode_names[m]!r}")
     if code == SEG_FLOW_NONFINITE:
         _raise(FlowError, f"the flow of mode {mode_names[m]!r} is not finite at t = {t:.17g}, "
@@ -754,14 +754,14 @@ def _stop_status(ctx: _Context, code: int, t: float, x: np.ndarray, m: int, info
     g = int(info[INFO_GUARD])
     if code == SEG_SLIDING:
         to = mode_names[int(info[INFO_AUX])]
-        return _Stop(Status.SLIDING,
+        return _Stop(SimulationStatus.SLIDING,
                      f"sliding surface at guard {guard_names[g]!r} of mode {mode_names[m]!r}: at t = {t:.17g}, "
                      f"x = {_fmt_state(names, x)} the flow moves into the guard's firing side, and in mode "
                      f"{to!r}, where it leads, the flow points back and fires at once (both sides' flows "
                      "point into the surface; the run would switch modes without time advancing); not reset",
                      sliding_guard=guard_names[g])
     if code == SEG_GRAZING:
-        return _Stop(Status.GRAZING, f"guard {guard_names[g]!r} of mode {mode_names[m]!r} is touched "
+        return _Stop(SimulationStatus.GRAZING, f"guard {guard_names[g]!r} of mode {mode_names[m]!r} is touched "
                      f"tangentially (grazing) at t = {t:.17g}, x = {_fmt_state(names, x)}; not reset",
                      grazing_guard=guard_names[g])
     raise AssertionError(f"unknown engine status {code}")  # pragma: no cover
@@ -776,16 +776,16 @@ def _after_event(ctx: _Context, rec: _Record, ne: int, until_index: int, max_eve
         # (an event of the `until` guard at t0 itself, a run started on the guard moving into its
         # firing side, is applied and recorded; the run goes on to the guard's next firing, as the
         # return map on that guard does)
-        return _Stop(Status.GUARD_REACHED, f"guard {ctx.until!r} fired at t = {t:.17g}", after_event=True)
+        return _Stop(SimulationStatus.GUARD_REACHED, f"guard {ctx.until!r} fired at t = {t:.17g}", after_event=True)
     if ne >= max_events:
-        return _Stop(Status.MAX_EVENTS, f"stopped after max_events = {max_events} events at t = {t:.17g}",
+        return _Stop(SimulationStatus.MAX_EVENTS, f"stopped after max_events = {max_events} events at t = {t:.17g}",
                      after_event=True)
     zt = zeno_estimate(rec.ev_t[max(0, ne - (_ZENO_WINDOW + 2)):ne].tolist())
     # Declare Zeno only when the accumulation point lies within the horizon and the run has come
     # within the time resolution of it: before that every event is still resolvable, and a run
     # whose horizon ends first is an ordinary T_MAX run.
     if zt is not None and zt <= ctx.t_max and zt - t <= zeno_resolution * (zt - t0):
-        return _Stop(Status.ZENO, f"Zeno: inter-event times shrink geometrically; accumulation time ~ "
+        return _Stop(SimulationStatus.ZENO, f"Zeno: inter-event times shrink geometrically; accumulation time ~ "
                      f"{zt:.12g} (stopped after {ne} events at t = {t:.17g})", zeno_time=zt, after_event=True)
     dt = float(rec.ev_t[ne - 1] - rec.ev_t[ne - 2]) if ne >= 2 else math.inf
     if dt <= _ZENO_SAME_TIME_ULPS * math.ulp(abs(t)):
@@ -794,12 +794,12 @@ def _after_event(ctx: _Context, rec: _Record, ne: int, until_index: int, max_eve
         # point time that cannot separate them, which is said, not hidden
         moved = _moved(rec.xp[ne - 2], rec.xm[ne - 1], rtol, atol)
         if moved:
-            return _Stop(Status.TIME_RESOLUTION,
+            return _Stop(SimulationStatus.TIME_RESOLUTION,
                          f"events {ne - 1} and {ne} at t = {t:.17g} are {dt:.3g} apart, within "
                          f"{_ZENO_SAME_TIME_ULPS:g} ulps of t (ulp = {math.ulp(abs(t)):.3g}), but the orbit moved "
                          "between them: float64 time cannot separate events here (start nearer t = 0, "
                          "or use a longer unit of time)", after_event=True)
-        return _Stop(Status.ZENO, f"Zeno: events {ne - 1} and {ne} are within the time resolution at "
+        return _Stop(SimulationStatus.ZENO, f"Zeno: events {ne - 1} and {ne} are within the time resolution at "
                      f"t = {t:.17g}", zeno_time=t, after_event=True)
     return None
 

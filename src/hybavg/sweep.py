@@ -42,7 +42,7 @@ import sympy as sp
 from . import stability
 from .errors import HybavgError, ParameterError, ReturnMapError
 from .model import HybridSystem
-from .return_map import ReturnMap, Status, return_map
+from .return_map import ReturnMap, ReturnMapStatus, return_map
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -127,17 +127,17 @@ class SweepResult:
     @property
     def ok(self) -> np.ndarray:
         """Boolean mask of the points whose true fixed point was found."""
-        return self.status == Status.OK
+        return self.status == ReturnMapStatus.OK
 
     @property
     def status_names(self) -> list[str]:
         """Status names ('OK', 'NEWTON_DIVERGED', ...) per point."""
-        return [Status(int(s)).name if s >= 0 else "NOT_COMPUTED" for s in self.status]
+        return [ReturnMapStatus(int(s)).name if s >= 0 else "NOT_COMPUTED" for s in self.status]
 
     @property
     def messages(self) -> list[str]:
         """A sentence per point saying what happened to the true fixed-point search."""
-        return [Status(int(s)).message if s >= 0 else "not computed" for s in self.status]
+        return [ReturnMapStatus(int(s)).message if s >= 0 else "not computed" for s in self.status]
 
     @property
     def spectral_radius(self) -> np.ndarray:
@@ -665,7 +665,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
         rows = idx[:, j]
         U = U0[rows].copy()
         if prev is not None:
-            good = out["status"][prev] == Status.OK
+            good = out["status"][prev] == ReturnMapStatus.OK
             U[good] = out["x2"][prev[good]]
         fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers, progress=progress)
         out["x2"][rows] = fb.x2

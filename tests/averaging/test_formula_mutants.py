@@ -189,7 +189,7 @@ def test_dop853_dense_samples_as_accurate_as_scipy_at_rtol_1e6() -> None:
     system = hybavg.load_model("vanderpol")
     traj = hybavg.simulate(system, _vdp_start(system), rtol=rtol, atol=atol, samples_per_step=k,
                            t_max=_vdp_t_end(system))
-    assert traj.status is hybavg.Status.T_MAX and traj.n_events == 0 and len(traj.segments) == 1
+    assert traj.status is hybavg.SimulationStatus.T_MAX and traj.n_events == 0 and len(traj.segments) == 1
     seg = traj.segments[0]
     t, x = seg.t, seg.x
     f = _vdp_rhs(system)

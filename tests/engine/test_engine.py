@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from scipy.stats import linregress
 
 from hybavg._engine import kernels as K
-from hybavg.simulate import Status, simulate
+from hybavg.simulate import SimulationStatus, simulate
 
 from ._kernel_harness import GuardSpec, ModeSpec, harness_model
 
@@ -204,7 +204,7 @@ def test_cubic_three_roots_default_settings(eng):
     xs = [e.x_minus[0] for e in tr.events]
     np.testing.assert_allclose(xs, [-6.0, -2.0, 2.0], atol=1e-10)
     np.testing.assert_allclose(tr.event_times, [2.0, 6.0, 10.0], atol=1e-10)
-    assert tr.status is Status.T_MAX
+    assert tr.status is SimulationStatus.T_MAX
 
 
 @pytest.mark.parametrize("scale", [1e-8, 1e8])
@@ -220,12 +220,12 @@ def test_near_grazing_pair_both_found(eng):
     tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=5.0, params={"c": c})
     d = math.acos(c)
     np.testing.assert_allclose(tr.event_times, [math.pi - d, math.pi + d], atol=1e-9)
-    assert tr.status is Status.T_MAX
+    assert tr.status is SimulationStatus.T_MAX
 
 
 def test_exact_touch_is_grazing(eng):
     tr = simulate(eng, {"x": -1.0, "y": 0.0}, mode="osc", t_max=5.0, params={"c": 1.0})
-    assert tr.status is Status.GRAZING
+    assert tr.status is SimulationStatus.GRAZING
     assert tr.n_events == 0
     assert abs(tr.t_final - math.pi) < 1e-4
     assert tr.grazing_guard == "level"
@@ -275,7 +275,7 @@ def test_pole_is_not_an_event(eng):
 def test_guard_that_stays_zero_never_fires(eng):
     tr = simulate(eng, {"x": 3.2, "y": 0.0}, mode="tan", t_max=1.0)   # tan has no zero in (3.2, 4.2)
     assert tr.n_events == 0
-    assert tr.status is Status.T_MAX
+    assert tr.status is SimulationStatus.T_MAX
 
 
 def test_linear_flow_step_growth_does_not_skip_guards(eng):
@@ -319,7 +319,7 @@ def test_near_grazing_pairs_always_found(eng, d, rtol_exp, sign):
         want = [t1, 2 * math.pi - t1]
     else:           # up at t1 (just after the start at x = -1), the pair around 2 pi
         want = [t1, 2 * math.pi - t1, 2 * math.pi + t1]
-    assert tr.status is Status.T_MAX, tr.message
+    assert tr.status is SimulationStatus.T_MAX, tr.message
     np.testing.assert_allclose(tr.event_times, want, atol=1e-7)
 
 
@@ -336,5 +336,5 @@ def test_periodic_guard_on_an_exact_flow(eng, c, k, x0, rtol_exp):
     n = np.arange(-2, 9)
     roots = np.sort(np.concatenate([a + 2 * math.pi * n, math.pi - a + 2 * math.pi * n])) - x0
     want = roots[(roots > 0) & (roots < 40.0)]
-    assert tr.status is Status.T_MAX, tr.message
+    assert tr.status is SimulationStatus.T_MAX, tr.message
     np.testing.assert_allclose(tr.event_times, want, atol=1e-8)

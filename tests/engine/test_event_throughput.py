@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import hybavg
-from hybavg.simulate import Status
+from hybavg.simulate import SimulationStatus
 
 G = 9.81
 
@@ -25,7 +25,7 @@ def test_hundred_thousand_events_with_bounded_memory() -> None:
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert tr.status is Status.MAX_EVENTS and tr.n_events == n
+    assert tr.status is SimulationStatus.MAX_EVENTS and tr.n_events == n
     t_fall = math.sqrt(2.0 / G)
     k = np.arange(1, n + 1)
     assert np.max(np.abs(tr.event_times - t_fall * (2 * k - 1))) < 1e-6 * n * t_fall

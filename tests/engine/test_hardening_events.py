@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import hybavg
-from hybavg.simulate import _ZENO_MAX_RATIO, _ZENO_SPREAD, _ZENO_WINDOW, Status, zeno_estimate
+from hybavg.simulate import _ZENO_MAX_RATIO, _ZENO_SPREAD, _ZENO_WINDOW, SimulationStatus, zeno_estimate
 
 simulate_module = importlib.import_module("hybavg.simulate")
 G = 9.81
@@ -83,10 +83,10 @@ def test_zeno_bookkeeping_is_constant_per_event(monkeypatch: pytest.MonkeyPatch)
 
     monkeypatch.setattr(simulate_module, "zeno_estimate", spy)
     traj = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 1.0}, t_max=1e9, max_events=300)
-    assert traj.status is Status.MAX_EVENTS and traj.n_events == 300
+    assert traj.status is SimulationStatus.MAX_EVENTS and traj.n_events == 300
     assert sizes == []
     traj = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 0.8}, t_max=100.0)
-    assert traj.status is Status.ZENO
+    assert traj.status is SimulationStatus.ZENO
     # every event from the third on (ratio 0.8) is a candidate: the estimator sees each, with a window
     assert len(sizes) == traj.n_events - 2 and max(sizes) <= _ZENO_WINDOW + 2
 
@@ -96,7 +96,7 @@ def test_many_elastic_bounces_keep_every_event() -> None:
     n = 20_000
     traj = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, params={"e": 1.0, "g": G}, t_max=1e9,
                            max_events=n)
-    assert traj.status is Status.MAX_EVENTS and traj.n_events == n
+    assert traj.status is SimulationStatus.MAX_EVENTS and traj.n_events == n
     t_fall = math.sqrt(2.0 / G)
     k = np.arange(1, n + 1)
     assert np.max(np.abs(traj.event_times - t_fall * (2 * k - 1))) < 1e-6 * n * t_fall

@@ -9,7 +9,7 @@ import math
 import pytest
 
 import hybavg
-from hybavg.simulate import Status
+from hybavg.simulate import SimulationStatus
 
 from ._event_models import ball
 
@@ -31,7 +31,7 @@ def test_impact_through_a_multiple_root(expr: str, h0: float, h_hit: float) -> N
     """Dropped from h0 at rest: the impact where h reaches h_hit, at t = sqrt(2 (h0 - h_hit)/g) with
     v = -sqrt(2 g (h0 - h_hit)); one reset, no GRAZING."""
     tr = hybavg.simulate(ball(expr, reset_h=repr(h_hit)), {"h": h0, "v": 0.0}, t_max=2.0, max_events=1)
-    assert tr.status is Status.MAX_EVENTS, tr.message
+    assert tr.status is SimulationStatus.MAX_EVENTS, tr.message
     ev = tr.events[0]
     drop = h0 - h_hit
     assert ev.t == pytest.approx(math.sqrt(2.0 * drop / G), abs=1e-12)
@@ -43,7 +43,7 @@ def test_elastic_bounces_on_a_cubic_guard_keep_every_impact() -> None:
     """e = 1 with guard h**3: impacts at (2k + 1) sqrt(2/g), as with the guard h."""
     tr = hybavg.simulate(ball("h**3"), {"h": 1.0, "v": 0.0}, t_max=10.0)
     ref = hybavg.simulate(ball("h"), {"h": 1.0, "v": 0.0}, t_max=10.0)
-    assert tr.status is Status.T_MAX and tr.n_events == ref.n_events == 11
+    assert tr.status is SimulationStatus.T_MAX and tr.n_events == ref.n_events == 11
     t1 = math.sqrt(2.0 / G)
     for k, e in enumerate(tr.events):
         assert e.t == pytest.approx((2 * k + 1) * t1, abs=1e-9)
@@ -54,7 +54,7 @@ def test_multiple_root_under_time_scaling(g: float) -> None:
     """The same drop in another unit of time: impact at sqrt(2/g), not GRAZING."""
     tr = hybavg.simulate(ball("h**3"), {"h": 1.0, "v": 0.0}, t_max=2.0 * math.sqrt(2.0 / g), max_events=1,
                          params={"g": g}, atol=1e-12 * min(1.0, math.sqrt(2.0 * g)))
-    assert tr.status is Status.MAX_EVENTS, tr.message
+    assert tr.status is SimulationStatus.MAX_EVENTS, tr.message
     assert tr.events[0].t == pytest.approx(math.sqrt(2.0 / g), rel=1e-11)
 
 
@@ -63,5 +63,5 @@ def test_a_true_graze_is_still_grazing() -> None:
     guard's zero set from below at its apex, tangentially: GRAZING at t = sqrt(2/g), not an event."""
     sys = ball("1 - h")   # falling through 0 means h rising through 1
     tr = hybavg.simulate(sys, {"h": 0.0, "v": math.sqrt(2.0 * G)}, t_max=1.0)
-    assert tr.status is Status.GRAZING, tr.message
+    assert tr.status is SimulationStatus.GRAZING, tr.message
     assert tr.t_final == pytest.approx(math.sqrt(2.0 / G), abs=1e-4) and tr.n_events == 0

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import hybavg
-from hybavg.return_map import Status as RMStatus
-from hybavg.simulate import Status
+from hybavg.return_map import ReturnMapStatus as RMStatus
+from hybavg.simulate import SimulationStatus
 
 from ._event_models import two_sided
 
@@ -23,7 +23,7 @@ def sliding() -> hybavg.HybridSystem:
 
 def test_sliding_from_above_stops_on_the_surface(sliding) -> None:
     tr = hybavg.simulate(sliding, {"x": 1.0, "y": 0.0}, mode="above", t_max=5.0)
-    assert tr.status is Status.SLIDING and not tr.success, tr.message
+    assert tr.status is SimulationStatus.SLIDING and not tr.success, tr.message
     # the guard `down` fired once where x reaches 0 (t = 1); in `below`, `up` would fire at once
     # and `above` would fire `down` at once again: stopped there, not reset
     assert tr.n_events == 1 and tr.events[0].guard == "down"
@@ -38,15 +38,15 @@ def test_sliding_from_below_agrees(sliding) -> None:
     """Started on the surface in `below` (where `up` would fire at t = 0): the same status at the
     same surface, without an event; started below it, the same as from above, mirrored."""
     on = hybavg.simulate(sliding, {"x": 0.0, "y": 0.0}, mode="below", t_max=5.0)
-    assert on.status is Status.SLIDING, on.message
+    assert on.status is SimulationStatus.SLIDING, on.message
     assert on.n_events == 0 and on.t_final == 0.0 and on.mode_final == "below" and on.sliding_guard == "up"
     np.testing.assert_array_equal(on.x_final, [0.0, 0.0])
     under = hybavg.simulate(sliding, {"x": -1.0, "y": 0.0}, mode="below", t_max=5.0)
-    assert under.status is Status.SLIDING and under.n_events == 1 and under.events[0].guard == "up"
+    assert under.status is SimulationStatus.SLIDING and under.n_events == 1 and under.events[0].guard == "up"
     assert under.mode_final == "above" and under.sliding_guard == "down"
     assert under.t_final == pytest.approx(1.0, abs=1e-12) and abs(under.x_final[0]) <= 1e-12
     top = hybavg.simulate(sliding, {"x": 0.0, "y": 0.0}, mode="above", t_max=5.0)
-    assert top.status is Status.SLIDING and top.n_events == 0 and top.sliding_guard == "down"
+    assert top.status is SimulationStatus.SLIDING and top.n_events == 0 and top.sliding_guard == "down"
 
 
 def test_a_surface_both_flows_cross_is_not_sliding() -> None:
@@ -54,19 +54,19 @@ def test_a_surface_both_flows_cross_is_not_sliding() -> None:
     `below` is not fired by a flow moving down); no false SLIDING."""
     crossing = two_sided("-c", "-c")
     tr = hybavg.simulate(crossing, {"x": 1.0, "y": 0.0}, mode="above", t_max=5.0)
-    assert tr.status is Status.T_MAX and tr.n_events == 1 and tr.mode_final == "below"
+    assert tr.status is SimulationStatus.T_MAX and tr.n_events == 1 and tr.mode_final == "below"
     assert tr.x_final[0] == pytest.approx(-4.0, abs=1e-9)
     # x' = +1 on both sides, identity resets: from below, `up` fires at t = 1 and the orbit goes on
     rising = two_sided("c", "c")
     tr = hybavg.simulate(rising, {"x": -1.0, "y": 0.0}, mode="below", t_max=5.0)
-    assert tr.status is Status.T_MAX and tr.n_events == 1 and tr.x_final[0] == pytest.approx(4.0, abs=1e-9)
+    assert tr.status is SimulationStatus.T_MAX and tr.n_events == 1 and tr.x_final[0] == pytest.approx(4.0, abs=1e-9)
 
 
 def test_a_bounce_is_not_sliding() -> None:
     """A ball started on the floor moving down bounces at once (its reset reverses the velocity, so
     the flow leaves the floor upwards and fires nothing): an event at t0, not SLIDING."""
     tr = hybavg.simulate("bouncing-ball", {"h": 0.0, "v": -1.0}, params={"e": 1.0}, t_max=0.3)
-    assert tr.status is Status.T_MAX, tr.message
+    assert tr.status is SimulationStatus.T_MAX, tr.message
     assert tr.events[0].t == 0.0 and tr.events[1].t == pytest.approx(2.0 / 9.81, abs=1e-12)
 
 
@@ -74,14 +74,14 @@ def test_a_bounce_is_not_sliding() -> None:
 def test_sliding_time_scales_with_the_flow(sliding, c: float) -> None:
     tr = hybavg.simulate(sliding, {"x": 1.0, "y": 0.0}, mode="above", t_max=5.0 / c, params={"c": c},
                          atol=1e-12 * min(1.0, c))
-    assert tr.status is Status.SLIDING and tr.n_events == 1, tr.message
+    assert tr.status is SimulationStatus.SLIDING and tr.n_events == 1, tr.message
     assert tr.t_final == pytest.approx(1.0 / c, rel=1e-12)
 
 
 @pytest.mark.parametrize("t0", [1e6, 1e12])
 def test_sliding_at_large_absolute_times(sliding, t0: float) -> None:
     tr = hybavg.simulate(sliding, {"x": 1.0, "y": 0.0}, mode="above", t0=t0, t_max=t0 + 5.0)
-    assert tr.status is Status.SLIDING and tr.n_events == 1, tr.message
+    assert tr.status is SimulationStatus.SLIDING and tr.n_events == 1, tr.message
     assert abs(tr.t_final - (t0 + 1.0)) <= max(1e-12, 8 * math.ulp(t0))
 
 

@@ -26,8 +26,8 @@ PAPER_ORDER = (
 NUMBER = {label: i + 1 for i, label in enumerate(PAPER_ORDER) if label is not None}
 LABELS = "|".join(sorted(NUMBER, key=len, reverse=True))
 
-#: Files whose citations are not yet in the numbered form.
-NOT_YET = ("src/hybavg/_engine/",)
+#: Files whose citations are not yet in the numbered form (none).
+NOT_YET: tuple[str, ...] = ()
 
 
 def _files() -> list[Path]:

@@ -126,9 +126,9 @@ def test_doc_lists_every_class_and_its_parent() -> None:
 
 def test_doc_lists_every_status() -> None:
     text = DOC.read_text(encoding="utf-8")
-    for st in simulate_module.Status:
+    for st in simulate_module.SimulationStatus:
         assert f"| `{st.value}` |" in text, st
-    for st in return_map_module.Status:
+    for st in return_map_module.ReturnMapStatus:
         assert f"| `{st.name}` | {st.reason} |" in text, st
 
 

@@ -22,7 +22,7 @@ from hybavg.errors import (
     SectionNotReachedError,
 )
 from hybavg.model import Guard, hybrid_system
-from hybavg.return_map import FixedPoint, ReturnMap, Status, return_map
+from hybavg.return_map import FixedPoint, ReturnMap, ReturnMapStatus, return_map
 
 OMEGA, K, BETA, G = 50.0, 0.4, 10.0, 9.81
 
@@ -122,7 +122,7 @@ def test_results_carry_every_field(hopper):
     fp = hopper.fixed_point(np.array([0.045]))
     again = dataclasses.replace(fp)
     assert {f.name for f in dataclasses.fields(FixedPoint)} == set(vars(fp))
-    assert again.params == fp.params and again.params is not hopper.params and again.status == Status.OK
+    assert again.params == fp.params and again.params is not hopper.params and again.status == ReturnMapStatus.OK
     assert (again.coords, again.section, again.on, again.model) == (("a",), "liftoff", "reset", "vertical-hopper")
     res = hopper.evaluate(np.array([0.045]), jacobian=True)
     assert {f.name for f in dataclasses.fields(res)} == set(vars(res))
@@ -165,14 +165,14 @@ def test_hopper_bad_guess_left_the_domain(hopper):
 def test_hopper_time_limit_gives_guard_not_reached():
     P = return_map("hopper", max_time=0.01)  # shorter than one stance (pi/omega = 0.063)
     res = P.evaluate(0.04)
-    assert res.status is Status.GUARD_NOT_REACHED and not res.success
+    assert res.status is ReturnMapStatus.GUARD_NOT_REACHED and not res.success
     assert res.flow_time == pytest.approx(0.01)
     assert np.isnan(res.x2_next).all()
     with pytest.raises(SectionNotReachedError):
         P(0.04)
     with pytest.raises(FixedPointError, match="guard not reached") as info:
         P.fixed_point()
-    assert info.value.status is Status.GUARD_NOT_REACHED
+    assert info.value.status is ReturnMapStatus.GUARD_NOT_REACHED
 
 
 def test_hopper_batch_bitwise_equals_point_by_point(hopper):
@@ -200,7 +200,7 @@ def test_hopper_batch_over_parameters(hopper):
                               b.jacobians[q])
     # a failure is reported per point, not raised
     b = hopper.batch([[0.04], [0.0]])
-    assert b.status[0] == Status.OK and Status(b.status[1]).reason == "left the domain"
+    assert b.status[0] == ReturnMapStatus.OK and ReturnMapStatus(b.status[1]).reason == "left the domain"
     assert list(b.ok) == [True, False]
     assert np.isnan(b.values[1]).all()
 
@@ -216,7 +216,7 @@ def test_hopper_fixed_point_batch(hopper):
         assert np.array_equal(fp.x2, fb.x2[q]) and np.array_equal(fp.jacobian, fb.jacobians[q])
         assert fp.iterations == fb.iterations[q] and fp.residual == fb.residual[q]
     fb = hopper.fixed_point_batch([[0.04], [0.0]])
-    assert fb.status[0] == Status.OK and Status(fb.status[1]).reason == "left the domain"
+    assert fb.status[0] == ReturnMapStatus.OK and ReturnMapStatus(fb.status[1]).reason == "left the domain"
     assert np.isnan(fb.x2[1]).all()
 
 
@@ -293,7 +293,7 @@ def test_hopf_equilibrium_never_reaches_the_section(hopf):
     # at max_time (or, with the variational equation, when the linearisation at the unstable
     # origin overflows), never hangs
     res = hopf.evaluate(0.0)
-    assert res.status is Status.GUARD_NOT_REACHED and res.flow_time == hopf.max_time
+    assert res.status is ReturnMapStatus.GUARD_NOT_REACHED and res.flow_time == hopf.max_time
     assert hopf.evaluate(0.0, jacobian=True).status.reason == "guard not reached"
     with pytest.raises(FixedPointError) as info:
         hopf.fixed_point(0.0)

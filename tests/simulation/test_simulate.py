@@ -11,7 +11,7 @@ import pytest
 import hybavg
 from hybavg.cli import main
 from hybavg.errors import FlowError, PhaseRateError, ResetError, SimulationError
-from hybavg.simulate import HybridTrajectory, Status, simulate
+from hybavg.simulate import HybridTrajectory, SimulationStatus, simulate
 
 G = 9.81
 
@@ -36,7 +36,7 @@ def test_elastic_ball_impact_times_energy_and_height(ball):
     h0 = 50.0
     T = math.sqrt(2 * h0 / G)
     tr = simulate(ball, {"h": h0, "v": 0.0}, t_max=1e3, max_events=20, params={"e": 1.0, "g": G})
-    assert tr.status is Status.MAX_EVENTS and tr.n_events == 20
+    assert tr.status is SimulationStatus.MAX_EVENTS and tr.n_events == 20
     want = [(2 * n - 1) * T for n in range(1, 21)]
     np.testing.assert_allclose(tr.event_times, want, rtol=0, atol=1e-9)
     for e in tr.events:
@@ -50,7 +50,7 @@ def test_elastic_ball_impact_times_energy_and_height(ball):
 def test_ball_with_restitution_is_zeno(ball):
     h0, e = 1.0, 0.8
     tr = simulate(ball, {"h": h0, "v": 0.0}, t_max=100.0, params={"e": e})
-    assert tr.status is Status.ZENO
+    assert tr.status is SimulationStatus.ZENO
     assert not tr.success
     T0 = math.sqrt(2 * h0 / G)
     want = T0 * (1 + e) / (1 - e)
@@ -71,7 +71,7 @@ def test_ball_zeno_beyond_the_horizon_is_an_ordinary_run(ball):
     T0 = math.sqrt(2 * h0 / G)
     impacts = [T0 + 2 * T0 * sum(e**k for k in range(1, n)) for n in range(1, 40)]
     want = [t for t in impacts if t <= t_max]
-    assert tr.status is Status.T_MAX and tr.zeno_time is None
+    assert tr.status is SimulationStatus.T_MAX and tr.zeno_time is None
     np.testing.assert_allclose(tr.event_times, want, rtol=0, atol=1e-9)
     assert tr.t_final == t_max
 
@@ -82,7 +82,7 @@ def test_zeno_resolution_sets_how_close_the_run_gets(ball, e):
     want = T0 * (1 + e) / (1 - e)
     for res in (1e-3, 1e-8):
         tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=100.0, params={"e": e}, zeno_resolution=res)
-        assert tr.status is Status.ZENO and abs(tr.zeno_time - want) <= 1e-9
+        assert tr.status is SimulationStatus.ZENO and abs(tr.zeno_time - want) <= 1e-9
         assert 0 <= want - tr.t_final <= res * want
 
 
@@ -94,10 +94,10 @@ def test_start_on_guard_moving_away_no_event_at_zero(ball):
 
 def test_guard_not_reached_is_a_status(ball):
     tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=1.0, until="impact")
-    assert tr.status is Status.GUARD_NOT_REACHED
+    assert tr.status is SimulationStatus.GUARD_NOT_REACHED
     assert "impact" in tr.message and tr.t_final == 1.0
     tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=10.0, until="impact")
-    assert tr.status is Status.GUARD_REACHED
+    assert tr.status is SimulationStatus.GUARD_REACHED
     assert abs(tr.t_final - math.sqrt(100 / G)) < 1e-12
 
 
@@ -105,7 +105,7 @@ def test_result_objects(ball):
     tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=1.0, params={"e": 0.5})
     assert isinstance(tr, HybridTrajectory)
     with pytest.raises(AttributeError):
-        tr.status = Status.T_MAX  # type: ignore[misc]
+        tr.status = SimulationStatus.T_MAX  # type: ignore[misc]
     d = tr.to_dict(samples=True)
     text = json.dumps(d, allow_nan=False)
     back = json.loads(text)
@@ -194,7 +194,7 @@ def test_phase_rate_error(hopper):
 
 def test_hopper_physical_runs_many_strides(hopper_phys):
     tr = simulate(hopper_phys, {"z": 1.0, "zdot": -0.02 * 50}, mode="stance", t_max=100.0, max_events=200)
-    assert tr.status is Status.MAX_EVENTS
+    assert tr.status is SimulationStatus.MAX_EVENTS
     modes = [e.mode_from for e in tr.events]
     assert modes == ["stance", "flight"] * 100
     a_td = [-e.x_minus[1] / 50 for e in tr.events if e.guard == "touchdown"]
@@ -356,7 +356,7 @@ def test_start_on_guard_moving_into_it_fires_at_once(ball):
 
 def test_ball_without_restitution_does_not_tunnel(ball):
     tr = simulate(ball, {"h": 1.0, "v": 0.0}, t_max=10.0, params={"e": 0.0})
-    assert tr.status is Status.ZENO
+    assert tr.status is SimulationStatus.ZENO
     assert abs(tr.zeno_time - math.sqrt(2 / G)) < 1e-12
     assert tr.state("h").min() >= -1e-9 and tr.n_events == 2
 
@@ -384,7 +384,7 @@ def test_rk45_method_finds_the_same_events(ball):
 
 def test_max_steps_is_a_status(ball):
     tr = simulate(ball, {"h": 50.0, "v": 0.0}, t_max=100.0, max_steps=3, max_step=0.1)
-    assert tr.status is Status.MAX_STEPS and tr.n_steps == 3
+    assert tr.status is SimulationStatus.MAX_STEPS and tr.n_steps == 3
 
 
 def test_plot_states_one_panel_per_state(hopper_phys):

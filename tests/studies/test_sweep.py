@@ -21,7 +21,7 @@ import pytest
 
 import hybavg
 from hybavg.errors import ParameterError
-from hybavg.return_map import Status, return_map
+from hybavg.return_map import ReturnMapStatus, return_map
 from hybavg.sweep import SweepResult, plot_sweep
 
 OMEGA, G = 50.0, 9.81
@@ -48,7 +48,7 @@ def test_sweep_equals_pointwise_fixed_point_from_x2_star() -> None:
         fp = return_map("hopper", params={"k": k, "eps": eps}).fixed_point()
         assert res.params[i, res.param_names.index("k")] == k
         assert res.params[i, res.param_names.index("eps")] == eps
-        assert res.status[i] == Status.OK
+        assert res.status[i] == ReturnMapStatus.OK
         assert _bits(res.x2[i]) == _bits(fp.x2)
         assert _bits(res.eigenvalues[i]) == _bits(fp.eigenvalues)
         assert res.iterations[i] == fp.iterations
@@ -132,7 +132,7 @@ def test_failing_points_are_reported_and_the_sweep_goes_on() -> None:
     # and the true map does not return within the step budget; k > 0 points are unaffected.
     res = hybavg.sweep("hopper", {"k": [0.4, -0.4, 0.2]}, max_steps=2000, progress=False)
     assert res.status_names == ["OK", "MAX_STEPS", "OK"]
-    assert res.messages[1] == Status.MAX_STEPS.message
+    assert res.messages[1] == ReturnMapStatus.MAX_STEPS.message
     assert np.isnan(res.x2[1, 0]) and np.isnan(res.spectral_radius[1]) and np.isnan(res.prediction_error[1])
     assert res.x2[0, 0] == pytest.approx(0.04, rel=1e-12)
     assert res.x2[2, 0] == pytest.approx(0.02, rel=1e-12)

@@ -132,7 +132,7 @@ GW_COLS = 6
 
 MAX_SAMPLES = 64         # upper bound of interior samples per step
 
-# ---- return maps (hybavg._engine.rmap; hybavg.return_map.Status mirrors the status codes)
+# ---- return maps (hybavg._engine.rmap; hybavg.ReturnMapStatus mirrors the status codes)
 # status codes
 RM_OK = 0
 RM_GUARD_NOT_REACHED = 1

@@ -1021,8 +1021,10 @@ def _active_at(md, g, W, nf, theta, p):
     return mf_guard_active(md, g, xs, p)
 
 
+# Above the complexity ceiling: the guard scan of every step (hot path); to be split into named steps
+# with the benchmarks run before and after (CONTRIBUTING.md).
 @_inner
-def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
+def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):  # noqa: C901
     """Look for the first event of guard g inside the accepted step.
 
     Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
@@ -1309,8 +1311,10 @@ def _store(md, out_t, out_y, n_out, t, x):
     return n_out + 1
 
 
+# Above the complexity ceiling: the step loop (hot path); to be split into named steps with the
+# benchmarks run before and after (CONTRIBUTING.md).
 @njit(cache=True, error_model="numpy")
-def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,  # noqa: C901
             W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
@@ -1622,7 +1626,7 @@ def saltation(md, m, g, x, p, X, ncol, f, gg):
     (f and gg receive them). Returns Dgamma . F; when it is zero or not finite (grazing: the
     saltation is undefined) X is left as it is.
 
-    Derivation (the paper's eq. (gradTTI) at a point of the orbit rather than at t = 0): the event
+    Derivation (the paper's eq. (3) (gradTTI) at a point of the orbit rather than at t = 0): the event
     time tau(x0) of gamma(Phi(tau(x0), x0)) = 0 has Dtau = -Dgamma Phi_x / (Dgamma . F), so the event
     state x^- = Phi(tau(x0), x0) has D x^- = F Dtau + Phi_x = (I - F Dgamma / (Dgamma . F)) Phi_x
     (Aizerman & Gantmacher's saltation; e.g. Burden, Revzen & Sastry, IEEE TAC 60 (2015), eq. (20)).
@@ -1648,7 +1652,7 @@ def saltation(md, m, g, x, p, X, ncol, f, gg):
 @_inner
 def reset_jacobian_product(md, g, x, p, X, out, ncol, DR):
     """out[:, :ncol] = DR_g(x) X[:, :ncol] (DR receives the reset's Jacobian): the chain rule through
-    the reset, D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x (eq. (npDRgeneral))."""
+    the reset, D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x (eq. (4) (npDRgeneral))."""
     N = md[MD_N]
     mf_reset_jac(md, g, x, p, DR)
     for i in range(N):

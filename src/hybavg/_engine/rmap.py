@@ -12,12 +12,12 @@ phase-rate check of averageable models), with the variational equation dX/dt = D
 when the Jacobian is wanted. The cycle starts on the section, resets at every event and stops at
 the section guard (after its reset for the reset-image section, before it for the guard section).
 
-Saltation: with tau(x0) defined by gamma(Phi(tau(x0), x0)) = 0, differentiating (the paper's eq.
-(TTI) at a point of the orbit rather than at t = 0) gives, as in eq. (gradTTI),
+Saltation: with tau(x0) defined by gamma(Phi(tau(x0), x0)) = 0, differentiating (the paper's eq. (1)
+(TTI) at a point of the orbit rather than at t = 0) gives, as in eq. (3) (gradTTI),
 Dtau = -Dgamma Phi_x / (Dgamma . F), with F and Dgamma at the event point x^- before the reset.
 Hence D x^- = F Dtau + Phi_x = (I - F Dgamma / (Dgamma . F)) Phi_x and, through the reset,
 D(R o Phi) = DR (I - F Dgamma / (Dgamma . F)) Phi_x. At t = 0 (Phi_x = I) restricted to the slow
-columns this is the paper's eq. (npDRgeneral). The chain rule composes these factors over the
+columns this is the paper's eq. (4) (npDRgeneral). The chain rule composes these factors over the
 events of one cycle (the Remark "Multiple hybrid modes": the product of the DR_bar_i).
 The engine has one implementation of each factor, :func:`hybavg._engine.kernels.saltation` and
 :func:`hybavg._engine.kernels.reset_jacobian_product`.
@@ -214,9 +214,9 @@ def _flow_segment(md, m, t, p, icfg, fcfg, want_jac, n, nc, nsteps, x, X, ws):
 
 @_inline
 def _cross(md, m, g, p, want_jac, end_here, n, nc, x, X, ws):
-    """The event of guard g at x = x^-: with the Jacobian, the saltation (eq. (gradTTI)) of the
+    """The event of guard g at x = x^-: with the Jacobian, the saltation (eq. (3) (gradTTI)) of the
     variational columns the segment carried; then, unless the cycle ends here (before the section
-    guard's reset), the reset x <- R_g(x^-) and X <- DR_g X (eq. (npDRgeneral)). Returns a status."""
+    guard's reset), the reset x <- R_g(x^-) and X <- DR_g X (eq. (4) (npDRgeneral)). Returns a status."""
     W, Xs, xo, DR, grad, fx = ws[0], ws[8], ws[9], ws[10], ws[11], ws[12]
     if want_jac:
         for i in range(n):
