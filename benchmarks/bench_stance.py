@@ -10,7 +10,7 @@ Three numbers for hybavg: the compiled segment called from a compiled loop (what
 a sweep pays), the same called once from Python (adds the dispatch overhead of one call), and the
 full ``hybavg.simulate`` call (result objects included).
 
-C reference (issue 3's target is 1.3x a hand-written C DOP853; the C code is not part of hybavg):
+C reference (the target: within 1.3x of a hand-written C DOP853; the C code is not part of hybavg):
 a straight C transcription of the same DOP853 (same tableau, error norm, step control and
 starting step, hence the same 11 steps), for this stance ODE, gcc -O2, timed
 with CLOCK_PROCESS_CPUTIME_ID over 41 x 2000 stances, median. On the development machine (2 cores,
