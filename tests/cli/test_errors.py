@@ -31,7 +31,11 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 
 
 def _one_line(err: str) -> str:
-    lines = err.strip().splitlines()
+    """The one error line of ``err``. A run that meets a model for the first time in a cold cache
+    also announces its compile on stderr (progress, not an error; ``--quiet`` hides it): those two
+    announcement lines are not counted."""
+    lines = [ln for ln in err.strip().splitlines()
+             if not ln.startswith(("hybavg: compiling kernels for ", "hybavg: compiled kernels for "))]
     assert len(lines) == 1, err
     assert lines[0].startswith("hybavg: error: ") and "Traceback" not in err
     return lines[0]
