@@ -616,8 +616,8 @@ def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Ba
     g0 = _simp(gexpr.subs(e, 0))
     try:
         roots = sp.solve(g0, psi)
-    except NotImplementedError:
-        roots = []
+    except NotImplementedError:  # SymPy has no method for this guard: no closed-form root, so the
+        roots = []               # DerivationError below asks for the fixed point instead
     cands = []
     for r in roots:
         if r.free_symbols - set(form.symbols[p] for p in form.source.params):
@@ -665,8 +665,8 @@ def _slow_fixed_point(form: OscillatorForm, x1s: sp.Basic, shift: sp.Basic,
     unknowns = [form.symbols[s] for s in slow]
     try:
         sols = sp.solve(fbar, unknowns, dict=True)
-    except NotImplementedError:
-        sols = []
+    except NotImplementedError:  # no closed-form zero of f_bar: the DerivationError below asks for
+        sols = []                # fixed_point= instead
     good = []
     for sol in sols:
         if set(sol) != set(unknowns):
