@@ -46,6 +46,7 @@ from ._engine.contract import (
     MODEL_FUNCTIONS,
 )
 from .errors import ModelError, ParameterError
+from .model.system import where_margin
 
 if TYPE_CHECKING:
     from .model import HybridSystem
@@ -198,12 +199,8 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
          [(f"g == {i}", list(sp.Matrix([e]).jacobian(state_vec)), "vec") for i, e in enumerate(gexprs)], None)
     region = []
     for i, ws in enumerate(wheres_raw):
-        # each strict inequality lhs < rhs becomes rhs - lhs > 0
-        pos = []
-        for w in ws:
-            w = prep(w)
-            pos.append(w.rhs - w.lhs if isinstance(w, sp.StrictLessThan) else w.lhs - w.rhs)
-        region.append((f"g == {i}", pos, "all_pos"))
+        # the region: every margin positive (lhs < rhs becomes rhs - lhs > 0)
+        region.append((f"g == {i}", [where_margin(prep(w)) for w in ws], "all_pos"))
     emit("guard_active", "_INT", "g, x, p", region, "0")
     resets = [[prep(e) for e in r] for r in resets_raw]
     emit("reset", "_VOID", "g, x, p, out", [(f"g == {i}", r, "vec") for i, r in enumerate(resets)], None)

@@ -364,7 +364,7 @@ def _quadrature_fbar(system: HybridSystem, phase: str, slow: Sequence[str], eps_
     ip = system.states.index(phase)
     islow = [system.states.index(q) for q in slow]
     eps = system.symbol(eps_name)
-    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items() if k != eps_name}
+    subs = system.param_subs(exclude=(eps_name,))
     F = system.flow_matrix()
     h = [sp.diff(F[j], eps).subs(eps, 0).xreplace(subs) / omega for j in islow]
     fn = sp.lambdify([X], sp.Matrix(h), modules="numpy", cse=True)
@@ -442,7 +442,7 @@ def averaged_system(model: HybridSystem | str | NumericallyFoldedModel, eps: flo
     af = rep.averaged_field
     if af.phase_rate is None:
         raise AnalysisError(f"f_bar of {system.name!r} is not available: {rep.reason}")
-    psub = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    psub = system.param_subs()
     omega = float(sp.N(sp.sympify(af.phase_rate).xreplace(psub), 17))
     slow = tuple(avgd.slow)
     slow_syms = [system.symbol(q) for q in slow]

@@ -532,7 +532,7 @@ class _Prediction:
         avg = system.averaging
         assert avg is not None
         names = list(system.params)
-        self._x2 = {q: sp.lambdify([[system.symbol(k) for k in names]], system.expand(avg.fixed_point[q]),
+        self._x2 = {q: sp.lambdify([[system.symbol(k) for k in names]], system.fixed_point_expr(q),
                                    modules="numpy") for q in avg.slow}
 
     def fixed_point(self, params: Mapping[str, float], coords: Sequence[str]) -> np.ndarray | None:
@@ -560,7 +560,7 @@ class _Prediction:
         if guard is None:
             return None
         ip = system.states.index(avg.phase)
-        L_expr = system.expand(avg.fixed_point[avg.phase]) - system.expand(guard.reset[ip])
+        L_expr = system.fixed_point_expr(avg.phase) - system.expand(guard.reset[ip])
         exprs = [sp.Matrix(m) for m in mats] + [sp.Matrix([[L_expr]])]
         for m in exprs:
             # model symbols may be created with assumptions: compare by name
@@ -635,7 +635,7 @@ class _PhaseRate:
         self.names = names
         self.rate = sp.lambdify([X, syms], system.flow_matrix(system.guard_mode(guard_name).name)[ip],
                                 modules="numpy")
-        self.x1s = sp.lambdify([syms], system.expand(avg.fixed_point[avg.phase]), modules="numpy")
+        self.x1s = sp.lambdify([syms], system.fixed_point_expr(avg.phase), modules="numpy")
         self.c = sp.lambdify([syms], system.expand(guard.reset[ip]), modules="numpy")
         if set(system.expand(guard.reset[ip]).free_symbols) & set(X):
             raise AnalysisError("the phase reset depends on the state")

@@ -73,6 +73,7 @@ from .averaging.folded import NumericallyFoldedModel, NumericReset
 from .errors import DerivationError
 from .model import Guard, HybridSystem, Mode, hybrid_system
 from .model.expressions import parse_expression, to_text
+from .model.system import where_margin
 
 __all__ = ["Derivation", "EquivalenceCheck", "FoldedResetValue", "OscillatorForm", "declared_oscillator", "derive",
            "fold_modes", "folded_reset", "oscillator_form", "parse_oscillator_spec"]
@@ -1198,8 +1199,7 @@ class _FoldedMode:
     df: Any
     h: Any
     dh: Any
-    region: tuple[Any, ...]
-    signs: tuple[float, ...]
+    region: tuple[Any, ...]  # the where margins (positive inside)
     direction: float
     reset: Any
     dreset: Any
@@ -1235,9 +1235,7 @@ class _FoldPlan:
             h = src.expand(gd.expr)
             self.modes.append(_FoldedMode(
                 name=m.name, guard=gd.name, f=lam(F), df=lam(F.jacobian(X)), h=lam(h),
-                dh=lam(sp.Matrix([h]).jacobian(X)), region=tuple(lam(w.lhs - w.rhs) for w in
-                                                                 (src.expand(w) for w in gd.where)),
-                signs=tuple(1.0 if isinstance(w, sp.StrictGreaterThan) else -1.0 for w in gd.where),
+                dh=lam(sp.Matrix([h]).jacobian(X)), region=tuple(lam(where_margin(src.expand(w))) for w in gd.where),
                 direction={"rising": 1.0, "falling": -1.0, "either": 0.0}[gd.direction], reset=reset_of(gd)[0],
                 dreset=reset_of(gd)[1]))
         T = sp.Matrix([*form.inverse, *[src.symbol(s) for s in form.states[2:]]])
@@ -1286,7 +1284,7 @@ class _FoldPlan:
         sol = solve_ivp(rhs, (0.0, t_max), np.concatenate([x, np.eye(n).ravel()]), method="DOP853",
                         rtol=rtol, atol=atol, events=event, dense_output=False)
         for te, ye in zip(sol.t_events[0], sol.y_events[0], strict=True):
-            if te > 0 and all(s * float(r(list(ye[:n]), p)) > 0 for r, s in zip(m.region, m.signs, strict=True)):
+            if te > 0 and all(float(r(list(ye[:n]), p)) > 0 for r in m.region):
                 return ye[:n], ye[n:].reshape(n, n), float(te)
         raise DerivationError(f"guard {m.guard!r} of mode {m.name!r} not reached within t = {t_max}")
 

@@ -376,7 +376,7 @@ def _fixed_point_fn(system: HybridSystem) -> Callable[[np.ndarray], np.ndarray]:
     lambdified once (NaN where it is not real)."""
     assert system.averaging is not None
     psyms = [system.symbol(k) for k in system.params]
-    exprs = [system.expand(system.averaging.fixed_point[s]) for s in system.states]
+    exprs = [system.fixed_point_expr(s) for s in system.states]
     fn = sp.lambdify(psyms, exprs, modules="numpy", cse=True)
 
     def xstar(PP: np.ndarray) -> np.ndarray:
@@ -403,8 +403,8 @@ class _ClosedForm:
         self.system = system
         self.names = tuple(system.params)
         psyms = [system.symbol(k) for k in self.names]
-        slow_subs = {system.symbol(s): system.expand(avg.fixed_point[s]) for s in avg.slow}
-        phase_subs = {system.symbol(avg.phase): system.expand(avg.fixed_point[avg.phase])}
+        slow_subs = {system.symbol(s): system.fixed_point_expr(s) for s in avg.slow}
+        phase_subs = {system.symbol(avg.phase): system.fixed_point_expr(avg.phase)}
 
         def lam(m: sp.Matrix) -> Callable[..., Any]:
             m = sp.Matrix(m).xreplace(slow_subs).xreplace(phase_subs)
@@ -428,7 +428,7 @@ class _ClosedForm:
             # x1* - c: the phase period (c = pi_1 R at x*, a constant by Def. 1(v)(a))
             g = system.guard(guard)
             X = system.state_symbols
-            xsub = {X[i]: system.expand(avg.fixed_point[st]) for i, st in enumerate(system.states)}
+            xsub = {X[i]: system.fixed_point_expr(st) for i, st in enumerate(system.states)}
             shift = system.expand(g.reset[ip]).xreplace(xsub)
             self.L = lam(sp.Matrix([x1s - shift]))
             # Def. 1(iv): gamma(x*) = 0, D gamma . F != 0 in the guard's direction; (v)(b): pi_2 R(x*) = x2*

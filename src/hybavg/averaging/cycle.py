@@ -25,6 +25,7 @@ import sympy as sp
 from .. import stability
 from ..errors import GuardNotReachedError
 from ..model import HybridSystem
+from ..model.system import where_margin
 from .conditions import FAIL, PASS, RTOL, UNKNOWN
 from .core import _mode_cycle
 from .numerics import _lam, _x2_star
@@ -53,16 +54,13 @@ def _first_guard_root(system: HybridSystem, guard: Any, x2: Sequence[float] | np
 
     avg = system.averaging
     assert avg is not None
-    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
+    subs = system.param_subs(exclude=(eps_name,))
     subs[system.symbol(eps_name)] = sp.Integer(0)
     X = system.state_symbols
     ip = system.states.index(avg.phase)
     islow = [system.states.index(q) for q in avg.slow]
     gam = _lam([X], system.expand(guard.expr).xreplace(subs))
-    margins = []
-    for w in guard.where:
-        e = (w.lhs - w.rhs) if isinstance(w, sp.StrictGreaterThan | sp.GreaterThan) else (w.rhs - w.lhs)
-        margins.append(_lam([X], system.expand(e).xreplace(subs)))
+    margins = [_lam([X], system.expand(where_margin(w)).xreplace(subs)) for w in guard.where]
     sign = {"rising": 1, "falling": -1, "either": 0}[guard.direction]
 
     def point(x1: float) -> np.ndarray:
@@ -119,13 +117,6 @@ def _prod(ms: Sequence[np.ndarray], n: int) -> np.ndarray:
     return out
 
 
-def _params_at(system: HybridSystem, eps_zero: bool) -> dict[sp.Symbol, sp.Basic]:
-    subs: dict[sp.Symbol, sp.Basic] = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
-    if eps_zero:
-        subs[system.symbol(system.averaging.eps)] = sp.Integer(0)  # type: ignore[union-attr]
-    return subs
-
-
 def _reset_slow(system: HybridSystem, g: Any, x1: float, x2: np.ndarray, subs: dict[sp.Symbol, sp.Basic]
                 ) -> np.ndarray:
     """pi_2 R(x1, x2) of guard ``g`` at the parameter values ``subs``."""
@@ -145,9 +136,9 @@ def _mode_systems(system: HybridSystem) -> list[_ModeStep]:
     avg = system.averaging
     assert avg is not None
     cycle = _mode_cycle(system)
-    subs0 = _params_at(system, eps_zero=True)
+    subs0 = system.param_subs(eps_zero=True)
     ip = system.states.index(avg.phase)
-    x1s = float(sp.N(system.expand(avg.fixed_point[avg.phase]).xreplace(subs0)))
+    x1s = system.fixed_point_value(avg.phase, eps_zero=True)
     fp_exprs: dict[str, Any] = dict(avg.fixed_point)
     prev_reset = cycle[-1][1].reset
     steps: list[_ModeStep] = []
@@ -192,7 +183,7 @@ def _per_mode_conditions(steps: Sequence[_ModeStep]) -> list[Condition]:
 def _condition_v_b(system: HybridSystem, steps: Sequence[_ModeStep], x2s0: np.ndarray) -> Condition:
     """Def. 1(v)(b) for the composition: back to x2* after the last reset (at the model's eps)."""
     last = steps[-1]
-    back = _reset_slow(system, last.guard, last.x1, last.x2, _params_at(system, eps_zero=False))
+    back = _reset_slow(system, last.guard, last.x1, last.x2, system.param_subs())
     tol_vb = RTOL * max(1.0, float(np.linalg.norm(x2s0)))
     dvb = float(np.max(np.abs(back - x2s0))) if len(x2s0) else 0.0
     return Condition("v_b", PASS if dvb <= tol_vb else FAIL,

@@ -16,6 +16,7 @@ import sympy as sp
 
 from ..errors import AnalysisError, GuardNotReachedError, UnsupportedModelError
 from ..model import HybridSystem
+from ..model.system import where_margin
 from .core import GuardPieces, _Core, _core, _guard_sym, _GuardSym
 from .results import _fmt
 
@@ -56,13 +57,7 @@ class _Num:
             R = sp.Matrix(g.reset).xreplace(sub)
             self._R = _lam([X], R)
             self._DR = _lam([X], R.jacobian(Xm))
-        margins = []
-        for w in g.where:
-            if isinstance(w, sp.StrictGreaterThan | sp.GreaterThan):
-                margins.append(w.lhs - w.rhs)
-            else:
-                margins.append(w.rhs - w.lhs)
-        self._margins = [_lam([X], m.xreplace(sub)) for m in margins]
+        self._margins = [_lam([X], where_margin(w).xreplace(sub)) for w in g.where]
         self.direction = {"rising": 1, "falling": -1, "either": 0}[g.direction]
         self.ip, self.islow = core.ip, core.islow
 
@@ -167,8 +162,7 @@ def _x2_star(system: HybridSystem) -> np.ndarray:
     """x2* of the averaging data at the system's parameter values."""
     avg = system.averaging
     assert avg is not None
-    subs = {system.symbol(k): sp.Float(v, 17) for k, v in system.params.items()}
-    return np.array([float(sp.N(system.expand(avg.fixed_point[s]).xreplace(subs), 17)) for s in avg.slow])
+    return np.array([system.fixed_point_value(s) for s in avg.slow])
 
 
 def _choose_guard(core: _Core, num_for: Callable[[_GuardSym], _Num], xs: np.ndarray) -> tuple[_GuardSym, str]:

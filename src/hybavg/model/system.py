@@ -78,6 +78,15 @@ class Guard:
         return DIRECTIONS[self.direction]
 
 
+def where_margin(rel: sp.Basic) -> sp.Basic:
+    """The margin of a ``where`` inequality: ``lhs - rhs`` for ``lhs > rhs``, ``rhs - lhs`` for
+    ``lhs < rhs``, so that the guard's region is where every margin is positive (the builder
+    accepts strict inequalities only)."""
+    if isinstance(rel, sp.StrictGreaterThan | sp.GreaterThan):
+        return rel.lhs - rel.rhs
+    return rel.rhs - rel.lhs
+
+
 @dataclass(frozen=True)
 class Mode:
     """One mode (domain) of a hybrid system: a flow and the guards that leave it.
@@ -186,6 +195,29 @@ class HybridSystem:
         if not self.definitions:
             return expr
         return expr.xreplace(self._expanded_definitions())
+
+    def param_subs(self, *, eps_zero: bool = False, exclude: Sequence[str] = ()) -> dict[sp.Symbol, sp.Basic]:
+        """The substitution {parameter symbol: its value} (17-digit floats, so that a value
+        survives SymPy's arithmetic to the last bit), with the averaging data's eps set to 0 when
+        ``eps_zero``, and without the parameters named in ``exclude``."""
+        subs: dict[sp.Symbol, sp.Basic] = {self.symbol(k): sp.Float(v, 17) for k, v in self.params.items()
+                                           if k not in exclude}
+        if eps_zero:
+            if self.averaging is None:
+                raise ModelError(f"model {self.name!r} has no averaging data, hence no eps to set to 0")
+            subs[self.symbol(self.averaging.eps)] = sp.Integer(0)
+        return subs
+
+    def fixed_point_expr(self, state: str) -> sp.Basic:
+        """The averaging data's x* component of ``state``, over the parameters, definitions expanded."""
+        if self.averaging is None:
+            raise ModelError(f"model {self.name!r} has no averaging data, hence no fixed point x*")
+        return self.expand(self.averaging.fixed_point[state])
+
+    def fixed_point_value(self, state: str, *, eps_zero: bool = False) -> float:
+        """The averaging data's x* component of ``state`` at the system's parameter values (at
+        eps = 0 when ``eps_zero``), evaluated with 17 digits."""
+        return float(sp.N(self.fixed_point_expr(state).xreplace(self.param_subs(eps_zero=eps_zero)), 17))
 
     def _expanded_definitions(self) -> dict[sp.Symbol, sp.Basic]:
         cache = self.__dict__.get("_expanded_cache")
