@@ -59,16 +59,18 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
+from ._records import Event, EventRecords, Segment, SegmentRecords
 from .errors import FlowError, PhaseRateError, ResetError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-__all__ = ["Event", "HybridTrajectory", "Segment", "SimulationStatus", "simulate", "resolve_compiled"]
+__all__ = ["Event", "EventRecords", "HybridTrajectory", "Segment", "SegmentRecords", "SimulationStatus", "simulate",
+           "resolve_compiled"]
 
 from ._engine.contract import (
     INFO_AUX,
@@ -113,7 +115,6 @@ _ZENO_SAME_TIME_ULPS = 16.0
 _ZENO_WINDOW = 6
 _ZENO_MAX_RATIO = 0.95
 _ZENO_SPREAD = 0.05
-_T = TypeVar("_T")
 
 
 class SimulationStatus(enum.Enum):
@@ -147,51 +148,6 @@ def _finite_or_none(v: float) -> float | None:
 
 
 @dataclass(frozen=True, eq=False)
-class Event:
-    """One reset: guard ``guard`` of mode ``mode_from`` fired at ``t``; ``x_plus = R(x_minus)``.
-
-    Attributes
-    ----------
-    t : float
-        The event time (located on the dense output to the integration tolerance).
-    guard : str
-        The guard that fired.
-    guard_index : int
-        Its index in the system's global guard order (:attr:`HybridSystem.guards`).
-    mode_from, mode_to : str
-        The mode before and after the reset.
-    x_minus, x_plus : ndarray (N,)
-        The state just before the reset (on the guard) and its image under the reset.
-    """
-
-    t: float
-    guard: str
-    guard_index: int
-    mode_from: str
-    mode_to: str
-    x_minus: np.ndarray
-    x_plus: np.ndarray
-
-    def to_dict(self, state_names: Sequence[str]) -> dict[str, Any]:
-        """JSON-safe form with states as name -> value."""
-        return {
-            "t": float(self.t), "guard": self.guard, "mode_from": self.mode_from, "mode_to": self.mode_to,
-            "x_minus": {n: _finite_or_none(v) for n, v in zip(state_names, self.x_minus, strict=True)},
-            "x_plus": {n: _finite_or_none(v) for n, v in zip(state_names, self.x_plus, strict=True)},
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class Segment:
-    """Samples of one flow segment: ``t`` (k,), ``x`` (k, n) in mode ``mode``."""
-
-    mode: str
-    mode_index: int
-    t: np.ndarray
-    x: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
 class HybridTrajectory:
     """Result of :func:`simulate`.
 
@@ -211,10 +167,16 @@ class HybridTrajectory:
         The start time.
     t_final, x_final, mode_final : float, ndarray (N,), str
         Where the run stopped (for ZENO the last event, for GRAZING the touching point).
-    events : tuple of Event
-        Every reset applied, in order.
-    segments : tuple of Segment
-        Samples of each flow, in order; a segment ends at an event.
+    events : EventRecords (a sequence of Event)
+        Every reset applied, in order: ``events[i]`` makes the :class:`Event` record (``i`` < 0
+        counts from the end), a slice is a sequence over the same arrays, ``len``, iteration and
+        ``==`` with a list of records work as for a tuple. Stored as arrays (see the ``event_*``
+        properties); a record object is made only when asked for. A tuple or list of Event given
+        here is stored the same way.
+    segments : SegmentRecords (a sequence of Segment)
+        Samples of each flow, in order; a segment ends at an event. Each :class:`Segment` is a view
+        of ``t`` and ``x`` (see ``segment_bounds``); a tuple or list of Segment given here is
+        stored the same way.
     zeno_time : float or None
         The estimated accumulation time when status is ZENO.
     grazing_guard : str or None
@@ -229,6 +191,10 @@ class HybridTrajectory:
         The integrator ('DOP853' or 'RK45').
     rtol, atol : float
         The integration tolerances.
+
+    Every array a trajectory hands out (``t``, ``x``, ``event_*``, a segment's samples, an event's
+    states) is a read-only view of its stored arrays, not a copy; ``np.array(traj.x)`` gives one to
+    modify.
     """
 
     model: str
@@ -240,8 +206,8 @@ class HybridTrajectory:
     t_final: float
     x_final: np.ndarray
     mode_final: str
-    events: tuple[Event, ...]
-    segments: tuple[Segment, ...]
+    events: Sequence[Event]
+    segments: Sequence[Segment]
     zeno_time: float | None = None
     grazing_guard: str | None = None
     sliding_guard: str | None = None
@@ -252,6 +218,21 @@ class HybridTrajectory:
     method: str = "DOP853"
     rtol: float = 0.0
     atol: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = len(self.state_names)
+        if not isinstance(self.events, EventRecords):
+            object.__setattr__(self, "events", EventRecords.from_events(self.events, n))
+        if not isinstance(self.segments, SegmentRecords):
+            object.__setattr__(self, "segments", SegmentRecords.from_segments(self.segments, n))
+
+    @property
+    def _ev(self) -> EventRecords:
+        return cast(EventRecords, self.events)
+
+    @property
+    def _seg(self) -> SegmentRecords:
+        return cast(SegmentRecords, self.segments)
 
     @property
     def success(self) -> bool:
@@ -265,21 +246,44 @@ class HybridTrajectory:
 
     @property
     def t(self) -> np.ndarray:
-        """All sample times (segments concatenated; an event time appears at the end of a segment
-        and, with the reset state, at the start of the next)."""
-        return np.concatenate([s.t for s in self.segments]) if self.segments else np.empty(0)
+        """All sample times (segments one after the other; an event time appears at the end of a
+        segment and, with the reset state, at the start of the next)."""
+        return self._seg.samples()[0]
 
     @property
     def x(self) -> np.ndarray:
         """All samples, shape (k, n)."""
-        if not self.segments:
-            return np.empty((0, len(self.state_names)))
-        return np.concatenate([s.x for s in self.segments])
+        return self._seg.samples()[1]
 
     @property
     def event_times(self) -> np.ndarray:
-        """Times of the events."""
-        return np.array([e.t for e in self.events], dtype=np.float64)
+        """Times of the events, shape (m,)."""
+        return self._ev.t
+
+    @property
+    def event_guard_indices(self) -> np.ndarray:
+        """Index of each event's guard in the system's global guard order, shape (m,)."""
+        return self._ev.guard_index
+
+    @property
+    def event_x_minus(self) -> np.ndarray:
+        """The state just before each reset, shape (m, n)."""
+        return self._ev.x_minus
+
+    @property
+    def event_x_plus(self) -> np.ndarray:
+        """The state just after each reset, shape (m, n)."""
+        return self._ev.x_plus
+
+    @property
+    def segment_bounds(self) -> np.ndarray:
+        """Segment j is ``t[b[j, 0]:b[j, 1]]``, ``x[b[j, 0]:b[j, 1]]``: shape (s, 2), int."""
+        return np.stack([self._seg.start, self._seg.end], axis=1)
+
+    @property
+    def segment_modes(self) -> np.ndarray:
+        """Each segment's mode index (into ``mode_names``), shape (s,)."""
+        return self._seg.mode_index
 
     def state(self, name: str) -> np.ndarray:
         """Samples of one state over all segments."""
@@ -298,7 +302,7 @@ class HybridTrajectory:
             "x_final": {n: _finite_or_none(v) for n, v in zip(names, self.x_final, strict=True)},
             "mode_final": self.mode_final,
             "n_events": self.n_events,
-            "events": [e.to_dict(names) for e in self.events],
+            "events": self._ev.to_dicts(names),
             "zeno_time": _finite_or_none(self.zeno_time) if self.zeno_time is not None else None,
             "grazing_guard": self.grazing_guard,
             "sliding_guard": self.sliding_guard,
@@ -309,10 +313,15 @@ class HybridTrajectory:
             "solver": {"method": self.method, "rtol": float(self.rtol), "atol": float(self.atol)},
         }
         if samples:
-            d["segments"] = [{"mode": s.mode, "t": [float(v) for v in s.t],
-                              "x": {n: [float(v) for v in s.x[:, i]] for i, n in enumerate(names)}}
+            d["segments"] = [{"mode": s.mode, "t": s.t.tolist(),
+                              "x": {n: s.x[:, i].tolist() for i, n in enumerate(names)}}
                              for s in self.segments]
         return d
+
+    def _sample_segments(self) -> np.ndarray:
+        """The segment of every sample of ``t`` (its position in ``segments``), shape (k,)."""
+        seg = self._seg
+        return np.repeat(np.arange(len(seg)), seg.end - seg.start)
 
     def to_pandas(self) -> pandas.DataFrame:
         """Samples as a DataFrame with columns ``t``, ``segment``, ``mode`` and one per state."""
@@ -322,10 +331,11 @@ class HybridTrajectory:
             raise ImportError("HybridTrajectory.to_pandas() needs pandas; install it with "
                               "`pip install pandas`") from exc
         rows: dict[str, Any] = {"t": self.t}
-        seg = np.concatenate([np.full(len(s.t), i) for i, s in enumerate(self.segments)]) \
-            if self.segments else np.empty(0, dtype=int)
+        seg = self._sample_segments()
         rows["segment"] = seg
-        rows["mode"] = [self.segments[i].mode for i in seg]
+        names = self._seg.mode_names
+        modes = [names[m] for m in self._seg.mode_index.tolist()]
+        rows["mode"] = [modes[i] for i in seg.tolist()]
         x = self.x
         for i, n in enumerate(self.state_names):
             rows[n] = x[:, i]
@@ -336,8 +346,8 @@ class HybridTrajectory:
         header = ["t", "segment", "mode", *self.state_names]
         rows: list[list[Any]] = []
         for i, s in enumerate(self.segments):
-            for k in range(len(s.t)):
-                rows.append([repr(float(s.t[k])), i, s.mode, *(repr(float(v)) for v in s.x[k])])
+            for tk, xk in zip(s.t.tolist(), s.x.tolist(), strict=True):
+                rows.append([repr(tk), i, s.mode, *(repr(v) for v in xk)])
         return header, rows
 
 
@@ -585,15 +595,6 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
 _CHUNK = 4096   # samples per engine call (beyond it the engine returns SEG_BUFFER_FULL and resumes)
 
 
-def _new(cls: type[_T], **fields: Any) -> _T:
-    """An instance of the frozen dataclass ``cls`` without its ``__init__`` (whose per-field
-    ``object.__setattr__`` costs more than a microsecond: the result of a run with 10^6 events holds
-    2 x 10^6 of these). Every field must be given."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(fields)
-    return obj
-
-
 class _Record:
     """The samples, segments and events of one run, in a few growing arrays that the compiled event
     loop (`_engine.kernels.run_events`) fills (amortised O(1) per sample and per event).
@@ -644,24 +645,28 @@ class _Record:
         self.ns += 1
 
     def build(self, md: np.ndarray, mode_names: Sequence[str], guard_names: Sequence[str],
-              guard_target: Sequence[int]) -> tuple[tuple[Segment, ...], tuple[Event, ...]]:
-        """The segments and events (read-only views of one array each)."""
+              guard_target: Sequence[int]) -> tuple[SegmentRecords, EventRecords]:
+        """The segments and events: sequences over read-only copies of the used part of each
+        buffer (one copy per array, no object per event or segment)."""
         tt = _ro(self.t[:self.k])
         xx = _ro(self.x[:self.k])
-        ends = self.seg_end[:self.ns].tolist()
-        starts = [0, *ends[:-1]]
-        modes = self.seg_mode[:self.ns].tolist()
-        segments = tuple(_new(Segment, mode=mode_names[mi], mode_index=mi, t=tt[a:b], x=xx[a:b])
-                         for a, b, mi in zip(starts, ends, modes, strict=True))
+        end = _ro_int(self.seg_end[:self.ns])
+        start = _ro_int(np.concatenate([np.zeros(1, dtype=np.int64), end[:-1]]) if self.ns else end)
+        segments = SegmentRecords(tt, xx, start, end, _ro_int(self.seg_mode[:self.ns]), mode_names)
         ne = self.ne
-        xm = _ro(self.xm[:ne])
-        xp = _ro(self.xp[:ne])
         guard_mode = md[MD_HEADER:MD_HEADER + len(guard_names)].tolist()
-        events = tuple(_new(Event, t=te, guard=guard_names[g], guard_index=g, mode_from=mode_names[guard_mode[g]],
-                            mode_to=mode_names[int(guard_target[g])], x_minus=xm[i], x_plus=xp[i])
-                       for i, (te, g) in enumerate(zip(self.ev_t[:ne].tolist(), self.ev_g[:ne].tolist(),
-                                                       strict=True)))
+        # an event's kind is its guard: the guard names its mode and (by its reset) the next one
+        kinds = [(guard_names[g], mode_names[int(guard_mode[g])], mode_names[int(guard_target[g])])
+                 for g in range(len(guard_names))]
+        g = _ro_int(self.ev_g[:ne])
+        events = EventRecords(_ro(self.ev_t[:ne]), g, g, _ro(self.xm[:ne]), _ro(self.xp[:ne]), kinds)
         return segments, events
+
+
+def _ro_int(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.int64, copy=True)
+    a.flags.writeable = False
+    return a
 
 
 def _grown(a: np.ndarray, size: int, used: int) -> np.ndarray:
