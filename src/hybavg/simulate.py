@@ -620,16 +620,16 @@ class _Record:
         k, ne, ns = int(ictl[RUN_I_NOUT]), int(ictl[RUN_I_NEV]), int(ictl[RUN_I_NSEG])
         if k + _CHUNK > self.t.shape[0]:
             size = max(2 * self.t.shape[0], k + _CHUNK)
-            self.t = _grown(self.t, size, k)
-            self.x = _grown(self.x, size, k)
+            self.t = _grown(self.t, size)
+            self.x = _grown(self.x, size)
         if ne >= self.ev_t.shape[0]:
-            self.ev_t = _grown(self.ev_t, 2 * ne, ne)
-            self.ev_g = _grown(self.ev_g, 2 * ne, ne)
-            self.xm = _grown(self.xm, 2 * ne, ne)
-            self.xp = _grown(self.xp, 2 * ne, ne)
+            self.ev_t = _grown(self.ev_t, 2 * ne)
+            self.ev_g = _grown(self.ev_g, 2 * ne)
+            self.xm = _grown(self.xm, 2 * ne)
+            self.xp = _grown(self.xp, 2 * ne)
         if ns >= self.seg_end.shape[0]:
-            self.seg_end = _grown(self.seg_end, 2 * ns, ns)
-            self.seg_mode = _grown(self.seg_mode, 2 * ns, ns)
+            self.seg_end = _grown(self.seg_end, 2 * ns)
+            self.seg_mode = _grown(self.seg_mode, 2 * ns)
 
     def single(self, t: float, x: np.ndarray, m: int) -> None:
         """Append a segment of one sample (the state after the last reset)."""
@@ -646,33 +646,41 @@ class _Record:
 
     def build(self, md: np.ndarray, mode_names: Sequence[str], guard_names: Sequence[str],
               guard_target: Sequence[int]) -> tuple[SegmentRecords, EventRecords]:
-        """The segments and events: sequences over read-only copies of the used part of each
-        buffer (one copy per array, no object per event or segment)."""
-        tt = _ro(self.t[:self.k])
-        xx = _ro(self.x[:self.k])
-        end = _ro_int(self.seg_end[:self.ns])
-        start = _ro_int(np.concatenate([np.zeros(1, dtype=np.int64), end[:-1]]) if self.ns else end)
-        segments = SegmentRecords(tt, xx, start, end, _ro_int(self.seg_mode[:self.ns]), mode_names)
+        """The segments and events: sequences over the buffers themselves, cut to their used part
+        in place and made read-only (no copy of the samples, no object per event or segment). The
+        record is spent afterwards."""
+        tt = _trimmed(self.t, self.k)
+        xx = _trimmed(self.x, self.k)
+        end = _trimmed(self.seg_end, self.ns)
+        start = np.zeros(self.ns, dtype=np.int64)
+        start[1:] = end[:-1]
+        start.flags.writeable = False
+        segments = SegmentRecords(tt, xx, start, end, _trimmed(self.seg_mode, self.ns), mode_names)
         ne = self.ne
         guard_mode = md[MD_HEADER:MD_HEADER + len(guard_names)].tolist()
         # an event's kind is its guard: the guard names its mode and (by its reset) the next one
         kinds = [(guard_names[g], mode_names[int(guard_mode[g])], mode_names[int(guard_target[g])])
                  for g in range(len(guard_names))]
-        g = _ro_int(self.ev_g[:ne])
-        events = EventRecords(_ro(self.ev_t[:ne]), g, g, _ro(self.xm[:ne]), _ro(self.xp[:ne]), kinds)
+        g = _trimmed(self.ev_g, ne)
+        events = EventRecords(_trimmed(self.ev_t, ne), g, g, _trimmed(self.xm, ne), _trimmed(self.xp, ne), kinds)
         return segments, events
 
 
-def _ro_int(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.int64, copy=True)
+# The buffers grow and shrink in place (``ndarray.resize``: realloc, which for large blocks remaps
+# pages rather than copying them): a run's samples are never copied as a whole, and its peak memory
+# is the samples themselves, not twice that. ``refcheck=False`` is safe here because no view of a
+# buffer outlives the call that made it (the engine's arguments, the driver's temporary slices).
+def _trimmed(a: np.ndarray, used: int) -> np.ndarray:
+    """``a`` cut to its first ``used`` rows, in place, read-only."""
+    a.resize((used, *a.shape[1:]), refcheck=False)
     a.flags.writeable = False
     return a
 
 
-def _grown(a: np.ndarray, size: int, used: int) -> np.ndarray:
-    b = np.zeros((size, *a.shape[1:]), dtype=a.dtype)
-    b[:used] = a[:used]
-    return b
+def _grown(a: np.ndarray, size: int) -> np.ndarray:
+    """``a`` grown to ``size`` rows in place (its rows kept, the new rows zero)."""
+    a.resize((size, *a.shape[1:]), refcheck=False)
+    return a
 
 
 @dataclass(frozen=True)
