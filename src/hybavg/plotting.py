@@ -77,15 +77,15 @@ def plot_trajectory(traj: HybridTrajectory, states: Sequence[str] | None = None,
             if lines is None:
                 lines = ln
                 colors[i] = ln.get_color()
-        if events and traj.events:
-            te = [e.t for e in traj.events]
-            ax.plot(te, [e.x_minus[i] for e in traj.events], linestyle="none", marker="x",
+        if events and traj.n_events:
+            te = traj.event_times
+            ax.plot(te, traj.event_x_minus[:, i], linestyle="none", marker="x",
                     color=colors.get(i), label="_x_minus")
-            ax.plot(te, [e.x_plus[i] for e in traj.events], linestyle="none", marker="o", fillstyle="none",
+            ax.plot(te, traj.event_x_plus[:, i], linestyle="none", marker="o", fillstyle="none",
                     color=colors.get(i), label="_x_plus")
     if events:
-        for e in traj.events:
-            ax.axvline(e.t, color="0.6", linewidth=0.5, zorder=0)
+        for te in traj.event_times.tolist():
+            ax.axvline(te, color="0.6", linewidth=0.5, zorder=0)
     if shade_modes and len(traj.mode_names) > 1:
         cycle = ["#d0e4f5", "#f5e2d0", "#d8f0d0", "#eed8f0", "#f0efd0"]
         seen: set[str] = set()
