@@ -8,6 +8,7 @@ import gc
 import hashlib
 import json
 import math
+import pickle
 import tracemalloc
 from pathlib import Path
 
@@ -168,6 +169,8 @@ def test_a_trajectory_built_from_tuples_of_records_stores_them_as_arrays(hop) ->
     assert np.array_equal(copy.t, hop.t) and np.array_equal(copy.x, hop.x)
     assert not np.shares_memory(copy.x, hop.x)
     assert copy.to_dict(samples=True) == hop.to_dict(samples=True) and copy.to_csv_rows() == hop.to_csv_rows()
+    back = pickle.loads(pickle.dumps(hop))
+    assert back.events == hop.events and back.segments == hop.segments and np.array_equal(back.x, hop.x)
     empty = hybavg.HybridTrajectory(model="m", state_names=("a", "b"), mode_names=("q",), status=hop.status,
                                     message="", t0=0.0, t_final=0.0, x_final=np.zeros(2), mode_final="q",
                                     events=(), segments=())
