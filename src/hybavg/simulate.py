@@ -2,7 +2,9 @@
 
 The numerics run in the compiled engine (:mod:`hybavg._engine.kernels`, compiled once for every
 model); this module drives it from event to event, applies the resets, checks them, detects Zeno
-behaviour and packs the result into frozen dataclasses.
+behaviour and packs the result into a frozen :class:`HybridTrajectory`, whose events and segments
+stay in the arrays the engine filled (:mod:`hybavg._records`: a record object per event is made only
+when asked for; docs/simulation-results.md).
 
 Event rules (what the engine guarantees)
 ----------------------------------------
