@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import hybavg
 from hybavg.cli.main import main as cli_main
@@ -133,6 +135,21 @@ def test_event_records_behave_like_a_tuple_of_events(hop) -> None:
     assert text.startswith("EventRecords(9 events: liftoff at t = ") and "..." in text and "touchdown" in text
     assert repr(ev[:1]).startswith("EventRecords(1 event: liftoff") and repr(ev[:0]) == "EventRecords(0 events)"
     assert ev[0].x_minus.flags.writeable is False and hop.event_times.flags.writeable is False
+
+
+@given(data=st.data())
+def test_any_index_or_slice_is_the_tuples(hop, data: st.DataObject) -> None:
+    ev, seg = hop.events, hop.segments
+    evs, segs = tuple(_records_as_before(hop)), tuple(seg)
+    s = data.draw(st.slices(12))
+    assert ev[s] == evs[s] and seg[s] == segs[s] and len(ev[s]) == len(evs[s])
+    i = data.draw(st.integers(-12, 12))
+    for seq, tup in ((ev, evs), (seg, segs)):
+        if -len(tup) <= i < len(tup):
+            assert seq[i] == tup[i]
+        else:
+            with pytest.raises(IndexError):
+                seq[i]
 
 
 def test_segment_records_are_views_of_t_and_x(hop) -> None:
