@@ -46,8 +46,12 @@ ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py")
 #: the code of one setting): LLVM's loop vectoriser is off for the engine's modules. Its loops run
 #: over a model's few states (N + N nc components), too few for the vectorised loop to run, so its
 #: run-time checks only cost time: measured, the return-map paths run 7-15% faster without it, the
-#: stance loop the same, and the compile is no slower (benchmarks/RESULTS.md).
-ENGINE_CODEGEN = "loop-vectorize=0"
+#: stance loop the same, and the compile is no slower (benchmarks/RESULTS.md). LLVM's IR passes run
+#: at level 2 rather than Numba's 3 (machine code is still generated at Numba's level): the engine's
+#: code runs as fast (stance loop, fixed point and batch within noise) and the one-time compile
+#: takes about 10% less CPU (the IR of a callee is optimised again in each caller's module).
+ENGINE_CODEGEN = "loop-vectorize=0 opt=2"
+_ENGINE_OPT = 2
 _ENGINE_SYMBOL = "6hybavg7_engine"  # in the mangled name of every function of hybavg._engine
 _MAGIC = b"HYBAVG-NBC1\n"
 
@@ -137,8 +141,9 @@ def models_dir() -> Path:
 
 @__import__("functools").lru_cache(maxsize=1)
 def engine_hash() -> str:
-    """Hash of the engine's source text, the Numba version and the Python version."""
+    """Hash of the engine's source text, how it is compiled, the Numba version and the Python version."""
     import numba
+    from numba.core import config
 
     h = hashlib.sha256()
     pkg = resources.files("hybavg") / "_engine"
@@ -146,6 +151,7 @@ def engine_hash() -> str:
         h.update(name.encode())
         h.update(pkg.joinpath(name).read_bytes())
     h.update(ENGINE_CODEGEN.encode())
+    h.update(str(min(int(config.OPT), _ENGINE_OPT)).encode())  # the level in effect (NUMBA_OPT may be lower)
     h.update(numba.__version__.encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:20]
@@ -303,12 +309,17 @@ def _install_engine_codegen() -> None:
         if not any(_ENGINE_SYMBOL in f.name for f in module.functions if not f.is_declaration):
             yield
             return
-        saved = getattr(config, "LOOP_VECTORIZE")  # noqa: B009
-        setattr(config, "LOOP_VECTORIZE", 0)  # noqa: B010 (read when a pass manager is built; under Numba's lock)
+        saved = getattr(config, "LOOP_VECTORIZE"), getattr(config, "OPT")  # noqa: B009
+        # both are read when a pass manager is built (under Numba's compiler lock); a lower NUMBA_OPT
+        # set by the user (e.g. 0 for debugging) is kept
+        setattr(config, "LOOP_VECTORIZE", 0)  # noqa: B010
+        if int(saved[1]) > _ENGINE_OPT:
+            setattr(config, "OPT", type(saved[1])(_ENGINE_OPT))  # noqa: B010
         try:
             yield
         finally:
-            setattr(config, "LOOP_VECTORIZE", saved)  # noqa: B010
+            setattr(config, "LOOP_VECTORIZE", saved[0])  # noqa: B010
+            setattr(config, "OPT", saved[1])  # noqa: B010
 
     def _optimize_functions(self, ll_module):
         with engine_options(ll_module):
