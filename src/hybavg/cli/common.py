@@ -9,12 +9,13 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .._json import json_safe
 from ..errors import ModelError, ParameterError
-from ..model import HybridSystem
-from ..model.files import load_model
+
+if TYPE_CHECKING:
+    from ..model import HybridSystem
 
 
 def _value(text: str) -> float:
@@ -96,6 +97,8 @@ def join_assignment_lists(argv: Sequence[str]) -> list[str]:
 
 def load_from_args(args: argparse.Namespace) -> HybridSystem:
     """The model named by ``args.model`` with ``args.param`` overrides applied."""
+    from ..model.files import load_model
+
     return load_model(args.model, **parse_assignments(getattr(args, "param", None)))
 
 

@@ -17,9 +17,27 @@ from typing import Any, NoReturn
 from ..errors import HybavgError
 from .common import join_assignment_lists
 
-# Subcommand modules. Each provides add_parser(subparsers) (or add_parsers) and sets a `func` default.
+# Subcommands: name -> (module of hybavg.cli that registers it, its one-line help), in the order of
+# `hybavg --help`. Each module provides add_parser(subparsers) (or add_parsers, registering its
+# commands in this order) and sets a `func` default. Only the module of the command being run is
+# imported (each imports its part of the library: SymPy, SciPy, the engine); the others appear in
+# `hybavg --help` from this table (tests/cli/test_startup.py checks it against the modules).
 # A module listed here that cannot be imported is an error, not a missing command.
-_COMMAND_MODULES = ("models", "simulate", "returnmap", "analyze", "report", "continuation", "derive", "sweep")
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "models": ("models", "list the built-in models"),
+    "show": ("models", "print a model's states, equations, parameters and averaging data"),
+    "warmup": ("models", "compile the engine now (it is compiled once per installation, on first use otherwise)"),
+    "simulate": ("simulate", "simulate a hybrid system (events, resets, Zeno detection)"),
+    "returnmap": ("returnmap", "fixed point and multipliers of the true (flow-and-reset) return map"),
+    "analyze": ("analyze", "check Def. 1 and give Thm. 1's prediction and Cor. 1's stability certificate"),
+    "compare": ("analyze", "Thm. 1's predicted eigenvalues against the true return map's, over eps"),
+    "report": ("report", "write the whole analysis of a model as report.md/.html/.json and figures"),
+    "hopper": ("report", "the report of Sec. IV: the built-in hopper with the paper's parameters"),
+    "continue": ("continuation", "continue a fixed point of the true return map in a parameter (eps by default)"),
+    "derive": ("derive", "derive the averageable phase-amplitude model from a physical one and check it"),
+    "sweep": ("sweep", "true fixed points and multipliers against Thm. 1's prediction over a parameter grid"),
+}
+_COMMAND_MODULES = tuple(dict.fromkeys(mod for mod, _ in _COMMANDS.values()))
 
 
 class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
@@ -75,8 +93,40 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available subcommand."""
+def chosen_command(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv``: the first token that is not an option (the main parser's
+    options take no values), or None."""
+    for tok in argv:
+        if tok == "--":
+            continue
+        if not tok.startswith("-"):
+            return tok
+    return None
+
+
+def _add_modules(sub: Any, load: Callable[[str], bool]) -> None:
+    """Each subcommand in the order of :data:`_COMMANDS`: the real parser from its module where
+    ``load(module)``, else a placeholder with the same name and help (listed by ``hybavg --help``;
+    never run, since the command being run is always loaded)."""
+    done: set[str] = set()
+    for name, (modname, help_) in _COMMANDS.items():
+        if not load(modname):
+            sub.add_parser(name, help=help_, add_help=False)
+            continue
+        if modname in done:
+            continue
+        done.add(modname)
+        mod = importlib.import_module(f"hybavg.cli.{modname}")
+        adder: Callable[[Any], Any] | None = getattr(mod, "add_parsers", None) or getattr(mod, "add_parser", None)
+        if adder is None:
+            raise RuntimeError(f"hybavg.cli.{modname} defines no add_parser(s)")
+        adder(sub)
+
+
+def build_parser(command: str | None = "") -> argparse.ArgumentParser:
+    """The argument parser. By default (``command=""``) with every subcommand's full parser (each
+    subcommand module imported); with ``command`` a name or None (as :func:`chosen_command` gives),
+    only the module of that command is imported and the other subcommands are listed by name and help."""
     parser = _Parser(
         prog="hybavg",
         description="Hybrid dynamical averaging (De, Burden, Koditschek): analysis, simulation, return maps.")
@@ -85,12 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="no progress messages on stderr (compiles, stages); errors are still printed")
     parser.add_argument("--version", action="version", version=f"hybavg {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for modname in _COMMAND_MODULES:
-        mod = importlib.import_module(f"hybavg.cli.{modname}")
-        adder: Callable[[Any], Any] | None = getattr(mod, "add_parsers", None) or getattr(mod, "add_parser", None)
-        if adder is None:
-            raise RuntimeError(f"hybavg.cli.{modname} defines no add_parser(s)")
-        adder(sub)
+    wanted = _COMMANDS.get(command or "", ("", ""))[0]
+    _add_modules(sub, lambda modname: command == "" or modname == wanted)
     for sp_ in sub.choices.values():  # --quiet / --debug also after the subcommand
         have = {o for a in sp_._actions for o in a.option_strings}
         if "--quiet" not in have:
@@ -110,8 +156,9 @@ def _version() -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hybavg`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(join_assignment_lists(_join_negative_values(sys.argv[1:] if argv is None else argv)))
+    argv = join_assignment_lists(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    parser = build_parser(chosen_command(argv))
+    args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
