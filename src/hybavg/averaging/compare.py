@@ -84,15 +84,16 @@ def compare(model: HybridSystem | str | NumericallyFoldedModel, eps_values: Sequ
 
 
 def _slope(eps_arr: np.ndarray, err: np.ndarray, fit_max_eps: float | None) -> float | None:
-    """Slope of log(error) against log(eps) over the points with error > 0 (and eps <= fit_max_eps)."""
-    from scipy.stats import linregress
-
+    """Slope of log(error) against log(eps) over the points with error > 0 (and eps <= fit_max_eps):
+    the least-squares line's, cov(x, y) / var(x) with NumPy's covariance, the arithmetic of
+    ``scipy.stats.linregress(x, y).slope`` (whose import, about a second, is not needed for it)."""
     good = (err > 0) & np.isfinite(err)
     if fit_max_eps is not None:
         good &= eps_arr <= float(fit_max_eps)
     if np.unique(eps_arr[good]).size < 2:  # a line needs two distinct eps (repeated values are allowed)
         return None
-    return float(linregress(np.log(eps_arr[good]), np.log(err[good])).slope)
+    ssxm, ssxym = np.cov(np.log(eps_arr[good]), np.log(err[good]), bias=True).flat[:2]
+    return float(ssxym / ssxm)
 
 
 def plot_comparison(result: Comparison, *, ax: Axes | None = None, **line_kw: Any) -> Axes:
