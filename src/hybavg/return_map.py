@@ -45,6 +45,7 @@ import dataclasses
 import enum
 import functools
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -496,6 +497,21 @@ _BATCH_UNIT_MAX = 2048   # ... and at most this many, so that Ctrl-C and progres
 
 _RMAP: Any = None
 
+# Output arrays of ReturnMap's lean path (P(x), DP(x)), per thread (the kernel releases the GIL, so
+# threads may evaluate maps at the same time) and per (coordinates, states) shape.
+_LEAN = threading.local()
+
+
+def _lean_outputs(shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """This thread's output arrays of one kernel task for maps of ``shape`` (made on first use)."""
+    nc, n = shape
+    outputs = (np.empty((1, nc)), np.empty((1, nc, nc)), np.empty((1, n)), np.empty((1, 6)),
+               np.empty(1, dtype=np.int64))
+    if not hasattr(_LEAN, "outputs"):
+        _LEAN.outputs = {}
+    _LEAN.outputs[shape] = outputs
+    return outputs
+
 
 def _rmap():  # type: ignore[no-untyped-def]
     """The compiled return-map kernels (imported, and compiled if need be, on first use)."""
@@ -654,22 +670,30 @@ class ReturnMap:
         return _make(ReturnMapResult, {}, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
                      flow_time=ft, x_end=out_x, status=st, steps=int(nst), events=int(nev))
 
-    def _cycle(self, x2: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-        """The lean path of __call__ and jacobian: (status code, point, P, DP) with no result object."""
+    def _cycle(self, x2: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray]:
+        """The lean path of __call__ and jacobian: (status code, point, P or DP as a new array), the
+        same kernel call as :meth:`_one` with no result object, into output arrays reused by the
+        thread (the kernel sets every output it is asked for; the value returned is a copy)."""
         u = self._point(x2)
-        code, out_u, out_J, _, _ = self._one(_OP_MAP, u, jacobian)
-        return code, u, out_u, out_J
+        shape = (u.shape[0], self.reference.shape[0])
+        try:
+            out_U, out_J, out_X, info, st = _LEAN.outputs[shape]
+        except (AttributeError, KeyError):
+            out_U, out_J, out_X, info, st = _lean_outputs(shape)
+        (_RMAP or _rmap()).rm_batch(self._compiled.md, _OP_MAP, u.reshape(1, -1), self._pk1, self._icfg, self._fcfg,
+                                    self.reference, jacobian, 1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
+        return int(st[0]), u, (out_J[0] if jacobian else out_U[0]).copy()
 
     def __call__(self, x2: Any) -> np.ndarray:
         """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
-        code, u, out_u, _ = self._cycle(x2, False)
+        code, u, out_u = self._cycle(x2, False)
         if code != 0:
             raise _map_error(ReturnMapStatus(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
         return out_u
 
     def jacobian(self, x2: Any) -> np.ndarray:
         """DP(x2) from the variational equations with the saltation correction at each event."""
-        code, u, _, out_J = self._cycle(x2, True)
+        code, u, out_J = self._cycle(x2, True)
         if code != 0:
             raise _map_error(ReturnMapStatus(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
                                                 f"{self._named(u)}")
