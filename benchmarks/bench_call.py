@@ -1,7 +1,8 @@
 """Per-call overhead of the Python layer: P(x) and P.jacobian(x) against the same compiled cycle
 called from a compiled loop, in one process (the hopper's return map at a*, DOP853, rtol 1e-12).
 
-Run: python benchmarks/bench_call.py [--cpu]. Prints medians (us per call) and the ratios.
+Run: python benchmarks/bench_call.py [--cpu] [--rounds 15]. Prints, per call, the median and the
+minimum over interleaved rounds (us) and the ratios API / compiled loop.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import argparse
 import gc
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -19,21 +21,6 @@ from hybavg._engine import rmap
 from hybavg._engine.contract import RM_OP_MAP
 
 CLOCK = time.perf_counter
-
-
-def median_time(fn, repeat: int, number: int) -> float:
-    fn()
-    out = []
-    gc.disable()
-    try:
-        for _ in range(repeat):
-            t = CLOCK()
-            for _ in range(number):
-                fn()
-            out.append((CLOCK() - t) / number)
-    finally:
-        gc.enable()
-    return statistics.median(out)
 
 
 @njit
@@ -51,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--cpu", action="store_true", help="process CPU time instead of wall clock")
     ap.add_argument("--model", default="hopper")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds (default 15)")
     args = ap.parse_args()
     if args.cpu:
         CLOCK = time.process_time
@@ -62,18 +50,40 @@ def main() -> None:
     out_U, out_J = np.empty((1, nc)), np.empty((1, nc, nc))
     out_X, info, st = np.empty((1, len(P.reference))), np.zeros((1, 6)), np.zeros(1, dtype=np.int64)
     args_ = (c.md, U, PP, P._icfg, P._fcfg, P.reference)
-    rows = {}
     n = 2000
+    cases: dict[str, Callable[[], object]] = {}
     for jac in (False, True):
+        name = "P.jacobian(x)" if jac else "P(x)"
         _loop(1, *args_, jac, out_U, out_J, out_X, info, st)
-        t_loop = median_time(lambda j=jac: _loop(n, *args_, j, out_U, out_J, out_X, info, st), 11, 1) / n
-        t_raw = median_time(lambda j=jac: rmap.rm_batch(c.md, RM_OP_MAP, U, PP, P._icfg, P._fcfg, P.reference, j,
-                                                        1.0, 0, out_U, out_J, out_X, info, st, 0, 1), 11, 500)
-        t_py = median_time((lambda: P.jacobian(u)) if jac else (lambda: P(u)), 11, 500)
-        rows["P.jacobian(x)" if jac else "P(x)"] = (t_loop, t_raw, t_py)
-    print(f"{args.model}: per call, median (us)        compiled loop   kernel from Python   hybavg API   API/loop")
-    for k, (a, b, d) in rows.items():
-        print(f"  {k:<36} {a * 1e6:12.2f} {b * 1e6:18.2f} {d * 1e6:14.2f} {d / a:9.2f}x")
+        cases[f"{name} loop"] = lambda j=jac: _loop(n, *args_, j, out_U, out_J, out_X, info, st)
+        cases[f"{name} raw"] = lambda j=jac: [rmap.rm_batch(c.md, RM_OP_MAP, U, PP, P._icfg, P._fcfg, P.reference, j,
+                                                          1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
+                                              for _ in range(n)]
+        cases[f"{name} api"] = ((lambda: [P.jacobian(u) for _ in range(n)]) if jac
+                                else (lambda: [P(u) for _ in range(n)]))
+    # interleaved rounds (every case once per round, in an order rotated from round to round), so
+    # that all cases see the same machine load; per call, the median and the minimum over the rounds
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    keys = list(cases)
+    for fn in cases.values():
+        fn()
+    gc.disable()
+    try:
+        for r in range(args.rounds):
+            for k in keys[r % len(keys):] + keys[:r % len(keys)]:
+                t = CLOCK()
+                cases[k]()
+                times[k].append((CLOCK() - t) / n)
+    finally:
+        gc.enable()
+    print(f"{args.model}: per call (us), median / min of {args.rounds} interleaved rounds of {n} calls")
+    print(f"  {'':<16} {'compiled loop':>17} {'kernel from Python':>20} {'hybavg API':>17} {'API/loop':>15}")
+    for name in ("P(x)", "P.jacobian(x)"):
+        a, b, d = (times[f"{name} {w}"] for w in ("loop", "raw", "api"))
+        med = [statistics.median(x) * 1e6 for x in (a, b, d)]
+        low = [min(x) * 1e6 for x in (a, b, d)]
+        print(f"  {name:<16} " + " ".join(f"{m:8.2f} /{lo:7.2f}" for m, lo in zip(med, low, strict=True))
+              + f"   {med[2] / med[0]:5.2f}x / {low[2] / low[0]:4.2f}x")
 
 
 if __name__ == "__main__":
