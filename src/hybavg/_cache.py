@@ -151,7 +151,8 @@ def engine_hash() -> str:
         h.update(name.encode())
         h.update(pkg.joinpath(name).read_bytes())
     h.update(ENGINE_CODEGEN.encode())
-    h.update(str(min(int(config.OPT), _ENGINE_OPT)).encode())  # the level in effect (NUMBA_OPT may be lower)
+    # the level in effect (NUMBA_OPT may be lower)
+    h.update(str(min(int(getattr(config, "OPT")), _ENGINE_OPT)).encode())  # noqa: B009
     h.update(numba.__version__.encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:20]
