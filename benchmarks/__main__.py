@@ -211,22 +211,22 @@ class Bench:
         self.checks["map"] = f"abs(P - P_scipy) = {abs(p_h - p_s):.1e}"
         fp = self.P.fixed_point(self.a0)
         a_s, J_s, it_s = self.S.fixed_point(self.a0)
-        self.checks["fp"] = (f"abs(a* - a*_scipy) = {abs(fp.x2[0] - a_s):.1e}, abs(DP - DP_scipy) = "
+        self.checks["fp"] = (f"abs(a* - a*_scipy) = {abs(fp.point[0] - a_s):.1e}, abs(DP - DP_scipy) = "
                              f"{abs(fp.jacobian[0, 0] - J_s):.1e}, iterations {fp.iterations}/{it_s}")
         res = self.sweep()
         fb = self.P.fixed_point_batch((self.K / self.B)[:, None], self.params())
-        same = np.array_equal(res.x2, fb.x2, equal_nan=True)  # type: ignore[attr-defined]
+        same = np.array_equal(res.fixed_points, fb.points, equal_nan=True)  # type: ignore[attr-defined]
         nok = int(np.sum(fb.ok))
         errs = []
         from .scipy_hopper import ScipyHopper
         for i in self.sample[: self.scipy_points]:
             S = ScipyHopper(k=float(self.K[i]), beta=float(self.B[i]), rtol=RTOL, atol=ATOL, max_step=MAX_STEP)
-            errs.append(abs(S.fixed_point(float(self.K[i] / self.B[i]))[0] - fb.x2[i, 0]))
+            errs.append(abs(S.fixed_point(float(self.K[i] / self.B[i]))[0] - fb.points[i, 0]))
         self.checks["sweep"] = (f"{nok}/{self.M} converged; sweep = fixed_point_batch bit for bit: {same}; "
                                 f"max abs(a* - a*_scipy) over {len(errs)} points {max(errs):.1e}")
         self.checks["fpb"] = f"{nok}/{self.M} converged, {fb.iterations.mean():.2f} Newton iterations"
         fb2 = self.P.fixed_point_batch(1.25 * (self.K / self.B)[:, None], self.params())
-        d = float(np.nanmax(np.abs(fb2.x2 - fb.x2)))
+        d = float(np.nanmax(np.abs(fb2.points - fb.points)))
         self.checks["fpb125"] = (f"{int(np.sum(fb2.ok))}/{self.M} converged, {fb2.iterations.mean():.2f} Newton "
                                  f"iterations, max abs(a* - a*(from x2*)) {d:.1e}")
 

@@ -161,7 +161,7 @@ def main() -> None:
             t_h, t_s = paired_medians(lambda g=guess: P.fixed_point(g),
                                       lambda g=guess, how=how: scipy_fixed_point(eps, g, jacobian=how),
                                       args.repeat)
-            check = (f"|a-a_s| = {abs(fp.x2[0] - a_s):.1e}, |DP-DP_s| = {abs(fp.jacobian[0, 0] - J_s):.1e}, "
+            check = (f"|a-a_s| = {abs(fp.point[0] - a_s):.1e}, |DP-DP_s| = {abs(fp.jacobian[0, 0] - J_s):.1e}, "
                      f"Newton iterations {fp.iterations}/{it_s}")
             label = f"fixed point + DP from {start} (scipy: {'variational' if how != 'fd' else 'central FD'})"
             print(f"{label:<44} {t_h * 1e6:>8.1f} us {t_s * 1e6:>9.1f} us {t_s / t_h:>6.0f}x   {check}")

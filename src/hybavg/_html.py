@@ -102,10 +102,10 @@ def fixed_point_html(fp: FixedPoint) -> str:
 
 
 def return_map_result_html(res: ReturnMapResult) -> str:
-    """One evaluation of a return map: x2, P(x2), DP (if computed), the cycle's time and its status."""
-    rows = [["x2", _num(res.x2, ".12g")], ["P(x2)", _num(res.x2_next, ".12g")]]
+    """One evaluation of a return map: the point, P(point), DP (if computed), the cycle's time and its status."""
+    rows = [["point", _num(res.point, ".12g")], ["P(point)", _num(res.value, ".12g")]]
     if res.jacobian is not None:
-        rows.append(["DP(x2)", _num(res.jacobian, ".10g")])
+        rows.append(["DP(point)", _num(res.jacobian, ".10g")])
     rows += [["flow time", f"{res.flow_time:.10g}"], ["status", escape(f"{res.status.name}: {res.message}")],
              ["steps, events", f"{res.steps}, {res.events}"]]
     return _div([_table(["", "value"], rows, "return-map")])

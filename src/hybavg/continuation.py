@@ -470,7 +470,7 @@ class _Family:
         res = self.at(float(p)).evaluate(np.ascontiguousarray(x, dtype=np.float64), jacobian=jacobian)
         if not res.success:
             raise _MapFailure(f"at {self.pname} = {p:.12g}, x = {list(map(float, x))}: {res.message}")
-        return res.x2_next, res.jacobian, float(res.flow_time)
+        return res.value, res.jacobian, float(res.flow_time)
 
     def dP_dp(self, x: np.ndarray, p: float) -> np.ndarray:
         """Central difference in p (one-sided where one side leaves the map's domain)."""

@@ -932,7 +932,7 @@ def _chart_true_map(der: Derivation, shift: sp.Basic) -> Any:
                **{s: float(v) for s, v in zip(slow, np.atleast_1d(guess), strict=True)}}
         rm = return_map(at, section=der.entry_guard, coords=slow, on="guard", reference=ref)
         fp = rm.fixed_point([ref[c] for c in rm.coords])
-        return np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float))
+        return np.asarray(fp.point, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float))
     return true_map
 
 

@@ -286,7 +286,7 @@ def hopper_experiment(system: HybridSystem, *, hops: int = FIG3_HOPS, a0s: Seque
             residual_mm=res, physical_vs_phase_energy=float(np.max(np.abs(td_phys - a_td)))))
     # --- readings of "the fixed point of the averaged system is about 0.15 mm away from the original's"
     fp = return_map(system).fixed_point(guess=[a_star])
-    a_true = float(fp.x2[0])
+    a_true = float(fp.point[0])
     offsets: dict[str, float] = {"section fixed points": 1e3 * abs(a_true - float(avg.fixed_point()[0]))}
     one = simulate(system, {"psi": 0.0, "a": a_true}, t_max=1e3, max_events=1, rtol=1e-12, atol=1e-14,
                    samples_per_step=32)

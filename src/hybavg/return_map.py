@@ -35,7 +35,7 @@ Examples
 >>> import hybavg
 >>> P = hybavg.return_map("hopper")
 >>> fp = P.fixed_point()
->>> round(float(fp.x2[0]), 12)          # a* = k / beta
+>>> round(float(fp.point[0]), 12)       # a* = k / beta
 0.04
 """
 
@@ -193,12 +193,12 @@ class ReturnMapResult:
 
     Attributes
     ----------
-    x2 : ndarray (nc,)
-        The point on the section (section coordinates).
-    x2_next : ndarray (nc,)
-        P(x2) (NaN when the evaluation failed).
+    point : ndarray (nc,)
+        The point on the section (section coordinates; the paper's x2).
+    value : ndarray (nc,)
+        P(point) (NaN when the evaluation failed).
     jacobian : ndarray (nc, nc) or None
-        DP(x2), when requested.
+        DP(point), when requested.
     flow_time : float
         Time of flight of the cycle (up to the failure, if any).
     x_end : ndarray (N,)
@@ -209,14 +209,24 @@ class ReturnMapResult:
         Accepted integration steps and resets of the cycle.
     """
 
-    x2: np.ndarray
-    x2_next: np.ndarray
+    point: np.ndarray
+    value: np.ndarray
     jacobian: np.ndarray | None
     flow_time: float
     x_end: np.ndarray
     status: ReturnMapStatus
     steps: int
     events: int
+
+    @property
+    def x2(self) -> np.ndarray:
+        """The same as :attr:`point` (the paper's name of the section coordinates)."""
+        return self.point
+
+    @property
+    def x2_next(self) -> np.ndarray:
+        """The same as :attr:`value`."""
+        return self.value
 
     @property
     def success(self) -> bool:
@@ -239,16 +249,16 @@ class FixedPoint:
 
     Attributes
     ----------
-    x2 : ndarray (nc,)
-        The fixed point in section coordinates; ``as_dict()`` names them.
+    point : ndarray (nc,)
+        The fixed point in section coordinates (the paper's x2); ``as_dict()`` names them.
     jacobian : ndarray (nc, nc)
-        DP(x2) (variational equations with the saltation correction).
+        DP(point) (variational equations with the saltation correction).
     eigenvalues : ndarray (nc,) complex
         The multipliers, eigenvalues of ``jacobian``.
     flow_time : float
         Period of the orbit (time of one cycle).
     residual : float
-        |P(x2) - x2|_inf at the returned point.
+        |P(point) - point|_inf at the returned point.
     iterations : int
         Newton iterations.
     coords : tuple of str
@@ -257,7 +267,7 @@ class FixedPoint:
         The section guard; ``on`` is 'reset' or 'guard' (see :func:`return_map`).
     state : ndarray (N,)
         The full state where the cycle from the fixed point ends: on the section, after the
-        section guard's reset for ``on='reset'`` (so ``state`` = (0, x2) up to the tolerance), at the
+        section guard's reset for ``on='reset'`` (so ``state`` = (0, point) up to the tolerance), at the
         guard before its reset for ``on='guard'``.
     params : dict
         Parameter values used.
@@ -271,7 +281,7 @@ class FixedPoint:
         The return map's status at the fixed point (OK when it was found).
     """
 
-    x2: np.ndarray
+    point: np.ndarray
     jacobian: np.ndarray
     eigenvalues: np.ndarray
     flow_time: float
@@ -286,6 +296,11 @@ class FixedPoint:
     steps: int = 0
     events: int = 0
     status: ReturnMapStatus = ReturnMapStatus.OK
+
+    @property
+    def x2(self) -> np.ndarray:
+        """The same as :attr:`point` (the paper's name of the section coordinates)."""
+        return self.point
 
     @property
     def success(self) -> bool:
@@ -309,7 +324,7 @@ class FixedPoint:
 
     def as_dict(self) -> dict[str, float]:
         """The fixed point as coordinate name -> value."""
-        return {c: float(v) for c, v in zip(self.coords, self.x2, strict=True)}
+        return {c: float(v) for c, v in zip(self.coords, self.point, strict=True)}
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe summary (arrays become lists, complex numbers [re, im]).
@@ -402,7 +417,7 @@ class FixedPointBatch:
     Attributes
     ----------
     guesses, params : ndarray (M, nc), (M, NP)
-    x2 : ndarray (M, nc)
+    points : ndarray (M, nc)
         Fixed points (NaN where the search failed).
     jacobians : ndarray (M, nc, nc)
     eigenvalues : ndarray (M, nc) complex
@@ -415,7 +430,7 @@ class FixedPointBatch:
 
     guesses: np.ndarray
     params: np.ndarray
-    x2: np.ndarray
+    points: np.ndarray
     jacobians: np.ndarray
     eigenvalues: np.ndarray
     flow_time: np.ndarray
@@ -423,6 +438,11 @@ class FixedPointBatch:
     iterations: np.ndarray
     status: np.ndarray
     param_names: tuple[str, ...]
+
+    @property
+    def x2(self) -> np.ndarray:
+        """The same as :attr:`points`."""
+        return self.points
 
     @property
     def ok(self) -> np.ndarray:
@@ -435,7 +455,7 @@ class FixedPointBatch:
         return np.abs(self.eigenvalues).max(axis=1) if self.eigenvalues.shape[1] else np.zeros(len(self))
 
     def __len__(self) -> int:
-        return int(self.x2.shape[0])
+        return int(self.points.shape[0])
 
 
 # ---------------------------------------------------------------------------------- the map
@@ -528,7 +548,7 @@ def _rmap():  # type: ignore[no-untyped-def]
 class ReturnMap:
     """The return map of a hybrid system on a section; build it with :func:`return_map`.
 
-    Calling ``P(x2)`` evaluates the map; see also :meth:`evaluate`, :meth:`jacobian`,
+    Calling ``P(point)`` evaluates the map; see also :meth:`evaluate`, :meth:`jacobian`,
     :meth:`fixed_point` and :meth:`batch`. The object is immutable; :meth:`with_params` gives a new
     map with other parameter values.
 
@@ -612,26 +632,26 @@ class ReturnMap:
         return dataclasses.replace(self, params={**dict(self.params), **{k: float(v) for k, v in values.items()}},
                                    _p=p, _pk=self._compiled.kernel_params(p))
 
-    def _point(self, x2: Any, what: str = "x2") -> np.ndarray:
-        if type(x2) is np.ndarray and x2.dtype is _F64 and x2.shape == (len(self.coords),):
+    def _point(self, point: Any, what: str = "point") -> np.ndarray:
+        if type(point) is np.ndarray and point.dtype is _F64 and point.shape == (len(self.coords),):
             # fast path (Newton loops, sweeps): a float vector of the right shape
-            u = x2.copy()
+            u = point.copy()
             if not all(map(math.isfinite, u.tolist())):
                 raise ReturnMapError(f"{what} must be finite, got {u}")
             return u
-        if isinstance(x2, Mapping):
-            missing = [c for c in self.coords if c not in x2]
-            extra = [k for k in x2 if k not in self.coords]
+        if isinstance(point, Mapping):
+            missing = [c for c in self.coords if c not in point]
+            extra = [k for k in point if k not in self.coords]
             if missing or extra:
                 raise ReturnMapError(f"{what} must give the section coordinates {list(self.coords)}"
                                      + (f"; missing {missing}" if missing else "")
                                      + (f"; unknown {extra}" if extra else ""))
-            u = np.array([float(x2[c]) for c in self.coords], dtype=np.float64)
+            u = np.array([float(point[c]) for c in self.coords], dtype=np.float64)
         else:
-            u = np.array(x2, dtype=np.float64, ndmin=1)  # a C-contiguous copy
+            u = np.array(point, dtype=np.float64, ndmin=1)  # a C-contiguous copy
         if u.shape != (self.dimension,):
             raise ReturnMapError(f"{what} must have shape ({self.dimension},) (coordinates "
-                                 f"{', '.join(self.coords)}), got {np.shape(x2)}")
+                                 f"{', '.join(self.coords)}), got {np.shape(point)}")
         if not all(math.isfinite(v) for v in u.tolist()):
             raise ReturnMapError(f"{what} must be finite, got {u}")
         return u
@@ -657,9 +677,9 @@ class ReturnMap:
         """The kernel parameters as a batch of one."""
         return self._pk.reshape(1, -1)
 
-    def evaluate(self, x2: Any, *, jacobian: bool = False) -> ReturnMapResult:
-        """Evaluate P (and DP) at x2 without raising on failure; see :class:`ReturnMapResult`."""
-        u = self._point(x2)
+    def evaluate(self, point: Any, *, jacobian: bool = False) -> ReturnMapResult:
+        """Evaluate P (and DP) at ``point`` without raising on failure; see :class:`ReturnMapResult`."""
+        u = self._point(point)
         code, out_u, out_J, out_x, info6 = self._one(_OP_MAP, u, bool(jacobian))
         info = info6[:3]
         st = ReturnMapStatus.OK if code == 0 else ReturnMapStatus(int(code))
@@ -667,14 +687,14 @@ class ReturnMap:
             out_u[:] = np.nan
             out_J[:] = np.nan
         ft, nst, nev = info.tolist()
-        return _make(ReturnMapResult, {}, x2=u, x2_next=out_u, jacobian=out_J if jacobian else None,
+        return _make(ReturnMapResult, {}, point=u, value=out_u, jacobian=out_J if jacobian else None,
                      flow_time=ft, x_end=out_x, status=st, steps=int(nst), events=int(nev))
 
-    def _cycle(self, x2: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray]:
+    def _cycle(self, point: Any, jacobian: bool) -> tuple[int, np.ndarray, np.ndarray]:
         """The lean path of __call__ and jacobian: (status code, point, P or DP as a new array), the
         same kernel call as :meth:`_one` with no result object, into output arrays reused by the
         thread (the kernel sets every output it is asked for; the value returned is a copy)."""
-        u = self._point(x2)
+        u = self._point(point)
         shape = (u.shape[0], self.reference.shape[0])
         try:
             out_U, out_J, out_X, info, st = _LEAN.outputs[shape]
@@ -684,16 +704,16 @@ class ReturnMap:
                                     self.reference, jacobian, 1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
         return int(st[0]), u, (out_J[0] if jacobian else out_U[0]).copy()
 
-    def __call__(self, x2: Any) -> np.ndarray:
-        """P(x2); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
-        code, u, out_u = self._cycle(x2, False)
+    def __call__(self, point: Any) -> np.ndarray:
+        """P(point); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
+        code, u, out_u = self._cycle(point, False)
         if code != 0:
             raise _map_error(ReturnMapStatus(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
         return out_u
 
-    def jacobian(self, x2: Any) -> np.ndarray:
-        """DP(x2) from the variational equations with the saltation correction at each event."""
-        code, u, out_J = self._cycle(x2, True)
+    def jacobian(self, point: Any) -> np.ndarray:
+        """DP(point) from the variational equations with the saltation correction at each event."""
+        code, u, out_J = self._cycle(point, True)
         if code != 0:
             raise _map_error(ReturnMapStatus(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
                                                 f"{self._named(u)}")
@@ -716,7 +736,7 @@ class ReturnMap:
         guess : array-like or mapping, optional
             Start (section coordinates); default :meth:`default_guess` (x2* of the averaging data).
         tol : float
-            Converged when |P(x2) - x2|_inf <= tol max(1, |x2|_inf) and Newton's correction (the
+            Converged when |P(u) - u|_inf <= tol max(1, |u|_inf) and Newton's correction (the
             estimated distance to the fixed point, residual / |1 - multiplier|) is as small, or
             after one more full Newton step once the residual is.
         maxiter : int
@@ -750,7 +770,7 @@ class ReturnMap:
             raise FixedPointError(f"{what}: {inner.reason}: {detail}", reason=inner.reason, status=inner)
         eig = out_J[0].astype(complex) if nc == 1 else np.linalg.eigvals(out_J).astype(complex)
         it, res, ft, _, nst, nev = info.tolist()
-        return _make(FixedPoint, self._fixed_point_common, x2=out_u, jacobian=out_J, eigenvalues=eig,
+        return _make(FixedPoint, self._fixed_point_common, point=out_u, jacobian=out_J, eigenvalues=eig,
                      flow_time=ft, residual=res, iterations=int(it), state=out_x, params=dict(self.params),
                      steps=int(nst), events=int(nev))
 
@@ -859,7 +879,7 @@ class ReturnMap:
         eig = np.full((M, nc), np.nan, dtype=complex)
         if (~bad).any():
             eig[~bad] = np.linalg.eigvals(out_J[~bad])
-        return FixedPointBatch(guesses=U, params=PP, x2=out_U, jacobians=out_J, eigenvalues=eig,
+        return FixedPointBatch(guesses=U, params=PP, points=out_U, jacobians=out_J, eigenvalues=eig,
                                flow_time=out_info[:, 2].copy(), residual=out_info[:, 1].copy(),
                                iterations=out_info[:, 0].astype(np.int64), status=out_status,
                                param_names=self.param_names)

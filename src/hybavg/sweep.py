@@ -79,8 +79,8 @@ class SweepResult:
     status : ndarray (M,) of int
         :class:`hybavg.ReturnMapStatus` code of the true fixed-point search (0 = OK; -1 = not
         computed, ``quantities`` without 'true').
-    x2, eigenvalues : ndarray (M, nc), (M, nc) complex
-        True fixed point and multipliers (NaN where the search failed).
+    fixed_points, eigenvalues : ndarray (M, nc), (M, nc) complex
+        True fixed point (section coordinates) and multipliers (NaN where the search failed).
     spectral_radius : ndarray (M,)
     iterations, residual, flow_time : ndarray (M,)
     x2_star : ndarray (M, nc)
@@ -108,7 +108,7 @@ class SweepResult:
     coords: tuple[str, ...]
     guesses: np.ndarray
     status: np.ndarray
-    x2: np.ndarray
+    fixed_points: np.ndarray
     eigenvalues: np.ndarray
     iterations: np.ndarray
     residual: np.ndarray
@@ -123,6 +123,11 @@ class SweepResult:
 
     def __len__(self) -> int:
         return int(self.params.shape[0])
+
+    @property
+    def x2(self) -> np.ndarray:
+        """The same as :attr:`fixed_points`."""
+        return self.fixed_points
 
     @property
     def ok(self) -> np.ndarray:
@@ -179,7 +184,7 @@ class SweepResult:
             cols[name] = self.params[:, j]
         cols["status"] = self.status_names
         for j, c in enumerate(self.coords):
-            cols[f"fixed_point.{c}"] = self.x2[:, j]
+            cols[f"fixed_point.{c}"] = self.fixed_points[:, j]
         for i in range(self.eigenvalues.shape[1]):
             cols[f"eigenvalue_{i}_re"] = self.eigenvalues[:, i].real
             cols[f"eigenvalue_{i}_im"] = self.eigenvalues[:, i].imag
@@ -654,7 +659,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
     """
     if lines is None:
         fb = _fixed_point_batch(P, U0, PP, tol=tol, maxiter=maxiter, workers=workers, progress=progress)
-        return {"x2": fb.x2, "eigenvalues": fb.eigenvalues, "status": fb.status, "iterations": fb.iterations,
+        return {"x2": fb.points, "eigenvalues": fb.eigenvalues, "status": fb.status, "iterations": fb.iterations,
                 "residual": fb.residual, "flow_time": fb.flow_time, "guesses": fb.guesses}
     M, nc = U0.shape
     length = M // lines
@@ -668,7 +673,7 @@ def _solve(P: ReturnMap, PP: np.ndarray, U0: np.ndarray, lines: int | None, *, t
             good = out["status"][prev] == ReturnMapStatus.OK
             U[good] = out["x2"][prev[good]]
         fb = _fixed_point_batch(P, U, PP[rows], tol=tol, maxiter=maxiter, workers=workers, progress=progress)
-        out["x2"][rows] = fb.x2
+        out["x2"][rows] = fb.points
         out["eigenvalues"][rows] = fb.eigenvalues
         out["status"][rows] = fb.status
         out["iterations"][rows] = fb.iterations
@@ -954,7 +959,7 @@ def _result(setup: _Setup, starts: _Starts, true: Mapping[str, np.ndarray], pred
     options = {**{k: v for k, v in setup.options.items() if k != "coords"}, "tol": tol, "maxiter": maxiter}
     return SweepResult(model=setup.system.name, axes=setup.grid.axes, shape=setup.grid.shape,
                        param_names=setup.map.param_names, params=setup.params, coords=setup.map.coords,
-                       guesses=true["guesses"], status=true["status"], x2=true["x2"],
+                       guesses=true["guesses"], status=true["status"], fixed_points=true["x2"],
                        eigenvalues=true["eigenvalues"], iterations=true["iterations"], residual=true["residual"],
                        flow_time=true["flow_time"], x2_star=starts.x2_star, predicted_eigenvalues=pred.eigenvalues,
                        verdict=pred.verdict.astype(str), prediction_status=pred.status.astype(str),

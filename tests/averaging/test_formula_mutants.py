@@ -166,7 +166,7 @@ def test_hopper_fixed_point_meets_tol(hopper_map, guess: float, tol: float) -> N
     assert abs(float(P(np.array([a_star]))[0]) - a_star) <= 1e-14  # a* is the fixed point
     fp = P.fixed_point(np.array([guess]), tol=tol)
     assert fp.iterations >= 2
-    a = float(fp.x2[0])
+    a = float(fp.point[0])
     scale = tol * max(1.0, abs(a))
     res = abs(float(P(np.array([a]))[0]) - a)  # recomputed, not the reported value
     assert res <= scale, (res, scale)

@@ -19,7 +19,7 @@ def test_every_return_map_path_shares_one_batch_specialisation() -> None:
     ro = np.array([[a[0] * 0.9], [a[0] * 1.1]])
     ro.flags.writeable = False  # a read-only batch (e.g. a broadcast view) takes the same path
     P.batch(ro, jacobian=True, workers=1)
-    P.fixed_point_batch(np.broadcast_to(fp.x2, (2, 1)), workers=1)
+    P.fixed_point_batch(np.broadcast_to(fp.point, (2, 1)), workers=1)
     P.batch(np.linspace(0.9, 1.1, 3) * a[0], workers=2)
     assert len(rmap.rm_batch.signatures) == 1, rmap.rm_batch.signatures
 

@@ -91,6 +91,6 @@ def test_return_map_reports_sliding(sliding) -> None:
     P = hybavg.return_map(sliding, section="down", coords=["y"], max_time=5.0)
     res = P.evaluate([0.0])
     assert res.status is RMStatus.SLIDING and res.status.reason == "sliding"
-    assert np.all(np.isnan(res.x2_next))
+    assert np.all(np.isnan(res.value))
     with pytest.raises(hybavg.errors.ReturnMapError, match="sliding"):
         P([0.0])

@@ -46,4 +46,4 @@ def test_array_holding_dataclasses_use_identity_equality(cls: type) -> None:
 def test_equality_of_a_fixed_point_does_not_raise() -> None:
     fp = hybavg.return_map("hopper").fixed_point()
     assert fp == fp and fp != hybavg.return_map("hopper").fixed_point()
-    assert np.all(np.isfinite(fp.x2))
+    assert np.all(np.isfinite(fp.point))

@@ -137,8 +137,8 @@ def test_fixed_point_and_return_map_result_html() -> None:
     assert "(stable)" in text
     res = P.evaluate(np.array([K / BETA]), jacobian=True)
     rows = {r[0]: r[1] for r in parse(res._repr_html_()).tables[0][1:]}
-    assert float(rows["P(x2)"]) == pytest.approx(K / BETA, abs=1e-12)
-    assert float(rows["DP(x2)"]) == pytest.approx((1 - EPS * C) * math.exp(-EPS * D), abs=1e-8)
+    assert float(rows["P(point)"]) == pytest.approx(K / BETA, abs=1e-12)
+    assert float(rows["DP(point)"]) == pytest.approx((1 - EPS * C) * math.exp(-EPS * D), abs=1e-8)
     assert rows["status"].startswith("OK")
 
 

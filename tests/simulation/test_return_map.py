@@ -52,7 +52,7 @@ def hopper() -> ReturnMap:
 def test_hopper_fixed_point_is_k_over_beta(hopper, eps):
     fp = hopper.with_params(eps=eps).fixed_point()
     assert isinstance(fp, FixedPoint) and fp.coords == ("a",)
-    assert abs(fp.x2[0] - K / BETA) <= 1e-12
+    assert abs(fp.point[0] - K / BETA) <= 1e-12
     assert fp.residual <= 1e-12
     # one stance of the unperturbed orbit: psi = omega t from 0 to pi
     assert fp.flow_time == pytest.approx(math.pi / OMEGA, rel=1e-10)
@@ -109,9 +109,9 @@ def test_hopper_newton_from_25_percent_off(hopper, eps):
     P = hopper.with_params(eps=eps)
     for guess in (1.25 * K / BETA, 0.75 * K / BETA):
         fp = P.fixed_point(guess)
-        assert abs(fp.x2[0] - K / BETA) <= 1e-12
+        assert abs(fp.point[0] - K / BETA) <= 1e-12
         assert 1 <= fp.iterations <= 10
-        assert fp.as_dict() == {"a": fp.x2[0]}
+        assert fp.as_dict() == {"a": fp.point[0]}
 
 
 def test_results_carry_every_field(hopper):
@@ -144,7 +144,7 @@ def test_hopper_guard_section_agrees_with_reset_section(hopper):
     Q = return_map("hopper", section="liftoff")
     assert Q.on == "guard" and Q.coords == ("a",) and Q.eliminated == "psi"
     fp = Q.fixed_point()
-    assert abs(fp.x2[0] - K / BETA) <= 1e-12
+    assert abs(fp.point[0] - K / BETA) <= 1e-12
     assert abs(fp.state[0] - math.pi) <= 1e-10
     # conjugate maps have the same multiplier
     assert abs(fp.jacobian[0, 0] - hopper_multiplier(2.0)) <= 1e-9
@@ -167,7 +167,7 @@ def test_hopper_time_limit_gives_guard_not_reached():
     res = P.evaluate(0.04)
     assert res.status is ReturnMapStatus.GUARD_NOT_REACHED and not res.success
     assert res.flow_time == pytest.approx(0.01)
-    assert np.isnan(res.x2_next).all()
+    assert np.isnan(res.value).all()
     with pytest.raises(SectionNotReachedError):
         P(0.04)
     with pytest.raises(FixedPointError, match="guard not reached") as info:
@@ -183,7 +183,7 @@ def test_hopper_batch_bitwise_equals_point_by_point(hopper):
         assert b.success and len(b) == 1000
         for q in range(1000):
             r = hopper.evaluate(pts[q], jacobian=jac)
-            assert np.array_equal(r.x2_next, b.values[q])
+            assert np.array_equal(r.value, b.values[q])
             assert r.flow_time == b.flow_time[q]
             if jac:
                 assert np.array_equal(r.jacobian, b.jacobians[q])
@@ -209,15 +209,15 @@ def test_hopper_fixed_point_batch(hopper):
     eps = np.array([0.01, 0.5, 2.0, 5.0])
     fb = hopper.fixed_point_batch([1.25 * K / BETA], params={"eps": eps})
     assert fb.ok.all() and len(fb) == 4
-    assert np.abs(fb.x2[:, 0] - K / BETA).max() <= 1e-12
+    assert np.abs(fb.points[:, 0] - K / BETA).max() <= 1e-12
     assert np.abs(fb.jacobians[:, 0, 0] - [hopper_multiplier(e) for e in eps]).max() <= 1e-9
     for q, e in enumerate(eps):
         fp = hopper.with_params(eps=float(e)).fixed_point(1.25 * K / BETA)
-        assert np.array_equal(fp.x2, fb.x2[q]) and np.array_equal(fp.jacobian, fb.jacobians[q])
+        assert np.array_equal(fp.point, fb.points[q]) and np.array_equal(fp.jacobian, fb.jacobians[q])
         assert fp.iterations == fb.iterations[q] and fp.residual == fb.residual[q]
     fb = hopper.fixed_point_batch([[0.04], [0.0]])
     assert fb.status[0] == ReturnMapStatus.OK and ReturnMapStatus(fb.status[1]).reason == "left the domain"
-    assert np.isnan(fb.x2[1]).all()
+    assert np.isnan(fb.points[1]).all()
 
 
 def test_bad_arguments(hopper):
@@ -245,7 +245,7 @@ def test_physical_hopper_two_modes_same_multiplier(eps):
     assert P.coords == ("zdot",) and P.eliminated == "z"
     zs = -OMEGA * K / BETA
     fp = P.fixed_point(1.25 * zs)
-    assert abs(fp.x2[0] - zs) <= 1e-11
+    assert abs(fp.point[0] - zs) <= 1e-11
     assert abs(fp.jacobian[0, 0] - hopper_multiplier(eps)) <= 1e-9
     assert fp.flow_time == pytest.approx(math.pi / OMEGA + 2 * OMEGA * K / BETA / G, rel=1e-10)
     assert fp.events == 2
@@ -284,7 +284,7 @@ def test_hopf_map_and_multiplier(hopf):
     want = (1 + (x**-2 - 1) * E) ** -1.5 * x**-3 * E
     assert abs(hopf.jacobian(x)[0, 0] - want) <= 1e-8
     fp = hopf.fixed_point(0.5)
-    assert abs(fp.x2[0] - 1.0) <= 1e-12 and abs(fp.eigenvalues[0] - lam) <= 1e-8
+    assert abs(fp.point[0] - 1.0) <= 1e-12 and abs(fp.eigenvalues[0] - lam) <= 1e-8
     assert fp.flow_time == pytest.approx(2 * math.pi / 10.0, rel=1e-10)
 
 

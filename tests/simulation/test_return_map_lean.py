@@ -20,7 +20,7 @@ def test_lean_values_are_evaluate_bit_for_bit_and_fresh(P) -> None:
     pts = [np.array([a]) for a in (0.03, 0.04, 0.05, 0.06)]
     for u in pts:
         # (with the Jacobian the step control also sees the variational matrix: other steps)
-        assert np.array_equal(P(u), P.evaluate(u).x2_next)
+        assert np.array_equal(P(u), P.evaluate(u).value)
         assert np.array_equal(P.jacobian(u), P.evaluate(u, jacobian=True).jacobian)
     a, b = P(pts[0]), P(pts[1])
     assert a is not b and not np.shares_memory(a, b) and a[0] != b[0]

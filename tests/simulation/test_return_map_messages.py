@@ -18,7 +18,7 @@ def P() -> hybavg.return_map.ReturnMap:
 
 
 def test_point_given_as_a_mapping_names_missing_and_unknown_coordinates(P) -> None:
-    with pytest.raises(ReturnMapError, match=r"x2 must give the section coordinates \['a'\]; missing \['a'\]$"):
+    with pytest.raises(ReturnMapError, match=r"point must give the section coordinates \['a'\]; missing \['a'\]$"):
         P({})
     with pytest.raises(ReturnMapError, match=r"; unknown \['zz'\]$"):
         P({"a": 0.05, "zz": 1.0})
@@ -27,11 +27,11 @@ def test_point_given_as_a_mapping_names_missing_and_unknown_coordinates(P) -> No
 
 
 def test_point_of_the_wrong_shape_or_not_finite(P) -> None:
-    with pytest.raises(ReturnMapError, match=r"^x2 must have shape \(1,\) \(coordinates a\), got \(2,\)$"):
+    with pytest.raises(ReturnMapError, match=r"^point must have shape \(1,\) \(coordinates a\), got \(2,\)$"):
         P([0.05, 0.06])
-    with pytest.raises(ReturnMapError, match=r"^x2 must be finite, got \[nan\]$"):
+    with pytest.raises(ReturnMapError, match=r"^point must be finite, got \[nan\]$"):
         P([float("nan")])
-    with pytest.raises(ReturnMapError, match=r"^x2 must be finite, got \[inf\]$"):
+    with pytest.raises(ReturnMapError, match=r"^point must be finite, got \[inf\]$"):
         P(np.array([np.inf]))
 
 

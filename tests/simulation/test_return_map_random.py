@@ -77,7 +77,7 @@ def test_jacobian_matches_central_differences(n):
             res = P.evaluate(u, jacobian=True)
             assert res.success and res.events == 2, (section, res.message)
             # P(u) does not depend on whether the Jacobian is wanted beyond the integration tolerance
-            assert np.allclose(res.x2_next, P(u), rtol=1e-11, atol=1e-13)
+            assert np.allclose(res.value, P(u), rtol=1e-11, atol=1e-13)
             fd = central_differences(P, u)
             scale = np.abs(res.jacobian).max()
             assert np.abs(res.jacobian - fd).max() <= 1e-6 * scale, (section, res.jacobian, fd)
@@ -98,4 +98,4 @@ def test_rank_counterexample_as_a_family_member():
             assert abs(P(x2)[0] - slope * x2) <= 1e-10 * max(1.0, abs(x2))
         assert P.evaluate(0.3).flow_time == pytest.approx(x1s, rel=1e-12)
         fp = P.fixed_point(0.5)
-        assert abs(fp.x2[0]) <= 1e-12 and abs(fp.eigenvalues[0] - slope) <= 1e-10
+        assert abs(fp.point[0]) <= 1e-12 and abs(fp.eigenvalues[0] - slope) <= 1e-10

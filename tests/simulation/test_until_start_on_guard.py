@@ -32,7 +32,7 @@ def test_until_agrees_with_the_return_map_on_the_guard() -> None:
     tr = hybavg.simulate("bouncing-ball", {"h": 0.0, "v": -1.0}, t_max=5.0, until="impact")
     last = tr.events[-1]
     assert last.t == pytest.approx(res.flow_time, abs=1e-12)
-    assert last.x_minus[1] == pytest.approx(res.x2_next[0], abs=1e-11)
+    assert last.x_minus[1] == pytest.approx(res.value[0], abs=1e-11)
     assert last.x_minus[0] == pytest.approx(res.x_end[0], abs=1e-11)
 
 

@@ -337,7 +337,7 @@ def test_map_at_other_parameters_equals_with_params_bit_for_bit() -> None:
     for e in (0.3, 2.0, 17.0):
         a = fam.at(e).evaluate(x, jacobian=True)
         b = P.with_params(eps=e).evaluate(x, jacobian=True)
-        assert np.array_equal(a.x2_next, b.x2_next) and np.array_equal(a.jacobian, b.jacobian)
+        assert np.array_equal(a.value, b.value) and np.array_equal(a.jacobian, b.jacobian)
         assert a.flow_time == b.flow_time
 
 

@@ -49,12 +49,12 @@ def test_sweep_equals_pointwise_fixed_point_from_x2_star() -> None:
         assert res.params[i, res.param_names.index("k")] == k
         assert res.params[i, res.param_names.index("eps")] == eps
         assert res.status[i] == ReturnMapStatus.OK
-        assert _bits(res.x2[i]) == _bits(fp.x2)
+        assert _bits(res.fixed_points[i]) == _bits(fp.point)
         assert _bits(res.eigenvalues[i]) == _bits(fp.eigenvalues)
         assert res.iterations[i] == fp.iterations
         assert _bits(res.residual[i]) == _bits(np.float64(fp.residual))
         assert _bits(res.flow_time[i]) == _bits(np.float64(fp.flow_time))
-        assert res.x2[i, 0] == pytest.approx(k / 10.0, rel=1e-12)
+        assert res.fixed_points[i, 0] == pytest.approx(k / 10.0, rel=1e-12)
 
 
 def test_sweep_equals_pointwise_fixed_point_from_a_guess() -> None:
@@ -65,7 +65,7 @@ def test_sweep_equals_pointwise_fixed_point_from_a_guess() -> None:
     assert np.all(res.iterations >= 3)
     for i, kk in enumerate(k):
         fp = return_map("hopper", params={"k": float(kk)}).fixed_point(guess=[guesses[i]])
-        assert _bits(res.x2[i]) == _bits(fp.x2)
+        assert _bits(res.fixed_points[i]) == _bits(fp.point)
         assert _bits(res.eigenvalues[i]) == _bits(fp.eigenvalues)
         assert res.iterations[i] == fp.iterations
         assert _bits(res.guesses[i]) == _bits(np.array([guesses[i]]))
@@ -83,7 +83,7 @@ def test_hopper_20x20_grid_against_the_closed_forms() -> None:
     dr = 1.0 - eps * G * B**2 / (K * OMEGA**3)
     true = np.abs(dr * np.exp(-math.pi * eps * B / (2 * OMEGA)))
     pred = np.abs(dr * (1.0 - math.pi * eps * B / (2 * OMEGA)))
-    np.testing.assert_allclose(res.x2[:, 0], K / B, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(res.fixed_points[:, 0], K / B, rtol=1e-12, atol=0)
     np.testing.assert_allclose(res.spectral_radius, true, rtol=0, atol=1e-8)
     np.testing.assert_allclose(res.predicted_spectral_radius, pred, rtol=0, atol=1e-10)
     # a scalar map: the error is |lambda_true - lambda_pred| (both real here)
@@ -112,14 +112,14 @@ def test_continuation_along_the_last_axis() -> None:
     grid = {"k": [0.3, 0.6], "beta": np.linspace(6.0, 16.0, 5)}
     res = hybavg.sweep("hopper", grid, continuation=True, guess=[0.05], quantities=["true"], progress=False)
     assert res.continuation
-    g, x = res.grid(res.guesses)[..., 0], res.grid(res.x2)[..., 0]
+    g, x = res.grid(res.guesses)[..., 0], res.grid(res.fixed_points)[..., 0]
     # each line starts at the given guess; every later point starts at its predecessor's fixed point
     assert np.all(g[:, 0] == 0.05)
     assert _bits(g[:, 1:]) == _bits(x[:, :-1])
     for i in range(len(res)):
         p = dict(zip(res.param_names, res.params[i].tolist(), strict=True))
         fp = return_map("hopper", params=p).fixed_point(guess=res.guesses[i])
-        assert _bits(res.x2[i]) == _bits(fp.x2)
+        assert _bits(res.fixed_points[i]) == _bits(fp.point)
         assert res.iterations[i] == fp.iterations
     # chunks are whole lines: the same bits with one line per chunk
     again = hybavg.sweep("hopper", grid, continuation=True, guess=[0.05], quantities=["true"], chunk_size=1,
@@ -133,9 +133,9 @@ def test_failing_points_are_reported_and_the_sweep_goes_on() -> None:
     res = hybavg.sweep("hopper", {"k": [0.4, -0.4, 0.2]}, max_steps=2000, progress=False)
     assert res.status_names == ["OK", "MAX_STEPS", "OK"]
     assert res.messages[1] == ReturnMapStatus.MAX_STEPS.message
-    assert np.isnan(res.x2[1, 0]) and np.isnan(res.spectral_radius[1]) and np.isnan(res.prediction_error[1])
-    assert res.x2[0, 0] == pytest.approx(0.04, rel=1e-12)
-    assert res.x2[2, 0] == pytest.approx(0.02, rel=1e-12)
+    assert np.isnan(res.fixed_points[1, 0]) and np.isnan(res.spectral_radius[1]) and np.isnan(res.prediction_error[1])
+    assert res.fixed_points[0, 0] == pytest.approx(0.04, rel=1e-12)
+    assert res.fixed_points[2, 0] == pytest.approx(0.02, rel=1e-12)
     assert res.prediction_status[1].startswith("Def. 1 (v_b) fails")
     assert list(res.verdict) == ["stable", "inconclusive", "stable"]
     assert res.prediction_status[0] == res.prediction_status[2] == "ok"
@@ -173,7 +173,7 @@ def test_list_of_points_and_tables(tmp_path: object) -> None:
     assert list(back.columns) == list(df.columns)
     # 17 significant digits: the CSV round-trips every float exactly
     np.testing.assert_array_equal(back["spectral_radius"].to_numpy(), res.spectral_radius)
-    np.testing.assert_array_equal(back["fixed_point.a"].to_numpy(), res.x2[:, 0])
+    np.testing.assert_array_equal(back["fixed_point.a"].to_numpy(), res.fixed_points[:, 0])
     with pytest.raises(ParameterError, match="grid sweep"):
         res.to_xarray()
 

@@ -72,7 +72,7 @@ def test_dask_by_address_with_continuation(client: object) -> None:
     there = hybavg.sweep("hopper", GRID, guess=GUESS, continuation=True, scheduler=address, chunk_size=2,
                          progress=False)
     assert_same_bits(here, there)
-    assert _bits(here.grid(here.guesses)[:, 1:, 0]) == _bits(here.grid(here.x2)[:, :-1, 0])
+    assert _bits(here.grid(here.guesses)[:, 1:, 0]) == _bits(here.grid(here.fixed_points)[:, :-1, 0])
 
 
 def test_model_from_python_goes_to_the_workers(client: object) -> None:

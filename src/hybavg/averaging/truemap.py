@@ -132,7 +132,7 @@ def _true_fixed_point(system: HybridSystem, guess: np.ndarray) -> tuple[np.ndarr
 
         rm = _rm(system) if section is None else _rm(system, section, on="reset")
         fp = rm.fixed_point(guess=np.asarray(guess, dtype=float))
-        return (np.asarray(fp.x2, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float)),
+        return (np.asarray(fp.point, dtype=float), np.atleast_2d(np.asarray(fp.jacobian, dtype=float)),
                 "hybavg.return_map")
     x2, J = _scipy_true_fixed_point(system, guess)
     return x2, J, "hybavg.averaging (SciPy reference)"

@@ -32,7 +32,7 @@ def _trajectory(tr) -> dict:
 
 
 def _fixed(fp) -> dict:
-    return {"x2": _hex(fp.x2), "jacobian": _hex(fp.jacobian), "eigenvalues": _hex(fp.eigenvalues),
+    return {"x2": _hex(fp.point), "jacobian": _hex(fp.jacobian), "eigenvalues": _hex(fp.eigenvalues),
             "iterations": int(fp.iterations), "residual": _hex(fp.residual), "flow_time": _hex(fp.flow_time)}
 
 
@@ -60,7 +60,7 @@ def golden() -> dict:
                                    "flow_time": _hex(b.flow_time)}
     P = hybavg.return_map("hopper")
     fb = P.fixed_point_batch(params={"k": np.linspace(0.3, 0.5, 4), "beta": np.linspace(8, 12, 4)})
-    out["rm/hopper/fixed_point_batch"] = {"x2": _hex(fb.x2), "jacobians": _hex(fb.jacobians),
+    out["rm/hopper/fixed_point_batch"] = {"x2": _hex(fb.points), "jacobians": _hex(fb.jacobians),
                                           "iterations": fb.iterations.tolist()}
     P = hybavg.return_map("hopper-physical", section="touchdown")
     out["rm/hopper-physical/touchdown/fixed_point"] = _fixed(P.fixed_point(guess=[-2.0]))
