@@ -1021,16 +1021,131 @@ def _active_at(md, g, W, nf, theta, p):
     return mf_guard_active(md, g, xs, p)
 
 
-# Above the complexity ceiling: the guard scan of every step (hot path); to be split into named steps
-# with the benchmarks run before and after (CONTRIBUTING.md).
+# The guard scan of a step, in named steps: the samples (`_scan_guard`), a sign change between
+# two of them (`_sign_change`: a start on the guard, then the crossing itself, `_crossing`), the
+# graze test of a located root (`_is_graze`) and, without a sign change, the extremum between the
+# samples (`_scan_extremum`). The steps are inlined into `_scan_guard` by Numba (each is called
+# from one place): the same compiled code as one function, without its complexity.
+_inline = njit(**_INNER_OPTIONS, inline="always")
+
+
+@_inline
+def _is_root(fr, f_last, fj, noise):
+    """The located point is a root, not a pole: |gamma| there at most _POLE_RATIO times the
+    bracket's values (or within the rounding level)."""
+    return math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj)) or abs(fr) <= noise)
+
+
+@_inline
+def _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last, th, fj, thr):
+    """Transversality of the root thr (W[_YS] holds x(thr)): a crossing whose excursion beyond zero
+    stays within the integration tolerance is a graze, not an event."""
+    N = md[MD_N]
+    rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
+    curv = (gdot_end - GW[g, _G_DOT]) / h
+    if not rate * curv < 0.0:
+        return False
+    excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
+    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
+    return excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj,
+                                                  thr, rate)
+
+
+@_inline
+def _crossing(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, th_last, f_last, th, fj):
+    """A sign change in the guard's direction between (th_last, f_last) and (th, fj): returns
+    (kind, theta) with kind 0 when it is no event (a pole, or outside the guard's region)."""
+    thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
+    ok = _is_root(fr, f_last, fj, noise)
+    if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
+        # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
+        # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
+        # resolution does not depend on t (the event time then rounds to the nearest
+        # representable time; the state is the interpolant's at the root)
+        thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+        ok = _is_root(fr, f_last, fj, noise)
+    if not (ok and _active_at(md, g, W, nf, thr, p)):
+        return 0, 1.0
+    if _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last, th, fj, thr):
+        return 2, thr
+    return 1, thr
+
+
+@_inline
+def _definite_before(md, g, W, nf, th, p, noise, s_ref):
+    """A point of (0, th) where gamma is beyond its rounding level on the reference side, halving
+    towards the start: (found, theta, gamma)."""
+    tt = th
+    for _q in range(64):
+        tt *= 0.5
+        ft = _gamma_at(md, g, W, nf, tt, p)
+        if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
+            return True, tt, ft
+    return False, th, 0.0
+
+
+@_inline
+def _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref, have_last, th_last,
+                 f_last, th, fj, sj):
+    """The sign of gamma changed from s_ref (last definite at (th_last, f_last) when have_last) to sj
+    at the sample (th, fj): returns (kind, theta) of the event there, kind 0 for none."""
+    if not have_last:
+        # the step started within the rounding level of zero (an event or a reset there): look
+        # for a point of (0, th) on the reference side; without one the crossing is at the start
+        found, th_last, f_last = _definite_before(md, g, W, nf, th, p, noise, s_ref)
+        if not found:
+            if _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
+                return 1, 0.0
+            return 0, 1.0
+    if not _direction_ok(md, g, sj):
+        return 0, 1.0
+    return _crossing(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, th_last, f_last, th, fj)
+
+
+@_inline
+def _crossing_pair(md, g, W, nf, p, GW, tol_theta, noise, s_ref, the, fe):
+    """gamma at the extremum the is on the far side (-s_ref): a crossing pair that the samples
+    straddled, one root in [0, the] (to -s_ref), one in [the, 1] (back); the first that counts."""
+    f0 = GW[g, _G_VAL]
+    if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
+        thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, tol_theta)
+        if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
+            return 1, thr, -s_ref
+    f1 = _gamma_at(md, g, W, nf, 1.0, p)
+    if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
+        thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, tol_theta)
+        if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
+            return 1, thr, s_ref
+    return 0, 1.0, s_ref
+
+
+@_inline
+def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref):
+    """No crossing on the samples: when gamma turns towards zero and back within the step, its
+    extremum there is a graze or the middle of a crossing pair. Returns (kind, theta, new_sign)."""
+    N = md[MD_N]
+    if not (s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0):
+        return 0, 1.0, s_ref
+    the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
+    fe = _gamma_at(md, g, W, nf, the, p)
+    if not math.isfinite(fe):
+        return 0, 1.0, s_ref
+    if _sign(fe) == -s_ref and abs(fe) > noise:
+        return _crossing_pair(md, g, W, nf, p, GW, tol_theta, noise, s_ref, the, fe)
+    if _direction_ok(md, g, -s_ref):
+        gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
+        if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
+            return 2, the, s_ref
+    return 0, 1.0, s_ref
+
+
 @_inner
-def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):  # noqa: C901
+def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
     """Look for the first event of guard g inside the accepted step.
 
     Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
     reference sign at the end of the step when nothing happened.
     """
-    N = md[MD_N]
     s_ref = GW[g, _G_SIGN]
     noise = GW[g, _G_NOISE]
     th_last = 0.0
@@ -1049,89 +1164,16 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
             # side, or for an 'either' guard, it is not an event
             if guard_direction(md, g) != 0 and _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
                 return 1, 0.0, sj
-            s_ref = sj
-            th_last = th
-            f_last = fj
-            have_last = True
-            continue
-        if sj == s_ref:
-            th_last = th
-            f_last = fj
-            have_last = True
-            continue
-        # sign change between the last definite point and this sample
-        if not have_last:
-            # the step started within the rounding level of zero (an event or a reset there): look
-            # for a point of (0, th) on the reference side, halving towards the start; without one
-            # the crossing is at the start itself
-            tt = th
-            for _q in range(64):
-                tt *= 0.5
-                ft = _gamma_at(md, g, W, nf, tt, p)
-                if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
-                    th_last = tt
-                    f_last = ft
-                    have_last = True
-                    break
-            if not have_last:
-                if _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
-                    return 1, 0.0, sj
-                s_ref = sj
-                th_last = th
-                f_last = fj
-                have_last = True
-                continue
-        if _direction_ok(md, g, sj):
-            thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
-            ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
-                                        or abs(fr) <= noise)
-            if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
-                # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
-                # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
-                # resolution does not depend on t (the event time then rounds to the nearest
-                # representable time; the state is the interpolant's at the root)
-                thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
-                ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
-                                            or abs(fr) <= noise)
-            if ok and _active_at(md, g, W, nf, thr, p):
-                # transversality: a crossing whose excursion beyond zero stays within the
-                # integration tolerance is a graze, not an event
-                rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
-                curv = (gdot_end - GW[g, _G_DOT]) / h
-                if rate * curv < 0.0:
-                    excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
-                    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
-                    if excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last,
-                                                              th, fj, thr, rate):
-                        return 2, thr, sj
-                return 1, thr, sj
+        elif sj != s_ref:
+            kind, thr = _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref,
+                                     have_last, th_last, f_last, th, fj, sj)
+            if kind != 0:
+                return kind, thr, sj
         s_ref = sj
         th_last = th
         f_last = fj
         have_last = True
-    # no crossing found on the samples: look for an extremum towards zero (grazing, or a crossing
-    # pair that the samples straddled)
-    if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0:
-        the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
-        fe = _gamma_at(md, g, W, nf, the, p)
-        if math.isfinite(fe):
-            if _sign(fe) == -s_ref and abs(fe) > noise:
-                # missed crossing pair: one root in [0, the] (to -s_ref), one in [the, 1] (back)
-                f0 = GW[g, _G_VAL]
-                if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
-                    thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
-                        return 1, thr, -s_ref
-                f1 = _gamma_at(md, g, W, nf, 1.0, p)
-                if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
-                    thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
-                        return 1, thr, s_ref
-            elif _direction_ok(md, g, -s_ref):
-                gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
-                if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
-                    return 2, the, s_ref
-    return 0, 1.0, s_ref
+    return _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref)
 
 
 @_inner
@@ -1311,10 +1353,286 @@ def _store(md, out_t, out_y, n_out, t, x):
     return n_out + 1
 
 
-# Above the complexity ceiling: the step loop (hot path); to be split into named steps with the
-# benchmarks run before and after (CONTRIBUTING.md).
+# ---------------------------------------------------------------------------------------------
+# `segment` in named steps: the start (the flow at the initial state, the guards' reference signs,
+# the first step size), then per step the step attempt with its error control, the event detection
+# over the mode's guards, the phase-rate check, and either the event (samples up to it, the state
+# at it) or the step's output. Every step is inlined into `segment` by Numba (each is called from
+# one place; the step loop's arrays then stay in one function, with no reference counts per call).
+# ---------------------------------------------------------------------------------------------
+@_inline
+def _finish(info, code, t, h, nsteps, nrej, nfev, n_out):
+    """Fill the info slots every return of `segment` leaves (so that none keeps a previous call's
+    counts) and return ``code``."""
+    info[INFO_T] = t
+    info[INFO_H] = h
+    info[INFO_NSTEPS] = nsteps
+    info[INFO_NREJECT] = nrej
+    info[INFO_NFEV] = nfev
+    info[INFO_NOUT] = n_out
+    return code
+
+
+@_inline
+def _start_status(md, W, D, t, info):
+    """SEG_FLOW_NONFINITE or SEG_PHASE_RATE when the initial state or its flow W[0] cannot be
+    integrated, else -1."""
+    if not (_all_finite(W[0], D) and _all_finite(W[_Y], D)):
+        return SEG_FLOW_NONFINITE
+    if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
+        info[INFO_AUX] = W[0, md[MD_PHASE]]
+        info[INFO_AUX_T] = t
+        return SEG_PHASE_RATE
+    return -1
+
+
+@_inline
+def _init_guards(md, m, p, fresh, W, GW, gg):
+    """Each guard's value, rate and rounding level at the start of the segment (GW) and, on a fresh
+    start, its reference sign and curvature memories. Returns (has_guards, the guard of a sliding
+    surface the state sits on, -1 for none)."""
+    has_guards = False
+    slide_g = -1
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) != m:
+            continue
+        has_guards = True
+        gv = mf_guard(md, g, W[_Y], p)
+        rate, scale = _guard_rate(md, g, W[_Y], W[0], p, gg)
+        GW[g, _G_VAL] = gv
+        GW[g, _G_DOT] = rate
+        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
+        if fresh != 0:
+            GW[g, _G_CURV] = 0.0
+            GW[g, _G_WCURV] = -1.0
+            if _fresh_sign(md, g, p, fresh, W, GW, gg, gv, rate, slide_g < 0):
+                slide_g = g
+    return has_guards, slide_g
+
+
+@_inline
+def _fresh_sign(md, g, p, fresh, W, GW, gg, gv, rate, may_slide):
+    """Guard g's reference sign at a fresh start (see `segment`); True (the sign left as it was)
+    when ``may_slide`` and the state sits on it and it is a sliding surface (`_slides`)."""
+    if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
+        GW[g, _G_SIGN] = _sign(gv)
+        return False
+    if (may_slide and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
+            and mf_guard_active(md, g, W[_Y], p) and _slides(md, g, W[_Y], p, _sign(rate), W, gg)):
+        # on the guard, moving into its firing side, and the mode it leads to moves back
+        # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
+        return True
+    if rate != 0.0 and math.isfinite(rate) and (
+            fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
+        GW[g, _G_SIGN] = _sign(rate)
+    else:
+        GW[g, _G_SIGN] = 0.0
+    return False
+
+
+@_inline
+def _first_step(md, method, m, p, nvar, W, D, GW, rtol, atol, t_span, max_step, h_init, has_guards):
+    """The first step size: h_init, else the automatic one; at most every guard's step cap.
+    Returns (h, flow evaluations)."""
+    nfev = 0
+    if h_init > 0.0:
+        h = h_init
+    else:
+        h = _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step)
+        nfev += 1
+    if has_guards:
+        for g in range(md[MD_NG]):
+            if guard_mode(md, g) == m:
+                c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
+                if c0 < h:
+                    h = c0
+    return h, nfev
+
+
+@_inline
+def _stop_status(t, t_end, nsteps, max_steps, cap, n_out, nsamp):
+    """The status that ends the step loop before the next step (t_end, step budget, full buffer), -1."""
+    if t >= t_end:
+        return SEG_T_END
+    if nsteps >= max_steps:
+        return SEG_MAX_STEPS
+    if cap > 0 and n_out + nsamp + 1 > cap:
+        return SEG_BUFFER_FULL
+    return -1
+
+
+@_inline
+def _clamp_step(h, max_step, min_step):
+    """h bounded by max_step and then from below by min_step (the time resolution)."""
+    if h > max_step:
+        h = max_step
+    if h < min_step:
+        h = min_step
+    return h
+
+
+@_inline
+def _step_factor(err, expo, rejected):
+    """Factor of the next step size after an accepted step with error norm err < 1 (Hairer's
+    control as in scipy: at most _MAX_FACTOR, at most 1 right after a rejection)."""
+    if err == 0.0:
+        factor = _MAX_FACTOR
+    else:
+        factor = min(_MAX_FACTOR, _SAFETY * err ** expo)
+    if rejected:
+        factor = min(1.0, factor)
+    return factor
+
+
+@_inline
+def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo):
+    """Steps from (t, W[_Y]) with size h, shrunk after each rejection, until one is accepted or h
+    falls below min_step. Returns (accepted, a non-finite step was rejected, the step's size hh, its
+    end t_new, the next step size, the last size tried, flow evaluations, rejections)."""
+    rejected = False
+    nonfinite = False
+    hh = h
+    t_new = t
+    nfev = 0
+    nrej = 0
+    while not h < min_step:
+        t_new = t + h
+        if t_new > t_end:
+            t_new = t_end
+        hh = t_new - t
+        _stages(md, method, m, hh, p, nvar, W, D)
+        nfev += nst
+        err = _error_norm(md, method, hh, rtol, atol, W, D)
+        if not math.isfinite(err):
+            # a finite step whose error estimate overflowed is just a step far too large
+            nonfinite = not _step_finite(W, nst, D)
+            h = hh * _MIN_FACTOR
+        elif err < 1.0:
+            return True, nonfinite, hh, t_new, hh * _step_factor(err, expo, rejected), h, nfev, nrej
+        else:
+            h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
+        rejected = True
+        nrej += 1
+    return False, nonfinite, hh, t_new, h, h, nfev, nrej
+
+
+@_inline
+def _dense(md, method, m, hh, p, nvar, W, D):
+    """The dense output of the accepted step: (number of coefficients, flow evaluations)."""
+    nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
+    return nf, (3 if method == METHOD_DOP853 else 0)
+
+
+@_inline
+def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp, fsal, rtol, atol, h_next):
+    """The earliest event of mode m's guards in the accepted step, and their step caps; GW moves to
+    the step's end. Returns (kind 0/1/2, theta, guard, next step size, nf, flow evaluations)."""
+    ev_kind = 0
+    ev_theta = 2.0
+    ev_g = -1
+    nfev = 0
+    tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) != m:
+            continue
+        gend = mf_guard(md, g, W[_YNEW], p)
+        rate_end, scale_end = _guard_rate(md, g, W[_YNEW], W[fsal], p, gg)
+        if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
+            kind = 0
+            th = 1.0
+            ns = GW[g, _G_SIGN]
+        else:
+            if nf == 0:
+                # dense output only for a guard that may cross or touch zero in this step
+                nf, k = _dense(md, method, m, hh, p, nvar, W, D)
+                nfev += k
+            kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol, tol_theta)
+        if kind != 0 and th < ev_theta:
+            ev_kind = kind
+            ev_theta = th
+            ev_g = g
+        capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
+        if capg < h_next:
+            h_next = capg
+        GW[g, _G_SIGN] = ns
+        GW[g, _G_VAL] = gend
+        GW[g, _G_DOT] = rate_end
+        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
+    return ev_kind, ev_theta, ev_g, h_next, nf, nfev
+
+
+@_inline
+def _phase_rate_stop(md, method, W, nst, nf, lim, t, hh, info):
+    """Averageable model: True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its time) when the
+    phase rate is <= 0 at a stage of the step at or before theta = lim."""
+    ph = md[MD_PHASE]
+    bad = -1
+    for s in range(nst + 1):
+        c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
+        if c_s <= lim and not W[s, ph] > 0.0:
+            bad = s
+            break
+    if bad < 0 and method == METHOD_DOP853 and nf > 0:
+        for s in range(13, 16):
+            if _D8_C[s] <= lim and not W[s, ph] > 0.0:
+                bad = s
+                break
+    if bad < 0:
+        return False
+    c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
+    info[INFO_AUX] = W[bad, ph]
+    info[INFO_AUX_T] = t + c_s * hh
+    return True
+
+
+@_inline
+def _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out):
+    """Store the samples before the event and the event state; W[_Y] becomes x_minus. Returns
+    (event time, samples stored)."""
+    N = md[MD_N]
+    cap = out_t.shape[0]
+    xs = W[_YS]
+    if cap > 0:
+        for j in range(1, nsamp + 1):
+            th = j / nsamp
+            if th >= ev_theta:
+                break
+            dense_eval(W, nf, th, N, xs)
+            n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
+    if ev_theta >= 1.0:
+        t_ev = t_new
+        for i in range(D):
+            xs[i] = W[_YNEW, i]
+    else:
+        t_ev = t + ev_theta * hh
+        dense_eval(W, nf, ev_theta, D, xs)
+    if cap > 0:
+        n_out = _store(md, out_t, out_y, n_out, t_ev, xs)
+    for i in range(D):
+        W[_Y, i] = xs[i]
+    return t_ev, n_out
+
+
+@_inline
+def _advance(md, W, D, nf, nsamp, fsal, t, hh, t_new, out_t, out_y, n_out):
+    """Store the step's samples and its end, and move to the end (W[_Y] and, FSAL, W[0]). Returns
+    the samples stored."""
+    N = md[MD_N]
+    if out_t.shape[0] > 0:
+        xs = W[_YS]
+        for j in range(1, nsamp):
+            th = j / nsamp
+            dense_eval(W, nf, th, N, xs)
+            n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
+        n_out = _store(md, out_t, out_y, n_out, t_new, W[_YNEW])
+    for i in range(D):
+        W[_Y, i] = W[_YNEW, i]
+        W[0, i] = W[fsal, i]
+    return n_out
+
+
 @njit(cache=True, error_model="numpy")
-def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,  # noqa: C901
+def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
             W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
@@ -1362,253 +1680,70 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
     nsamp = max(1, min(nsamp, MAX_SAMPLES))
     cap = out_t.shape[0]
     n_out = int(info[INFO_NOUT])
-    nsteps = 0
-    nrej = 0
-    nfev = 0
-    t = t0
-    code = SEG_T_END
     info[INFO_GUARD] = -1.0
     info[INFO_AUX] = 0.0
     info[INFO_AUX_T] = t0
-    y = W[_Y]
-    ynew = W[_YNEW]
+    zero = nvar - nvar  # run-time 0 (a literal would give the helpers a second specialisation)
 
-    rhs(md, m, y, p, nvar, W[0])
-    nfev += 1
-    if not (_all_finite(W[0], D) and _all_finite(y, D)):
-        info[INFO_T] = t
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_FLOW_NONFINITE
-    if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
-        info[INFO_T] = t
-        info[INFO_AUX] = W[0, md[MD_PHASE]]
-        info[INFO_AUX_T] = t
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_PHASE_RATE
-
-    has_guards = False
-    slide_g = -1
-    for g in range(md[MD_NG]):
-        if guard_mode(md, g) != m:
-            continue
-        has_guards = True
-        gv = mf_guard(md, g, y, p)
-        rate, scale = _guard_rate(md, g, y, W[0], p, gg)
-        GW[g, _G_VAL] = gv
-        GW[g, _G_DOT] = rate
-        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
-        if fresh != 0:
-            GW[g, _G_CURV] = 0.0
-            GW[g, _G_WCURV] = -1.0
-            if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
-                GW[g, _G_SIGN] = _sign(gv)
-            elif (slide_g < 0 and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
-                  and mf_guard_active(md, g, y, p) and _slides(md, g, y, p, _sign(rate), W, gg)):
-                # on the guard, moving into its firing side, and the mode it leads to moves back
-                # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
-                slide_g = g
-            elif rate != 0.0 and math.isfinite(rate) and (
-                    fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
-                GW[g, _G_SIGN] = _sign(rate)
-            else:
-                GW[g, _G_SIGN] = 0.0
+    rhs(md, m, W[_Y], p, nvar, W[0])
+    code = _start_status(md, W, D, t0, info)
+    if code >= 0:
+        return _finish(info, code, t0, h_init, zero, zero, zero + 1, n_out)
+    has_guards, slide_g = _init_guards(md, m, p, fresh, W, GW, gg)
     if fresh != 0 and cap > 0 and n_out < cap:
-        n_out = _store(md, out_t, out_y, n_out, t, y)
+        n_out = _store(md, out_t, out_y, n_out, t0, W[_Y])
     if slide_g >= 0:
-        info[INFO_T] = t
-        info[INFO_H] = h_init
         info[INFO_GUARD] = slide_g
         info[INFO_AUX] = guard_target(md, slide_g)
-        info[INFO_NSTEPS] = 0.0
-        info[INFO_NREJECT] = 0.0
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_SLIDING
-
-    if t >= t_end:
-        info[INFO_T] = t
-        info[INFO_H] = h_init
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_T_END
-    if h_init > 0.0:
-        h = h_init
-    else:
-        h = _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_end - t, max_step)
-        nfev += 1
-    if has_guards:
-        for g in range(md[MD_NG]):
-            if guard_mode(md, g) == m:
-                c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
-                if c0 < h:
-                    h = c0
-
+        return _finish(info, SEG_SLIDING, t0, h_init, zero, zero, zero + 1, n_out)
+    if t0 >= t_end:
+        return _finish(info, SEG_T_END, t0, h_init, zero, zero, zero + 1, n_out)
+    h, nfev = _first_step(md, method, m, p, nvar, W, D, GW, rtol, atol, t_end - t0, max_step, h_init, has_guards)
+    nfev += 1
+    nsteps = 0
+    nrej = 0
+    t = t0
     while True:
-        if t >= t_end:
-            code = SEG_T_END
-            break
-        if nsteps >= max_steps:
-            code = SEG_MAX_STEPS
-            break
-        if cap > 0 and n_out + nsamp + 1 > cap:
-            code = SEG_BUFFER_FULL
+        code = _stop_status(t, t_end, nsteps, max_steps, cap, n_out, nsamp)
+        if code >= 0:
             break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
-        if h > max_step:
-            h = max_step
-        if h < min_step:
-            h = min_step
-        rejected = False
-        nonfinite = False
-        accepted = False
-        hh = h
-        t_new = t
-        h_next = h
-        while True:
-            if h < min_step:
-                break
-            t_new = t + h
-            if t_new > t_end:
-                t_new = t_end
-            hh = t_new - t
-            _stages(md, method, m, hh, p, nvar, W, D)
-            nfev += nst
-            err = _error_norm(md, method, hh, rtol, atol, W, D)
-            if not math.isfinite(err):
-                # a finite step whose error estimate overflowed is just a step far too large
-                nonfinite = not _step_finite(W, nst, D)
-                rejected = True
-                nrej += 1
-                h = hh * _MIN_FACTOR
-                continue
-            if err < 1.0:
-                if err == 0.0:
-                    factor = _MAX_FACTOR
-                else:
-                    factor = min(_MAX_FACTOR, _SAFETY * err ** expo)
-                if rejected:
-                    factor = min(1.0, factor)
-                h_next = hh * factor
-                accepted = True
-                break
-            h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
-            rejected = True
-            nrej += 1
+        h = _clamp_step(h, max_step, min_step)
+        accepted, nonfinite, hh, t_new, h_next, h, k, r = _attempt_step(md, method, m, t, t_end, h, min_step, p,
+                                                                         nvar, W, D, rtol, atol, nst, expo)
+        nfev += k
+        nrej += r
         if not accepted:
             code = SEG_FLOW_NONFINITE if nonfinite else SEG_STEP_TOO_SMALL
             info[INFO_AUX_T] = t
             break
         nsteps += 1
-
         # dense output: always when samples are stored, otherwise only for a guard that may
-        # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
+        # cross or touch zero in this step (`_detect_events`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
-            if method == METHOD_DOP853:
-                nfev += 3
-
+            nf, k = _dense(md, method, m, hh, p, nvar, W, D)
+            nfev += k
         ev_kind = 0
         ev_theta = 2.0
         ev_g = -1
         if has_guards:
-            tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
-            for g in range(md[MD_NG]):
-                if guard_mode(md, g) != m:
-                    continue
-                gend = mf_guard(md, g, ynew, p)
-                rate_end, scale_end = _guard_rate(md, g, ynew, W[fsal], p, gg)
-                if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
-                    kind = 0
-                    th = 1.0
-                    ns = GW[g, _G_SIGN]
-                else:
-                    if nf == 0:
-                        nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
-                        if method == METHOD_DOP853:
-                            nfev += 3
-                    kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
-                                               tol_theta)
-                if kind != 0 and th < ev_theta:
-                    ev_kind = kind
-                    ev_theta = th
-                    ev_g = g
-                capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
-                if capg < h_next:
-                    h_next = capg
-                GW[g, _G_SIGN] = ns
-                GW[g, _G_VAL] = gend
-                GW[g, _G_DOT] = rate_end
-                GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
-
-        if md[MD_PHASE] >= 0:
-            lim = ev_theta if ev_kind != 0 else 1.0
-            bad = -1
-            for s in range(nst + 1):
-                c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
-                if c_s <= lim and not W[s, md[MD_PHASE]] > 0.0:
-                    bad = s
-                    break
-            if bad < 0 and method == METHOD_DOP853 and nf > 0:
-                for s in range(13, 16):
-                    if _D8_C[s] <= lim and not W[s, md[MD_PHASE]] > 0.0:
-                        bad = s
-                        break
-            if bad >= 0:
-                c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
-                info[INFO_AUX] = W[bad, md[MD_PHASE]]
-                info[INFO_AUX_T] = t + c_s * hh
-                code = SEG_PHASE_RATE
-                break
-
+            ev_kind, ev_theta, ev_g, h_next, nf, k = _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW,
+                                                                   gg, nf, nsamp, fsal, rtol, atol, h_next)
+            nfev += k
+        if md[MD_PHASE] >= 0 and _phase_rate_stop(md, method, W, nst, nf, ev_theta if ev_kind != 0 else 1.0, t, hh,
+                                                  info):
+            code = SEG_PHASE_RATE
+            break
+        h = h_next
         if ev_kind != 0:
-            xs = W[_YS]
-            if cap > 0:
-                for j in range(1, nsamp + 1):
-                    th = j / nsamp
-                    if th >= ev_theta:
-                        break
-                    dense_eval(W, nf, th, N, xs)
-                    n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
-            if ev_theta >= 1.0:
-                t_ev = t_new
-                for i in range(D):
-                    xs[i] = ynew[i]
-            else:
-                t_ev = t + ev_theta * hh
-                dense_eval(W, nf, ev_theta, D, xs)
-            if cap > 0:
-                n_out = _store(md, out_t, out_y, n_out, t_ev, xs)
-            for i in range(D):
-                y[i] = xs[i]
-            t = t_ev
+            t, n_out = _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out)
             info[INFO_GUARD] = ev_g
             code = SEG_EVENT if ev_kind == 1 else SEG_GRAZING
-            h = h_next
             break
-
-        if cap > 0:
-            xs = W[_YS]
-            for j in range(1, nsamp):
-                th = j / nsamp
-                dense_eval(W, nf, th, N, xs)
-                n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
-            n_out = _store(md, out_t, out_y, n_out, t_new, ynew)
+        n_out = _advance(md, W, D, nf, nsamp, fsal, t, hh, t_new, out_t, out_y, n_out)
         t = t_new
-        for i in range(D):
-            y[i] = ynew[i]
-            W[0, i] = W[fsal, i]
-        h = h_next
-
-    info[INFO_T] = t
-    info[INFO_H] = h
-    info[INFO_NSTEPS] = nsteps
-    info[INFO_NREJECT] = nrej
-    info[INFO_NFEV] = nfev
-    info[INFO_NOUT] = n_out
-    return code
+    return _finish(info, code, t, h, nsteps, nrej, nfev, n_out)
 
 
 @njit(cache=True, error_model="numpy")
