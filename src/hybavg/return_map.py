@@ -86,7 +86,6 @@ class ReturnMapStatus(enum.IntEnum):
     OFF_SECTION = _c.RM_OFF_SECTION
     PHASE_RATE = _c.RM_PHASE_RATE
     TANGENTIAL = _c.RM_TANGENTIAL
-    MODEL_RAISED = _c.RM_MODEL_RAISED
     VAR_OVERFLOW = _c.RM_VAR_OVERFLOW
     SLIDING = _c.RM_SLIDING
     NEWTON_MAXITER = _c.RM_NEWTON_MAXITER
@@ -120,8 +119,6 @@ _MESSAGES = {
     ReturnMapStatus.PHASE_RATE: ("the phase rate became <= 0 (the averaging form needs it positive; "
                                  "docs/paper-notes.md#6)"),
     ReturnMapStatus.TANGENTIAL: "the orbit met a guard tangentially (Dgamma . F = 0: the saltation is undefined)",
-    ReturnMapStatus.MODEL_RAISED: "a model function raised an exception (e.g. a division by zero): the orbit left "
-                         "the model's domain",
     ReturnMapStatus.VAR_OVERFLOW: "the variational equation overflowed before the section guard was reached "
                          "(an unstable orbit that does not return?)",
     ReturnMapStatus.SLIDING: "the orbit reached a sliding (chattering) surface: both sides' flows point into a guard, "
@@ -143,7 +140,6 @@ _REASONS = {
     ReturnMapStatus.RESET_NONFINITE: "left the domain",
     ReturnMapStatus.STEP_UNDERFLOW: "left the domain",
     ReturnMapStatus.PHASE_RATE: "left the domain",
-    ReturnMapStatus.MODEL_RAISED: "left the domain",
     ReturnMapStatus.SECTION_START: "off the section",
     ReturnMapStatus.OFF_SECTION: "off the section",
     ReturnMapStatus.TANGENTIAL: "grazing",

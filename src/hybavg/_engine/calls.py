@@ -40,6 +40,9 @@ from .contract import (  # noqa: E402
 _INNER_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "no_cpython_wrapper": True,
                                   "no_cfunc_wrapper": True}
 inner = njit(**_INNER_OPTIONS)
+#: The same for a kernel called from one place: Numba inlines it into its caller, so that it adds no
+#: library of its own (compiled, optimised, then linked into the caller and optimised again there).
+inlined = njit(**_INNER_OPTIONS, inline="always")
 
 _I64 = ir.IntType(64)
 _DBL = ir.DoubleType()

@@ -29,7 +29,6 @@ import numpy as np
 from numba import njit
 
 from .calls import (
-    _INNER_OPTIONS,
     guard_direction,
     guard_mode,
     guard_target,
@@ -41,6 +40,7 @@ from .calls import (
     mf_reset,
     mf_reset_jac,
 )
+from .calls import inlined as _inline
 from .calls import inner as _inner
 from .contract import (
     GW_COLS as _GWCOLS,
@@ -356,7 +356,7 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # ---------------------------------------------------------------------------------------------
 # inline="always": the branch on nvar then sits in each caller, and the call with its three array
 # arguments (about 20 ns, as much as a small model's flow) disappears
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def rhs(md, m, y, p, nvar, out):
     """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
     column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
@@ -401,7 +401,7 @@ def make_workspace(md, nvar):
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _stages_d8(md, m, h, p, nvar, W, D):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
@@ -477,7 +477,7 @@ def _stages_d8(md, m, h, p, nvar, W, D):
 
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
@@ -591,7 +591,7 @@ _TWO_M512 = 2.0 ** -512
 _TWO_P512 = 2.0 ** 512
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
     """The norm of `_error_norm` with each scaled estimate multiplied by ``inv`` (so divided by inv)."""
     N = md[MD_N]
@@ -684,7 +684,7 @@ def _dense_deriv(W, nf, theta, n, out):
         out[i] = dacc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _rms_scaled(a, b, kb, y, rtol, atol, D):
     """RMS of (a_i - kb b_i) / (atol + rtol |y_i|), computed without overflow of the squares.
 
@@ -706,7 +706,7 @@ def _rms_scaled(a, b, kb, y, rtol, atol, D):
     return m * math.sqrt(s / D)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _step_finite(W, nst, D):
     """True when the stages K_0 .. K_nst and the new state of the step just taken are finite (a
     non-finite error norm then only means an error estimate too large for float64's squares)."""
@@ -833,21 +833,26 @@ def _gamma_dtheta(md, g, W, nf, theta, p, gg):
 
 
 @_inner
-def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
-    """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
+def _illinois(md, g, W, nf, a, fa, b, fb, p, gg, tol, deriv, keep):
+    """Root of e(theta) in [a, b] with sign(fa) = -sign(fb) != 0, where e is gamma(x(theta))
+    (``deriv`` false) or d gamma(x(theta))/d theta (``deriv`` true: an extremum of gamma).
 
-    Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174), safeguarded by
-    bisection whenever two iterations fail to halve the bracket. Returns (theta, gamma) on the far
-    (post-crossing) side b, so that the state there has crossed the guard.
+    Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174): the end value that
+    stays twice in a row is halved. Safeguarded by bisection at every third iteration while the
+    bracket is wider than ``keep`` times its width three iterations before (keep = 0.5: whenever
+    two iterations fail to halve it; keep = 0: at every third iteration). Stops when the bracket
+    is at most ``tol`` wide. Returns (hit, theta, e(theta), a, b, e(b) unhalved, b moved): hit when
+    e(theta) is zero or not finite at the iterate theta, otherwise the final bracket [a, b] (the
+    far side b keeps the sign of fb).
     """
     side = 0
     width_ref = b - a
     it = 0
-    fb_true = fb  # gamma at b itself (fb may be halved by the Illinois rule): no re-evaluation
+    fb_true = fb  # e at b itself (fb may be halved by the Illinois rule): no re-evaluation
     moved = False
-    while b - a > tol_theta and it < 200:
+    while b - a > tol and it < 200:
         it += 1
-        if it % 3 == 0 and b - a > 0.5 * width_ref:
+        if it % 3 == 0 and b - a > keep * width_ref:
             c = 0.5 * (a + b)
         else:
             c = b - fb * (b - a) / (fb - fa)
@@ -855,11 +860,12 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
                 c = 0.5 * (a + b)
         if it % 3 == 0:
             width_ref = b - a
-        fc = _gamma_at(md, g, W, nf, c, p)
-        if not math.isfinite(fc):
-            return c, fc
-        if fc == 0.0:
-            return c, 0.0
+        if deriv:
+            fc = _gamma_dtheta(md, g, W, nf, c, p, gg)
+        else:
+            fc = _gamma_at(md, g, W, nf, c, p)
+        if fc == 0.0 or not math.isfinite(fc):
+            return True, c, fc, a, b, fb_true, moved
         if _sign(fc) == _sign(fb):
             b = c
             fb = fc
@@ -874,6 +880,18 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
             if side == -1:
                 fb *= 0.5
             side = -1
+    return False, b, fb_true, a, b, fb_true, moved
+
+
+@_inner
+def _locate(md, g, W, nf, a, fa, b, fb, p, gg, tol_theta):
+    """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0 (`_illinois`, bisection
+    whenever two iterations fail to halve the bracket). Returns (theta, gamma) on the far
+    (post-crossing) side b, so that the state there has crossed the guard."""
+    zero = nf - nf  # run-time False below: a literal would give _illinois a specialisation of its own
+    hit, c, fc, a, b, fb_true, moved = _illinois(md, g, W, nf, a, fa, b, fb, p, gg, tol_theta, zero != 0, 0.5)
+    if hit:
+        return c, (0.0 if fc == 0.0 else fc)
     if not moved:
         # b is the caller's end point: evaluate it here (also leaves W[_YS] at x(b))
         return b, _gamma_at(md, g, W, nf, b, p)
@@ -882,42 +900,22 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
 
 @_inner
 def _extremum(md, g, W, nf, a, b, p, gg):
-    """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
+    """Zero of d gamma/d theta in [a, b] (sign change assumed): `_illinois` on the derivative,
+    bisection at every third iteration, to 4 ulps of theta."""
     fa = _gamma_dtheta(md, g, W, nf, a, p, gg)
     fb = _gamma_dtheta(md, g, W, nf, b, p, gg)
     if fa == 0.0:
         return a
     if fb == 0.0 or _sign(fa) == _sign(fb):
         return b
-    side = 0
-    it = 0
-    while b - a > 4.0 * _EPS and it < 200:
-        it += 1
-        if it % 3 == 0:
-            c = 0.5 * (a + b)
-        else:
-            c = b - fb * (b - a) / (fb - fa)
-            if not (a < c < b):
-                c = 0.5 * (a + b)
-        fc = _gamma_dtheta(md, g, W, nf, c, p, gg)
-        if fc == 0.0 or not math.isfinite(fc):
-            return c
-        if _sign(fc) == _sign(fb):
-            b = c
-            fb = fc
-            if side == 1:
-                fa *= 0.5
-            side = 1
-        else:
-            a = c
-            fa = fc
-            if side == -1:
-                fb *= 0.5
-            side = -1
+    zero = nf - nf  # run-time True below: a literal would give _illinois a specialisation of its own
+    hit, c, _, a, b, _, _ = _illinois(md, g, W, nf, a, fa, b, fb, p, gg, 4.0 * _EPS, zero == 0, 0.0)
+    if hit:
+        return c
     return 0.5 * (a + b)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _slides(md, g, y, p, s, W, gg):
     """Is guard g, on which the state y sits and which the flow moves into its firing side s, a
     sliding (chattering) surface?
@@ -957,7 +955,7 @@ def _slides(md, g, y, p, s, W, gg):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
     """|gamma| = |f| at x(theta) exceeds what the graze tolerance allows there.
 
@@ -977,7 +975,7 @@ def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
     return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, xs[:N], p, gg, rtol, atol)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj, thr, rate):
     """Is a crossing that the quadratic model calls a graze (slope ``rate`` at the root thr, the
     curvature over the step turning it back, the excursion within the tolerance) one?
@@ -995,7 +993,7 @@ def _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj
         return False
     r = rate
     if th <= thr:
-        tr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+        tr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, 2.0 * _EPS)
         if not (math.isfinite(fr) and tr < th):
             return True
         r = _gamma_dtheta(md, g, W, nf, tr, p, gg) / h
@@ -1026,9 +1024,6 @@ def _active_at(md, g, W, nf, theta, p):
 # graze test of a located root (`_is_graze`) and, without a sign change, the extremum between the
 # samples (`_scan_extremum`). The steps are inlined into `_scan_guard` by Numba (each is called
 # from one place): the same compiled code as one function, without its complexity.
-_inline = njit(**_INNER_OPTIONS, inline="always")
-
-
 @_inline
 def _is_root(fr, f_last, fj, noise):
     """The located point is a root, not a pole: |gamma| there at most _POLE_RATIO times the
@@ -1055,14 +1050,14 @@ def _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last,
 def _crossing(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, th_last, f_last, th, fj):
     """A sign change in the guard's direction between (th_last, f_last) and (th, fj): returns
     (kind, theta) with kind 0 when it is no event (a pole, or outside the guard's region)."""
-    thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
+    thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, tol_theta)
     ok = _is_root(fr, f_last, fj, noise)
     if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
         # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
         # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
         # resolution does not depend on t (the event time then rounds to the nearest
         # representable time; the state is the interpolant's at the root)
-        thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+        thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, 2.0 * _EPS)
         ok = _is_root(fr, f_last, fj, noise)
     if not (ok and _active_at(md, g, W, nf, thr, p)):
         return 0, 1.0
@@ -1103,17 +1098,17 @@ def _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, no
 
 
 @_inline
-def _crossing_pair(md, g, W, nf, p, GW, tol_theta, noise, s_ref, the, fe):
+def _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe):
     """gamma at the extremum the is on the far side (-s_ref): a crossing pair that the samples
     straddled, one root in [0, the] (to -s_ref), one in [the, 1] (back); the first that counts."""
     f0 = GW[g, _G_VAL]
     if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
-        thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, tol_theta)
+        thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, gg, tol_theta)
         if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
             return 1, thr, -s_ref
     f1 = _gamma_at(md, g, W, nf, 1.0, p)
     if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
-        thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, tol_theta)
+        thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, gg, tol_theta)
         if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
             return 1, thr, s_ref
     return 0, 1.0, s_ref
@@ -1131,7 +1126,7 @@ def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noi
     if not math.isfinite(fe):
         return 0, 1.0, s_ref
     if _sign(fe) == -s_ref and abs(fe) > noise:
-        return _crossing_pair(md, g, W, nf, p, GW, tol_theta, noise, s_ref, the, fe)
+        return _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe)
     if _direction_ok(md, g, -s_ref):
         gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
         if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
@@ -1221,7 +1216,7 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
 
 
 # inline: called every step, and a call would add a reference-count pair for GW
-@njit(**_INNER_OPTIONS, inline="always")
+@_inline
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1314,7 +1309,7 @@ def _step_cap(g, GW, gval, gdot, h):
 # reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's curvature grows
 # and gamma's own cap decides. A guard that never passes a pole is not affected.
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     """The step cap of guard g after the accepted step: ``cap`` (from `_step_cap`), raised to the
     reciprocal's time scale once the guard has passed a pole (its sign flipped in a step while its
@@ -1901,7 +1896,7 @@ def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_s
                 return SEG_EVENT
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _close_segment(ictl, seg_end, seg_mode, m):
     k = ictl[RUN_I_NOUT]
     if k > ictl[RUN_I_SEG0]:

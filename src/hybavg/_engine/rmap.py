@@ -36,7 +36,17 @@ import math
 import numpy as np
 from numba import njit
 
-from .calls import guard_target, inner, mf_flow, mf_guard, mf_guard_active, mf_guard_grad, mf_reset, mf_reset_jac
+from .calls import (
+    guard_target,
+    inlined,
+    inner,
+    mf_flow,
+    mf_guard,
+    mf_guard_active,
+    mf_guard_grad,
+    mf_reset,
+    mf_reset_jac,
+)
 from .contract import (
     INFO_GUARD,
     INFO_NOUT,
@@ -88,10 +98,10 @@ RM_EPS = 2.220446049250313e-16
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
 # Kernels called only from compiled code carry no CPython or C wrapper (``inner``). A kernel called
-# from one place is inlined into it by Numba (``_inline``), so that it is not compiled, optimised and
+# from one place is inlined into it by Numba (``inlined``), so that it is not compiled, optimised and
 # linked as a library of its own and then optimised again in its caller (Numba links every callee's
 # module into its caller's and optimises the whole module again).
-_inline = njit(cache=True, error_model="numpy", inline="always")
+_inline = inlined
 
 
 @inner
