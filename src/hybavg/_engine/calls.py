@@ -7,7 +7,9 @@ function pointer and call it with the data pointers of float64 arrays. Because n
 address is a compile-time constant of the engine, Numba can cache the engine once for every model.
 
 Arrays handed to a model function must have unit stride (whole rows of C-contiguous arrays, or
-their leading slices): the function sees only the data pointer.
+their leading slices): the function sees only the data pointer. The ``*_at`` forms take each array
+with an element offset (``mf_flow_at(md, m, W, r * D, p, W, s * D)``: rows r and s of the C array
+W with D columns) and pass its data pointer plus the offset: no row view is made.
 """
 
 from __future__ import annotations
@@ -37,9 +39,17 @@ from .contract import (  # noqa: E402
 
 #: Decorator of the engine's kernels that only compiled code calls: they carry no CPython or C
 #: wrapper, so each compiles less code (the entry points called from Python use plain ``njit``).
+#: They allocate nothing, so they are compiled without Numba's reference counting (``_nrt=False``):
+#: every array they take or view (a row W[r], a workspace entry ws[k]) is borrowed from a caller
+#: that holds it, and no atomic increment and decrement is paid per call, per view and per copy of
+#: an array variable (they took about 30% of the compiled time of a hopper batch).
 _INNER_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "no_cpython_wrapper": True,
-                                  "no_cfunc_wrapper": True}
+                                  "no_cfunc_wrapper": True, "_nrt": False}
 inner = njit(**_INNER_OPTIONS)
+#: The same for the few inner kernels that allocate (they need Numba's reference counting).
+inner_alloc = njit(**{**_INNER_OPTIONS, "_nrt": True})
+#: Entry points called from Python that allocate nothing: no reference counting either.
+entry_noalloc = njit(cache=True, error_model="numpy", _nrt=False)
 #: The same for a kernel called from one place: Numba inlines it into its caller, so that it adds no
 #: library of its own (compiled, optimised, then linked into the caller and optimised again there).
 inlined = njit(**_INNER_OPTIONS, inline="always")
@@ -72,6 +82,28 @@ def _codegen_call(ret: str, narr: int):
             vals.append(_int_arg(context, builder, ty, v))
         lret = {"void": ir.VoidType(), "float": _DBL, "int": _I64}[ret]
         ntail = len(signature.args) - 2 - narr
+        fnty = ir.FunctionType(lret, [_I64] + [_DBL.as_pointer()] * narr + [_I64] * ntail)
+        fn = builder.inttoptr(_int_arg(context, builder, signature.args[0], args[0]), fnty.as_pointer())
+        res = builder.call(fn, vals)
+        return context.get_dummy_value() if ret == "void" else res
+
+    return codegen
+
+
+def _codegen_call_at(ret: str, narr: int):
+    """LLVM code calling the C function at args[0] with (int64 args[1], then for each of narr
+    (array, int64 offset) argument pairs the array's data pointer plus the offset, then int64 of
+    the rest), returning void, double or int64."""
+
+    def codegen(context, builder, signature, args):
+        vals = [_int_arg(context, builder, signature.args[1], args[1])]
+        for k in range(2, 2 + 2 * narr, 2):
+            ptr = _data(context, builder, signature.args[k], args[k])
+            vals.append(builder.gep(ptr, [_int_arg(context, builder, signature.args[k + 1], args[k + 1])]))
+        for ty, v in zip(signature.args[2 + 2 * narr:], args[2 + 2 * narr:], strict=True):
+            vals.append(_int_arg(context, builder, ty, v))
+        lret = {"void": ir.VoidType(), "float": _DBL, "int": _I64}[ret]
+        ntail = len(signature.args) - 2 - 2 * narr
         fnty = ir.FunctionType(lret, [_I64] + [_DBL.as_pointer()] * narr + [_I64] * ntail)
         fn = builder.inttoptr(_int_arg(context, builder, signature.args[0], args[0]), fnty.as_pointer())
         res = builder.call(fn, vals)
@@ -117,6 +149,38 @@ def _call_i2(typingctx, addr, i, a, b):
     """int64 f(int64 i, double* a, double* b) at address addr."""
     if _ints(addr, i) and _arrays(a, b):
         return types.int64(addr, i, a, b), _codegen_call("int", 2)
+    return None
+
+
+@intrinsic
+def _call_v3_at(typingctx, addr, i, a, oa, b, ob, c, oc):
+    """void f(int64 i, a.data + oa, b.data + ob, c.data + oc) at address addr."""
+    if _ints(addr, i, oa, ob, oc) and _arrays(a, b, c):
+        return types.void(addr, i, a, oa, b, ob, c, oc), _codegen_call_at("void", 3)
+    return None
+
+
+@intrinsic
+def _call_v3i_at(typingctx, addr, i, a, oa, b, ob, c, oc, j):
+    """void f(int64 i, a.data + oa, b.data + ob, c.data + oc, int64 j) at address addr."""
+    if _ints(addr, i, oa, ob, oc, j) and _arrays(a, b, c):
+        return types.void(addr, i, a, oa, b, ob, c, oc, j), _codegen_call_at("void", 3)
+    return None
+
+
+@intrinsic
+def _call_f2_at(typingctx, addr, i, a, oa, b, ob):
+    """double f(int64 i, a.data + oa, b.data + ob) at address addr."""
+    if _ints(addr, i, oa, ob) and _arrays(a, b):
+        return types.float64(addr, i, a, oa, b, ob), _codegen_call_at("float", 2)
+    return None
+
+
+@intrinsic
+def _call_i2_at(typingctx, addr, i, a, oa, b, ob):
+    """int64 f(int64 i, a.data + oa, b.data + ob) at address addr."""
+    if _ints(addr, i, oa, ob) and _arrays(a, b):
+        return types.int64(addr, i, a, oa, b, ob), _codegen_call_at("int", 2)
     return None
 
 
@@ -167,6 +231,44 @@ def mf_reset(md, g, x, p, out):
 def mf_reset_jac(md, g, x, p, out):
     """out (N x N, row-major) = DR_g(x; p)."""
     _call_v3(md[MD_RESET_JAC], g, x, p, out)
+
+
+# The same with each state and output array given as (array, element offset), for the engine's
+# step path (see the module docstring); the parameter vector p is passed whole.
+@inner
+def mf_flow_at(md, m, x, ox, p, out, oo):
+    """out[oo:oo + N] = F_m(x[ox:ox + N]; p) (flat element offsets into C arrays)."""
+    _call_v3_at(md[MD_FLOW], m, x, ox, p, ox - ox, out, oo)
+
+
+@inner
+def mf_flow_var_at(md, m, y, oy, p, out, oo, ncol):
+    """`mf_flow_var` on y[oy:], into out[oo:]."""
+    _call_v3i_at(md[MD_FLOW_VAR], m, y, oy, p, oy - oy, out, oo, ncol)
+
+
+@inner
+def mf_guard_at(md, g, x, ox, p):
+    """gamma_g(x[ox:ox + N]; p)."""
+    return _call_f2_at(md[MD_GUARD], g, x, ox, p, ox - ox)
+
+
+@inner
+def mf_guard_grad_at(md, g, x, ox, p, out):
+    """out[:N] = d gamma_g/dx at x[ox:ox + N]."""
+    _call_v3_at(md[MD_GUARD_GRAD], g, x, ox, p, ox - ox, out, ox - ox)
+
+
+@inner
+def mf_guard_active_at(md, g, x, ox, p):
+    """Every strict inequality of guard g's region holds at x[ox:ox + N]."""
+    return _call_i2_at(md[MD_GUARD_ACTIVE], g, x, ox, p, ox - ox) != 0
+
+
+@inner
+def mf_reset_at(md, g, x, ox, p, out, oo):
+    """out[oo:oo + N] = R_g(x[ox:ox + N]; p)."""
+    _call_v3_at(md[MD_RESET], g, x, ox, p, ox - ox, out, oo)
 
 
 @inner

@@ -29,15 +29,19 @@ import numpy as np
 from numba import njit
 
 from .calls import (
+    entry_noalloc,
     guard_direction,
     guard_mode,
     guard_target,
     mf_flow,
-    mf_flow_var,
-    mf_guard,
-    mf_guard_active,
+    mf_flow_at,
+    mf_flow_var_at,
+    mf_guard_active_at,
+    mf_guard_at,
     mf_guard_grad,
+    mf_guard_grad_at,
     mf_reset,
+    mf_reset_at,
     mf_reset_jac,
 )
 from .calls import inlined as _inline
@@ -357,19 +361,28 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # inline="always": the branch on nvar then sits in each caller, and the call with its three array
 # arguments (about 20 ns, as much as a small model's flow) disappears
 @_inline
-def rhs(md, m, y, p, nvar, out):
-    """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
-    column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
-    subexpressions, and zero entries of DF cost nothing).
+def rhs(md, m, W, iy, p, nvar, io):
+    """W[io] = F_m(W[iy, :N]); with ``nvar`` > 0 also W[io, N:] = DF_m(x) X for the N x nvar matrix
+    X stored column by column in W[iy, N:N + N*nvar] (the generated ``flow_var``: F and DF share
+    their common subexpressions, and zero entries of DF cost nothing).
 
-    The model functions index only y[0 .. N-1] (flow_var: y[0 .. N + N*nvar - 1]), so the
-    (longer) augmented arrays are passed without slicing: a slice costs more than the flow itself on
-    small models.
+    The rows reach the model function as W's data pointer plus the row's offset (no row view; see
+    `calls.mf_flow_at`). The model functions index only
+    the first N entries of a row (flow_var: N + N*nvar).
     """
+    S = W.shape[1]  # the row stride (W may have more columns than this segment's D)
     if nvar > 0:
-        mf_flow_var(md, m, y, p, out, nvar)
+        mf_flow_var_at(md, m, W, iy * S, p, W, io * S, nvar)
     else:
-        mf_flow(md, m, y, p, out)
+        mf_flow_at(md, m, W, iy * S, p, W, io * S)
+
+
+@_inline
+def _row_finite(W, r, n):
+    for i in range(n):
+        if not math.isfinite(W[r, i]):
+            return False
+    return True
 
 
 @_inner
@@ -412,68 +425,52 @@ def _stages_d8(md, m, h, p, nvar, W, D):
     """
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    ynew = W[_YNEW]
-    K0 = W[0]
-    K1 = W[1]
-    K2 = W[2]
-    K3 = W[3]
-    K4 = W[4]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
-    K12 = W[12]
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[1, 0] * K0[i])
-    rhs(md, m, ytmp, p, nvar, K1)
+        W[_YTMP, i] = W[_Y, i] + h * (A[1, 0] * W[0, i])
+    rhs(md, m, W, _YTMP, p, nvar, 1)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[2, 0] * K0[i] + A[2, 1] * K1[i])
-    rhs(md, m, ytmp, p, nvar, K2)
+        W[_YTMP, i] = W[_Y, i] + h * (A[2, 0] * W[0, i] + A[2, 1] * W[1, i])
+    rhs(md, m, W, _YTMP, p, nvar, 2)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[3, 0] * K0[i] + A[3, 2] * K2[i])
-    rhs(md, m, ytmp, p, nvar, K3)
+        W[_YTMP, i] = W[_Y, i] + h * (A[3, 0] * W[0, i] + A[3, 2] * W[2, i])
+    rhs(md, m, W, _YTMP, p, nvar, 3)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[4, 0] * K0[i] + A[4, 2] * K2[i] + A[4, 3] * K3[i])
-    rhs(md, m, ytmp, p, nvar, K4)
+        W[_YTMP, i] = W[_Y, i] + h * (A[4, 0] * W[0, i] + A[4, 2] * W[2, i] + A[4, 3] * W[3, i])
+    rhs(md, m, W, _YTMP, p, nvar, 4)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[5, 0] * K0[i] + A[5, 3] * K3[i] + A[5, 4] * K4[i])
-    rhs(md, m, ytmp, p, nvar, K5)
+        W[_YTMP, i] = W[_Y, i] + h * (A[5, 0] * W[0, i] + A[5, 3] * W[3, i] + A[5, 4] * W[4, i])
+    rhs(md, m, W, _YTMP, p, nvar, 5)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[6, 0] * K0[i] + A[6, 3] * K3[i] + A[6, 4] * K4[i] +
-            A[6, 5] * K5[i])
-    rhs(md, m, ytmp, p, nvar, K6)
+        W[_YTMP, i] = W[_Y, i] + h * (A[6, 0] * W[0, i] + A[6, 3] * W[3, i] + A[6, 4] * W[4, i] +
+            A[6, 5] * W[5, i])
+    rhs(md, m, W, _YTMP, p, nvar, 6)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[7, 0] * K0[i] + A[7, 3] * K3[i] + A[7, 4] * K4[i] +
-            A[7, 5] * K5[i] + A[7, 6] * K6[i])
-    rhs(md, m, ytmp, p, nvar, K7)
+        W[_YTMP, i] = W[_Y, i] + h * (A[7, 0] * W[0, i] + A[7, 3] * W[3, i] + A[7, 4] * W[4, i] +
+            A[7, 5] * W[5, i] + A[7, 6] * W[6, i])
+    rhs(md, m, W, _YTMP, p, nvar, 7)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[8, 0] * K0[i] + A[8, 3] * K3[i] + A[8, 4] * K4[i] +
-            A[8, 5] * K5[i] + A[8, 6] * K6[i] + A[8, 7] * K7[i])
-    rhs(md, m, ytmp, p, nvar, K8)
+        W[_YTMP, i] = W[_Y, i] + h * (A[8, 0] * W[0, i] + A[8, 3] * W[3, i] + A[8, 4] * W[4, i] +
+            A[8, 5] * W[5, i] + A[8, 6] * W[6, i] + A[8, 7] * W[7, i])
+    rhs(md, m, W, _YTMP, p, nvar, 8)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[9, 0] * K0[i] + A[9, 3] * K3[i] + A[9, 4] * K4[i] +
-            A[9, 5] * K5[i] + A[9, 6] * K6[i] + A[9, 7] * K7[i] + A[9, 8] * K8[i])
-    rhs(md, m, ytmp, p, nvar, K9)
+        W[_YTMP, i] = W[_Y, i] + h * (A[9, 0] * W[0, i] + A[9, 3] * W[3, i] + A[9, 4] * W[4, i] +
+            A[9, 5] * W[5, i] + A[9, 6] * W[6, i] + A[9, 7] * W[7, i] + A[9, 8] * W[8, i])
+    rhs(md, m, W, _YTMP, p, nvar, 9)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[10, 0] * K0[i] + A[10, 3] * K3[i] + A[10, 4] * K4[i] +
-            A[10, 5] * K5[i] + A[10, 6] * K6[i] + A[10, 7] * K7[i] + A[10, 8] * K8[i] +
-            A[10, 9] * K9[i])
-    rhs(md, m, ytmp, p, nvar, K10)
+        W[_YTMP, i] = W[_Y, i] + h * (A[10, 0] * W[0, i] + A[10, 3] * W[3, i] + A[10, 4] * W[4, i] +
+            A[10, 5] * W[5, i] + A[10, 6] * W[6, i] + A[10, 7] * W[7, i] + A[10, 8] * W[8, i] +
+            A[10, 9] * W[9, i])
+    rhs(md, m, W, _YTMP, p, nvar, 10)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[11, 0] * K0[i] + A[11, 3] * K3[i] + A[11, 4] * K4[i] +
-            A[11, 5] * K5[i] + A[11, 6] * K6[i] + A[11, 7] * K7[i] + A[11, 8] * K8[i] +
-            A[11, 9] * K9[i] + A[11, 10] * K10[i])
-    rhs(md, m, ytmp, p, nvar, K11)
+        W[_YTMP, i] = W[_Y, i] + h * (A[11, 0] * W[0, i] + A[11, 3] * W[3, i] + A[11, 4] * W[4, i] +
+            A[11, 5] * W[5, i] + A[11, 6] * W[6, i] + A[11, 7] * W[7, i] + A[11, 8] * W[8, i] +
+            A[11, 9] * W[9, i] + A[11, 10] * W[10, i])
+    rhs(md, m, W, _YTMP, p, nvar, 11)
     for i in range(D):
-        ynew[i] = y[i] + h * (A[12, 0] * K0[i] + A[12, 5] * K5[i] + A[12, 6] * K6[i] +
-            A[12, 7] * K7[i] + A[12, 8] * K8[i] + A[12, 9] * K9[i] +
-            A[12, 10] * K10[i] + A[12, 11] * K11[i])
-    rhs(md, m, ynew, p, nvar, K12)
+        W[_YNEW, i] = W[_Y, i] + h * (A[12, 0] * W[0, i] + A[12, 5] * W[5, i] + A[12, 6] * W[6, i] +
+            A[12, 7] * W[7, i] + A[12, 8] * W[8, i] + A[12, 9] * W[9, i] +
+            A[12, 10] * W[10, i] + A[12, 11] * W[11, i])
+    rhs(md, m, W, _YNEW, p, nvar, 12)
 
 
 
@@ -482,46 +479,32 @@ def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    K0 = W[0]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
-    K12 = W[12]
-    K13 = W[13]
-    K14 = W[14]
-    K15 = W[15]
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[13, 0] * K0[i] + A[13, 6] * K6[i] + A[13, 7] * K7[i] +
-            A[13, 8] * K8[i] + A[13, 9] * K9[i] + A[13, 10] * K10[i] +
-            A[13, 11] * K11[i] + A[13, 12] * K12[i])
-    rhs(md, m, ytmp, p, nvar, K13)
+        W[_YTMP, i] = W[_Y, i] + h * (A[13, 0] * W[0, i] + A[13, 6] * W[6, i] + A[13, 7] * W[7, i] +
+            A[13, 8] * W[8, i] + A[13, 9] * W[9, i] + A[13, 10] * W[10, i] +
+            A[13, 11] * W[11, i] + A[13, 12] * W[12, i])
+    rhs(md, m, W, _YTMP, p, nvar, 13)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[14, 0] * K0[i] + A[14, 5] * K5[i] + A[14, 6] * K6[i] +
-            A[14, 7] * K7[i] + A[14, 10] * K10[i] + A[14, 11] * K11[i] +
-            A[14, 12] * K12[i] + A[14, 13] * K13[i])
-    rhs(md, m, ytmp, p, nvar, K14)
+        W[_YTMP, i] = W[_Y, i] + h * (A[14, 0] * W[0, i] + A[14, 5] * W[5, i] + A[14, 6] * W[6, i] +
+            A[14, 7] * W[7, i] + A[14, 10] * W[10, i] + A[14, 11] * W[11, i] +
+            A[14, 12] * W[12, i] + A[14, 13] * W[13, i])
+    rhs(md, m, W, _YTMP, p, nvar, 14)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[15, 0] * K0[i] + A[15, 5] * K5[i] + A[15, 6] * K6[i] +
-            A[15, 7] * K7[i] + A[15, 8] * K8[i] + A[15, 12] * K12[i] +
-            A[15, 13] * K13[i] + A[15, 14] * K14[i])
-    rhs(md, m, ytmp, p, nvar, K15)
+        W[_YTMP, i] = W[_Y, i] + h * (A[15, 0] * W[0, i] + A[15, 5] * W[5, i] + A[15, 6] * W[6, i] +
+            A[15, 7] * W[7, i] + A[15, 8] * W[8, i] + A[15, 12] * W[12, i] +
+            A[15, 13] * W[13, i] + A[15, 14] * W[14, i])
+    rhs(md, m, W, _YTMP, p, nvar, 15)
 
 
 
 @_inner
-def _combine_d5(W, s, h, out, D):
-    """out = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
+def _combine_d5(W, s, h, ro, D):
+    """W[ro] = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
     for i in range(D):
         acc = 0.0
         for j in range(s):
             acc += _D5_A[s, j] * W[j, i]
-        out[i] = W[_Y, i] + h * acc
+        W[ro, i] = W[_Y, i] + h * acc
 
 
 @_inner
@@ -534,9 +517,9 @@ def _stages(md, method, m, h, p, nvar, W, D):
         _stages_d8(md, m, h, p, nvar, W, D)
         return 12
     for s in range(1, 7):
-        out = W[_YNEW] if s == 6 else W[_YTMP]
-        _combine_d5(W, s, h, out, D)
-        rhs(md, m, out, p, nvar, W[s])
+        ro = _YNEW if s == 6 else _YTMP
+        _combine_d5(W, s, h, ro, D)
+        rhs(md, m, W, ro, p, nvar, s)
     return 6
 
 
@@ -610,11 +593,9 @@ def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
 
 @_inner
 def _dense_rows(W, h, lo, hi, method):
-    y = W[_Y]
-    ynew = W[_YNEW]
     if method == METHOD_DOP853:
         for i in range(lo, hi):
-            dy = ynew[i] - y[i]
+            dy = W[_YNEW, i] - W[_Y, i]
             W[_F0, i] = dy
             W[_F0 + 1, i] = h * W[0, i] - dy
             W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
@@ -630,7 +611,7 @@ def _dense_rows(W, h, lo, hi, method):
                 W[_F0 + 3 + r, i] *= h
         return
     for i in range(lo, hi):
-        dy = ynew[i] - y[i]
+        dy = W[_YNEW, i] - W[_Y, i]
         bspl = h * W[0, i] - dy
         W[_F0, i] = dy
         W[_F0 + 1, i] = bspl
@@ -643,7 +624,8 @@ def _dense_rows(W, h, lo, hi, method):
 
 @_inner
 def _dense_coefficients(md, method, m, h, p, nvar, W, D):
-    """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
+    """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number
+    and the flow evaluations it took.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
@@ -651,13 +633,14 @@ def _dense_coefficients(md, method, m, h, p, nvar, W, D):
     if method == METHOD_DOP853:
         _extra_stages_d8(md, m, h, p, nvar, W, D)
     _dense_rows(W, h, 0, D, method)  # state and variational columns alike, component by component
-    return 7 if method == METHOD_DOP853 else 4
+    if method == METHOD_DOP853:
+        return 7, 3
+    return 4, 0
 
 
 @_inner
-def dense_eval(W, nf, theta, n, out):
-    """out[:n] = interpolant of the last accepted step at theta in [0, 1]."""
-    y0 = W[_Y]
+def dense_eval(W, nf, theta, n):
+    """W[_YS, :n] = interpolant of the last accepted step at theta in [0, 1]."""
     for i in range(n):
         acc = 0.0
         for r in range(nf - 1, -1, -1):
@@ -665,12 +648,12 @@ def dense_eval(W, nf, theta, n, out):
                 acc = (acc + W[_F0 + r, i]) * theta
             else:
                 acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-        out[i] = y0[i] + acc
+        W[_YS, i] = W[_Y, i] + acc
 
 
 @_inner
-def _dense_deriv(W, nf, theta, n, out):
-    """out[:n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
+def _dense_deriv(W, nf, theta, n):
+    """W[_YS2, :n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
     for i in range(n):
         acc = 0.0
         dacc = 0.0
@@ -681,7 +664,7 @@ def _dense_deriv(W, nf, theta, n, out):
             else:
                 dacc = dacc * (1.0 - theta) - (acc + W[_F0 + r, i])
                 acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-        out[i] = dacc
+        W[_YS2, i] = dacc
 
 
 @_inner
@@ -711,45 +694,42 @@ def _step_finite(W, nst, D):
     """True when the stages K_0 .. K_nst and the new state of the step just taken are finite (a
     non-finite error norm then only means an error estimate too large for float64's squares)."""
     for r in range(nst + 1):
-        if not _all_finite(W[r], D):
+        if not _row_finite(W, r, D):
             return False
-    return _all_finite(W[_YNEW], D)
+    return _row_finite(W, _YNEW, D)
 
 
 @_inner
 def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
-    """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
-    y = W[_Y]
-    f0 = W[0]
+    """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp).
+    y = W[_Y], f0 = W[0] (scratch: W[_YTMP], W[1])."""
     d0 = 0.0
     d1 = 0.0
     for i in range(D):
-        sc = atol + abs(y[i]) * rtol
-        d0 += (y[i] / sc) ** 2
-        d1 += (f0[i] / sc) ** 2
+        sc = atol + abs(W[_Y, i]) * rtol
+        d0 += (W[_Y, i] / sc) ** 2
+        d1 += (W[0, i] / sc) ** 2
     d0 = math.sqrt(d0 / D)
     d1 = math.sqrt(d1 / D)
     if not math.isfinite(d0):
-        d0 = _rms_scaled(y, y, 0.0, y, rtol, atol, D)
+        d0 = _rms_scaled(W[_Y], W[_Y], 0.0, W[_Y], rtol, atol, D)
     if not math.isfinite(d1):
-        d1 = _rms_scaled(f0, f0, 0.0, y, rtol, atol, D)
+        d1 = _rms_scaled(W[0], W[0], 0.0, W[_Y], rtol, atol, D)
     if d0 < 1e-5 or d1 < 1e-5:
         h0 = 1e-6
     else:
         h0 = 0.01 * d0 / d1
     h0 = min(h0, t_span)
-    ytmp = W[_YTMP]
     for i in range(D):
-        ytmp[i] = y[i] + h0 * f0[i]
-    f1 = W[1]
-    rhs(md, m, ytmp, p, nvar, f1)
+        W[_YTMP, i] = W[_Y, i] + h0 * W[0, i]
+    rhs(md, m, W, _YTMP, p, nvar, 1)
     d2 = 0.0
     for i in range(D):
-        sc = atol + abs(y[i]) * rtol
-        d2 += ((f1[i] - f0[i]) / sc) ** 2
+        sc = atol + abs(W[_Y, i]) * rtol
+        d2 += ((W[1, i] - W[0, i]) / sc) ** 2
     d2 = math.sqrt(d2 / D) / h0
     if not math.isfinite(d2) and h0 > 0.0:
-        d2 = _rms_scaled(f1, f0, 1.0, y, rtol, atol, D) / h0
+        d2 = _rms_scaled(W[1], W[0], 1.0, W[_Y], rtol, atol, D) / h0
     if not math.isfinite(d2):
         return min(h0, max_step)
     order = 7.0 if method == METHOD_DOP853 else 4.0
@@ -763,27 +743,29 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
 # ---------------------------------------------------------------------------------------------
 # Guards.
 # ---------------------------------------------------------------------------------------------
-@_inner
-def _guard_rate(md, g, x, f, p, gg):
-    """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
+@_inline
+def _guard_rate(md, g, W, rx, rf, p, gg):
+    """(d gamma/dt, rounding level of gamma) at x = W[rx] with flow f = W[rf]; gg receives the
+    gradient."""
     N = md[MD_N]
-    mf_guard_grad(md, g, x, p, gg)
+    mf_guard_grad_at(md, g, W, rx * W.shape[1], p, gg)
     rate = 0.0
     scale = 0.0
     for i in range(N):
-        rate += gg[i] * f[i]
-        scale += abs(gg[i]) * abs(x[i])
+        rate += gg[i] * W[rf, i]
+        scale += abs(gg[i]) * abs(W[rx, i])
     return rate, scale
 
 
 @_inner
-def _guard_tol(md, g, x, p, gg, rtol, atol):
-    """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
+def _guard_tol(md, g, W, p, gg, rtol, atol):
+    """Size of gamma that the integration error can account for at x = W[_YS] (scale-invariant in
+    gamma)."""
     N = md[MD_N]
-    mf_guard_grad(md, g, x, p, gg)
+    mf_guard_grad_at(md, g, W, _YS * W.shape[1], p, gg)
     s = 0.0
     for i in range(N):
-        s += abs(gg[i]) * (atol + rtol * abs(x[i]))
+        s += abs(gg[i]) * (atol + rtol * abs(W[_YS, i]))
     return s
 
 
@@ -798,12 +780,11 @@ def _sign(v):
 
 @_inner
 def _gamma_at(md, g, W, nf, theta, p):
-    """gamma on the interpolant at theta (theta = 1: the new state itself)."""
+    """gamma on the interpolant at theta (theta = 1: the new state itself), which W[_YS] receives."""
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
         # dense_eval written out: one call less on the hot path
         for i in range(N):
@@ -813,22 +794,20 @@ def _gamma_at(md, g, W, nf, theta, p):
                     acc = (acc + W[_F0 + r, i]) * theta
                 else:
                     acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-            xs[i] = W[_Y, i] + acc
-    return mf_guard(md, g, xs, p)
+            W[_YS, i] = W[_Y, i] + acc
+    return mf_guard_at(md, g, W, _YS * W.shape[1], p)
 
 
 @_inner
 def _gamma_dtheta(md, g, W, nf, theta, p, gg):
-    """d gamma(x(theta))/d theta on the interpolant."""
+    """d gamma(x(theta))/d theta on the interpolant (W[_YS] receives x(theta), W[_YS2] its derivative)."""
     N = md[MD_N]
-    xs = W[_YS]
-    dx = W[_YS2]
-    dense_eval(W, nf, theta, N, xs)
-    _dense_deriv(W, nf, theta, N, dx)
-    mf_guard_grad(md, g, xs, p, gg)
+    dense_eval(W, nf, theta, N)
+    _dense_deriv(W, nf, theta, N)
+    mf_guard_grad_at(md, g, W, _YS * W.shape[1], p, gg)
     acc = 0.0
     for i in range(N):
-        acc += gg[i] * dx[i]
+        acc += gg[i] * W[_YS2, i]
     return acc
 
 
@@ -916,8 +895,8 @@ def _extremum(md, g, W, nf, a, b, p, gg):
 
 
 @_inner
-def _slides(md, g, y, p, s, W, gg):
-    """Is guard g, on which the state y sits and which the flow moves into its firing side s, a
+def _slides(md, g, p, s, W, gg):
+    """Is guard g, on which the state y = W[_Y] sits and which the flow moves into its firing side s, a
     sliding (chattering) surface?
 
     Yes when both sides' flows point into it: with y+ = R_g(y) and C the mode g leads to, C's
@@ -930,27 +909,26 @@ def _slides(md, g, y, p, s, W, gg):
     Scratch: W[_YTMP] (y+), W[1] (C's flow), gg; called only at the start of a segment.
     """
     N = md[MD_N]
-    yp = W[_YTMP]
-    fc = W[1]
-    mf_reset(md, g, y, p, yp)
-    if not _all_finite(yp, N):
+    S = W.shape[1]  # the row stride
+    mf_reset_at(md, g, W, _Y * S, p, W, _YTMP * S)
+    if not _row_finite(W, _YTMP, N):
         return False
     c = guard_target(md, g)
-    mf_flow(md, c, yp, p, fc)
-    if not _all_finite(fc, N):
+    mf_flow_at(md, c, W, _YTMP * S, p, W, S)
+    if not _row_finite(W, 1, N):
         return False
-    back, _ = _guard_rate(md, g, yp, fc, p, gg)
+    back, _ = _guard_rate(md, g, W, _YTMP, 1, p, gg)
     if not back * s < 0.0:
         return False
     for g2 in range(md[MD_NG]):
         if guard_mode(md, g2) != c:
             continue
-        gv2 = mf_guard(md, g2, yp, p)
-        r2, sc2 = _guard_rate(md, g2, yp, fc, p, gg)
+        gv2 = mf_guard_at(md, g2, W, _YTMP * S, p)
+        r2, sc2 = _guard_rate(md, g2, W, _YTMP, 1, p, gg)
         if not (math.isfinite(gv2) and math.isfinite(r2)) or r2 == 0.0:
             continue
         if abs(gv2) <= _NOISE_FACTOR * _EPS * (sc2 + abs(gv2)) and _direction_ok(md, g2, _sign(r2)) \
-                and mf_guard_active(md, g2, yp, p):
+                and mf_guard_active_at(md, g2, W, _YTMP * S, p):
             return True
     return False
 
@@ -966,13 +944,12 @@ def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
     D gamma, which is invariant under scaling gamma and under powers of it (h**k / |D(h**k)| ~ h/k).
     """
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
-        dense_eval(W, nf, theta, N, xs)
-    return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, xs[:N], p, gg, rtol, atol)
+        dense_eval(W, nf, theta, N)
+    return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
 
 
 @_inner
@@ -1010,13 +987,12 @@ def _direction_ok(md, g, new_sign):
 @_inner
 def _active_at(md, g, W, nf, theta, p):
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
-        dense_eval(W, nf, theta, N, xs)
-    return mf_guard_active(md, g, xs, p)
+        dense_eval(W, nf, theta, N)
+    return mf_guard_active_at(md, g, W, _YS * W.shape[1], p)
 
 
 # The guard scan of a step, in named steps: the samples (`_scan_guard`), a sign change between
@@ -1035,13 +1011,12 @@ def _is_root(fr, f_last, fj, noise):
 def _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last, th, fj, thr):
     """Transversality of the root thr (W[_YS] holds x(thr)): a crossing whose excursion beyond zero
     stays within the integration tolerance is a graze, not an event."""
-    N = md[MD_N]
     rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
     curv = (gdot_end - GW[g, _G_DOT]) / h
     if not rate * curv < 0.0:
         return False
     excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
-    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
+    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
     return excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj,
                                                   thr, rate)
 
@@ -1118,7 +1093,6 @@ def _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe):
 def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref):
     """No crossing on the samples: when gamma turns towards zero and back within the step, its
     extremum there is a graze or the middle of a crossing pair. Returns (kind, theta, new_sign)."""
-    N = md[MD_N]
     if not (s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0):
         return 0, 1.0, s_ref
     the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
@@ -1128,7 +1102,7 @@ def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noi
     if _sign(fe) == -s_ref and abs(fe) > noise:
         return _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe)
     if _direction_ok(md, g, -s_ref):
-        gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
+        gtol = _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
         if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
             return 2, the, s_ref
     return 0, 1.0, s_ref
@@ -1199,7 +1173,6 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
         return True
     if min(abs(g0), abs(gend)) > (8.0 / 27.0) * h * (abs(GW[g, _G_DOT]) + abs(gdot_end)):
         return False
-    xs = W[_YS]
     for j in range(1, nsamp):
         th = j / nsamp
         th2 = th * th
@@ -1208,8 +1181,8 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
         h01 = 3.0 * th2 - 2.0 * th2 * th
         h11 = th2 * th - th2
         for i in range(N):
-            xs[i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
-        gj = mf_guard(md, g, xs, p)
+            W[_YS, i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
+        gj = mf_guard_at(md, g, W, _YS * W.shape[1], p)
         if not math.isfinite(gj) or abs(gj) <= noise or _sign(gj) != s_ref:
             return True
     return False
@@ -1339,12 +1312,13 @@ def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     return max(cap, capw)
 
 
-@_inner
-def _store(md, out_t, out_y, n_out, t, x):
+@_inline
+def _store(md, out_t, out_y, n_out, t, W, r):
+    """Sample n_out: (t, W[r, :N])."""
     N = md[MD_N]
     out_t[n_out] = t
     for i in range(N):
-        out_y[n_out, i] = x[i]
+        out_y[n_out, i] = W[r, i]
     return n_out + 1
 
 
@@ -1353,7 +1327,9 @@ def _store(md, out_t, out_y, n_out, t, x):
 # the first step size), then per step the step attempt with its error control, the event detection
 # over the mode's guards, the phase-rate check, and either the event (samples up to it, the state
 # at it) or the step's output. Every step is inlined into `segment` by Numba (each is called from
-# one place; the step loop's arrays then stay in one function, with no reference counts per call).
+# one place). `segment` is compiled without reference counting (`calls.entry_noalloc`): inlined,
+# each array parameter of a step is a copy of the caller's variable, which would otherwise cost a
+# reference-count pair in the step loop.
 # ---------------------------------------------------------------------------------------------
 @_inline
 def _finish(info, code, t, h, nsteps, nrej, nfev, n_out):
@@ -1372,7 +1348,7 @@ def _finish(info, code, t, h, nsteps, nrej, nfev, n_out):
 def _start_status(md, W, D, t, info):
     """SEG_FLOW_NONFINITE or SEG_PHASE_RATE when the initial state or its flow W[0] cannot be
     integrated, else -1."""
-    if not (_all_finite(W[0], D) and _all_finite(W[_Y], D)):
+    if not (_row_finite(W, 0, D) and _row_finite(W, _Y, D)):
         return SEG_FLOW_NONFINITE
     if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
         info[INFO_AUX] = W[0, md[MD_PHASE]]
@@ -1392,8 +1368,8 @@ def _init_guards(md, m, p, fresh, W, GW, gg):
         if guard_mode(md, g) != m:
             continue
         has_guards = True
-        gv = mf_guard(md, g, W[_Y], p)
-        rate, scale = _guard_rate(md, g, W[_Y], W[0], p, gg)
+        gv = mf_guard_at(md, g, W, _Y * W.shape[1], p)
+        rate, scale = _guard_rate(md, g, W, _Y, 0, p, gg)
         GW[g, _G_VAL] = gv
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
@@ -1413,7 +1389,7 @@ def _fresh_sign(md, g, p, fresh, W, GW, gg, gv, rate, may_slide):
         GW[g, _G_SIGN] = _sign(gv)
         return False
     if (may_slide and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
-            and mf_guard_active(md, g, W[_Y], p) and _slides(md, g, W[_Y], p, _sign(rate), W, gg)):
+            and mf_guard_active_at(md, g, W, _Y * W.shape[1], p) and _slides(md, g, p, _sign(rate), W, gg)):
         # on the guard, moving into its firing side, and the mode it leads to moves back
         # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
         return True
@@ -1512,13 +1488,6 @@ def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, ato
 
 
 @_inline
-def _dense(md, method, m, hh, p, nvar, W, D):
-    """The dense output of the accepted step: (number of coefficients, flow evaluations)."""
-    nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
-    return nf, (3 if method == METHOD_DOP853 else 0)
-
-
-@_inline
 def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp, fsal, rtol, atol, h_next):
     """The earliest event of mode m's guards in the accepted step, and their step caps; GW moves to
     the step's end. Returns (kind 0/1/2, theta, guard, next step size, nf, flow evaluations)."""
@@ -1530,8 +1499,8 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
     for g in range(md[MD_NG]):
         if guard_mode(md, g) != m:
             continue
-        gend = mf_guard(md, g, W[_YNEW], p)
-        rate_end, scale_end = _guard_rate(md, g, W[_YNEW], W[fsal], p, gg)
+        gend = mf_guard_at(md, g, W, _YNEW * W.shape[1], p)
+        rate_end, scale_end = _guard_rate(md, g, W, _YNEW, fsal, p, gg)
         if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
             kind = 0
             th = 1.0
@@ -1539,7 +1508,7 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
         else:
             if nf == 0:
                 # dense output only for a guard that may cross or touch zero in this step
-                nf, k = _dense(md, method, m, hh, p, nvar, W, D)
+                nf, k = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
                 nfev += k
             kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol, tol_theta)
         if kind != 0 and th < ev_theta:
@@ -1557,10 +1526,9 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
 
 
 @_inline
-def _phase_rate_stop(md, method, W, nst, nf, lim, t, hh, info):
-    """Averageable model: True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its time) when the
-    phase rate is <= 0 at a stage of the step at or before theta = lim."""
-    ph = md[MD_PHASE]
+def _phase_rate_stop(ph, method, W, nst, nf, lim, t, hh, info):
+    """Averageable model (phase state ph): True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its
+    time) when the phase rate is <= 0 at a stage of the step at or before theta = lim."""
     bad = -1
     for s in range(nst + 1):
         c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
@@ -1586,47 +1554,47 @@ def _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out
     (event time, samples stored)."""
     N = md[MD_N]
     cap = out_t.shape[0]
-    xs = W[_YS]
     if cap > 0:
         for j in range(1, nsamp + 1):
             th = j / nsamp
             if th >= ev_theta:
                 break
-            dense_eval(W, nf, th, N, xs)
-            n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
+            dense_eval(W, nf, th, N)
+            n_out = _store(md, out_t, out_y, n_out, t + th * hh, W, _YS)
     if ev_theta >= 1.0:
         t_ev = t_new
         for i in range(D):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
         t_ev = t + ev_theta * hh
-        dense_eval(W, nf, ev_theta, D, xs)
+        dense_eval(W, nf, ev_theta, D)
     if cap > 0:
-        n_out = _store(md, out_t, out_y, n_out, t_ev, xs)
+        n_out = _store(md, out_t, out_y, n_out, t_ev, W, _YS)
     for i in range(D):
-        W[_Y, i] = xs[i]
+        W[_Y, i] = W[_YS, i]
     return t_ev, n_out
 
 
 @_inline
-def _advance(md, W, D, nf, nsamp, fsal, t, hh, t_new, out_t, out_y, n_out):
-    """Store the step's samples and its end, and move to the end (W[_Y] and, FSAL, W[0]). Returns
-    the samples stored."""
+def _store_step(md, W, nf, nsamp, t, hh, t_new, out_t, out_y, n_out):
+    """Store the accepted step's interior samples and its end; returns the samples stored."""
     N = md[MD_N]
-    if out_t.shape[0] > 0:
-        xs = W[_YS]
-        for j in range(1, nsamp):
-            th = j / nsamp
-            dense_eval(W, nf, th, N, xs)
-            n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
-        n_out = _store(md, out_t, out_y, n_out, t_new, W[_YNEW])
+    for j in range(1, nsamp):
+        th = j / nsamp
+        dense_eval(W, nf, th, N)
+        n_out = _store(md, out_t, out_y, n_out, t + th * hh, W, _YS)
+    return _store(md, out_t, out_y, n_out, t_new, W, _YNEW)
+
+
+@_inline
+def _advance(W, D, fsal):
+    """Move to the accepted step's end: W[_Y] and, first same as last, the flow W[0] there."""
     for i in range(D):
         W[_Y, i] = W[_YNEW, i]
         W[0, i] = W[fsal, i]
-    return n_out
 
 
-@njit(cache=True, error_model="numpy")
+@entry_noalloc
 def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
             W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
@@ -1680,13 +1648,13 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
     info[INFO_AUX_T] = t0
     zero = nvar - nvar  # run-time 0 (a literal would give the helpers a second specialisation)
 
-    rhs(md, m, W[_Y], p, nvar, W[0])
+    rhs(md, m, W, _Y, p, nvar, 0)
     code = _start_status(md, W, D, t0, info)
     if code >= 0:
         return _finish(info, code, t0, h_init, zero, zero, zero + 1, n_out)
     has_guards, slide_g = _init_guards(md, m, p, fresh, W, GW, gg)
     if fresh != 0 and cap > 0 and n_out < cap:
-        n_out = _store(md, out_t, out_y, n_out, t0, W[_Y])
+        n_out = _store(md, out_t, out_y, n_out, t0, W, _Y)
     if slide_g >= 0:
         info[INFO_GUARD] = slide_g
         info[INFO_AUX] = guard_target(md, slide_g)
@@ -1717,7 +1685,7 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
         # cross or touch zero in this step (`_detect_events`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf, k = _dense(md, method, m, hh, p, nvar, W, D)
+            nf, k = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
             nfev += k
         ev_kind = 0
         ev_theta = 2.0
@@ -1726,8 +1694,8 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
             ev_kind, ev_theta, ev_g, h_next, nf, k = _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW,
                                                                    gg, nf, nsamp, fsal, rtol, atol, h_next)
             nfev += k
-        if md[MD_PHASE] >= 0 and _phase_rate_stop(md, method, W, nst, nf, ev_theta if ev_kind != 0 else 1.0, t, hh,
-                                                  info):
+        if md[MD_PHASE] >= 0 and _phase_rate_stop(md[MD_PHASE], method, W, nst, nf, ev_theta if ev_kind != 0 else 1.0,
+                                                  t, hh, info):
             code = SEG_PHASE_RATE
             break
         h = h_next
@@ -1736,7 +1704,9 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
             info[INFO_GUARD] = ev_g
             code = SEG_EVENT if ev_kind == 1 else SEG_GRAZING
             break
-        n_out = _advance(md, W, D, nf, nsamp, fsal, t, hh, t_new, out_t, out_y, n_out)
+        if cap > 0:
+            n_out = _store_step(md, W, nf, nsamp, t, hh, t_new, out_t, out_y, n_out)
+        _advance(W, D, fsal)
         t = t_new
     return _finish(info, code, t, h, nsteps, nrej, nfev, n_out)
 
@@ -1816,7 +1786,7 @@ def saltation_jacobian(md, m, g, x, X, p, out):
 # Python per event (hybavg.simulate decides every status; this loop only hands back the events
 # that may end the run).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@entry_noalloc
 def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_steps, W, GW, gg, info,
                out_t, out_y, seg_end, seg_mode, ev_t, ev_g, ev_xm, ev_xp, ictl, fctl):
     """Integrate from event to event, applying each reset, until something may end the run.

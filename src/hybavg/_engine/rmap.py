@@ -40,6 +40,7 @@ from .calls import (
     guard_target,
     inlined,
     inner,
+    inner_alloc,
     mf_flow,
     mf_guard,
     mf_guard_active,
@@ -104,7 +105,7 @@ RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings 
 _inline = inlined
 
 
-@inner
+@inner_alloc
 def rm_workspace(md, n, nc):
     """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
     once per Newton search or evaluation: a cycle itself allocates nothing)."""
@@ -321,7 +322,7 @@ def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
     return _read_off(icfg, fcfg, want_jac, nc, x, X, out_u, out_J)
 
 
-@inner
+@inner_alloc
 def rm_solve(A, b, out):
     """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
     n = b.shape[0]
