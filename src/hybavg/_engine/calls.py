@@ -49,7 +49,8 @@ inner = njit(**_INNER_OPTIONS)
 #: The same for the few inner kernels that allocate (they need Numba's reference counting).
 inner_alloc = njit(**{**_INNER_OPTIONS, "_nrt": True})
 #: Entry points called from Python that allocate nothing: no reference counting either.
-entry_noalloc = njit(cache=True, error_model="numpy", _nrt=False)
+_ENTRY_NOALLOC_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+entry_noalloc = njit(**_ENTRY_NOALLOC_OPTIONS)
 #: The same for a kernel called from one place: Numba inlines it into its caller, so that it adds no
 #: library of its own (compiled, optimised, then linked into the caller and optimised again there).
 inlined = njit(**_INNER_OPTIONS, inline="always")
