@@ -65,9 +65,9 @@ def test_threads_evaluating_one_map_get_their_own_answers(P) -> None:
 
 
 def test_bad_points_are_still_refused_before_the_kernel(P) -> None:
-    with pytest.raises(hybavg.errors.ReturnMapError, match=r"^x2 must be finite, got \[nan\]$"):
+    with pytest.raises(hybavg.errors.ReturnMapError, match=r"^point must be finite, got \[nan\]$"):
         P(np.array([np.nan]))
-    with pytest.raises(hybavg.errors.ReturnMapError, match=r"^x2 must have shape \(1,\)"):
+    with pytest.raises(hybavg.errors.ReturnMapError, match=r"^point must have shape \(1,\)"):
         P.jacobian(np.zeros(2))
     ro = np.array([0.05])
     ro.flags.writeable = False                              # a read-only point is copied, not passed on

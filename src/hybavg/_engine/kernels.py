@@ -29,18 +29,22 @@ import numpy as np
 from numba import njit
 
 from .calls import (
-    _INNER_OPTIONS,
+    entry_noalloc,
     guard_direction,
     guard_mode,
     guard_target,
     mf_flow,
-    mf_flow_var,
-    mf_guard,
-    mf_guard_active,
+    mf_flow_at,
+    mf_flow_var_at,
+    mf_guard_active_at,
+    mf_guard_at,
     mf_guard_grad,
+    mf_guard_grad_at,
     mf_reset,
+    mf_reset_at,
     mf_reset_jac,
 )
+from .calls import inlined as _inline
 from .calls import inner as _inner
 from .contract import (
     GW_COLS as _GWCOLS,
@@ -356,20 +360,29 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # ---------------------------------------------------------------------------------------------
 # inline="always": the branch on nvar then sits in each caller, and the call with its three array
 # arguments (about 20 ns, as much as a small model's flow) disappears
-@njit(cache=True, error_model="numpy", inline="always")
-def rhs(md, m, y, p, nvar, out):
-    """out = F_m(y[:N]); with ``nvar`` > 0 also out[N:] = DF_m(x) X for the N x nvar matrix X stored
-    column by column in y[N:N + N*nvar] (the generated ``flow_var``: F and DF share their common
-    subexpressions, and zero entries of DF cost nothing).
+@_inline
+def rhs(md, m, W, iy, p, nvar, io):
+    """W[io] = F_m(W[iy, :N]); with ``nvar`` > 0 also W[io, N:] = DF_m(x) X for the N x nvar matrix
+    X stored column by column in W[iy, N:N + N*nvar] (the generated ``flow_var``: F and DF share
+    their common subexpressions, and zero entries of DF cost nothing).
 
-    The model functions index only y[0 .. N-1] (flow_var: y[0 .. N + N*nvar - 1]), so the
-    (longer) augmented arrays are passed without slicing: a slice costs more than the flow itself on
-    small models.
+    The rows reach the model function as W's data pointer plus the row's offset (no row view; see
+    `calls.mf_flow_at`). The model functions index only
+    the first N entries of a row (flow_var: N + N*nvar).
     """
+    S = W.shape[1]  # the row stride (W may have more columns than this segment's D)
     if nvar > 0:
-        mf_flow_var(md, m, y, p, out, nvar)
+        mf_flow_var_at(md, m, W, iy * S, p, W, io * S, nvar)
     else:
-        mf_flow(md, m, y, p, out)
+        mf_flow_at(md, m, W, iy * S, p, W, io * S)
+
+
+@_inline
+def _row_finite(W, r, n):
+    for i in range(n):
+        if not math.isfinite(W[r, i]):
+            return False
+    return True
 
 
 @_inner
@@ -401,7 +414,7 @@ def make_workspace(md, nvar):
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _stages_d8(md, m, h, p, nvar, W, D):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
@@ -412,116 +425,86 @@ def _stages_d8(md, m, h, p, nvar, W, D):
     """
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    ynew = W[_YNEW]
-    K0 = W[0]
-    K1 = W[1]
-    K2 = W[2]
-    K3 = W[3]
-    K4 = W[4]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
-    K12 = W[12]
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[1, 0] * K0[i])
-    rhs(md, m, ytmp, p, nvar, K1)
+        W[_YTMP, i] = W[_Y, i] + h * (A[1, 0] * W[0, i])
+    rhs(md, m, W, _YTMP, p, nvar, 1)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[2, 0] * K0[i] + A[2, 1] * K1[i])
-    rhs(md, m, ytmp, p, nvar, K2)
+        W[_YTMP, i] = W[_Y, i] + h * (A[2, 0] * W[0, i] + A[2, 1] * W[1, i])
+    rhs(md, m, W, _YTMP, p, nvar, 2)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[3, 0] * K0[i] + A[3, 2] * K2[i])
-    rhs(md, m, ytmp, p, nvar, K3)
+        W[_YTMP, i] = W[_Y, i] + h * (A[3, 0] * W[0, i] + A[3, 2] * W[2, i])
+    rhs(md, m, W, _YTMP, p, nvar, 3)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[4, 0] * K0[i] + A[4, 2] * K2[i] + A[4, 3] * K3[i])
-    rhs(md, m, ytmp, p, nvar, K4)
+        W[_YTMP, i] = W[_Y, i] + h * (A[4, 0] * W[0, i] + A[4, 2] * W[2, i] + A[4, 3] * W[3, i])
+    rhs(md, m, W, _YTMP, p, nvar, 4)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[5, 0] * K0[i] + A[5, 3] * K3[i] + A[5, 4] * K4[i])
-    rhs(md, m, ytmp, p, nvar, K5)
+        W[_YTMP, i] = W[_Y, i] + h * (A[5, 0] * W[0, i] + A[5, 3] * W[3, i] + A[5, 4] * W[4, i])
+    rhs(md, m, W, _YTMP, p, nvar, 5)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[6, 0] * K0[i] + A[6, 3] * K3[i] + A[6, 4] * K4[i] +
-            A[6, 5] * K5[i])
-    rhs(md, m, ytmp, p, nvar, K6)
+        W[_YTMP, i] = W[_Y, i] + h * (A[6, 0] * W[0, i] + A[6, 3] * W[3, i] + A[6, 4] * W[4, i] +
+            A[6, 5] * W[5, i])
+    rhs(md, m, W, _YTMP, p, nvar, 6)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[7, 0] * K0[i] + A[7, 3] * K3[i] + A[7, 4] * K4[i] +
-            A[7, 5] * K5[i] + A[7, 6] * K6[i])
-    rhs(md, m, ytmp, p, nvar, K7)
+        W[_YTMP, i] = W[_Y, i] + h * (A[7, 0] * W[0, i] + A[7, 3] * W[3, i] + A[7, 4] * W[4, i] +
+            A[7, 5] * W[5, i] + A[7, 6] * W[6, i])
+    rhs(md, m, W, _YTMP, p, nvar, 7)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[8, 0] * K0[i] + A[8, 3] * K3[i] + A[8, 4] * K4[i] +
-            A[8, 5] * K5[i] + A[8, 6] * K6[i] + A[8, 7] * K7[i])
-    rhs(md, m, ytmp, p, nvar, K8)
+        W[_YTMP, i] = W[_Y, i] + h * (A[8, 0] * W[0, i] + A[8, 3] * W[3, i] + A[8, 4] * W[4, i] +
+            A[8, 5] * W[5, i] + A[8, 6] * W[6, i] + A[8, 7] * W[7, i])
+    rhs(md, m, W, _YTMP, p, nvar, 8)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[9, 0] * K0[i] + A[9, 3] * K3[i] + A[9, 4] * K4[i] +
-            A[9, 5] * K5[i] + A[9, 6] * K6[i] + A[9, 7] * K7[i] + A[9, 8] * K8[i])
-    rhs(md, m, ytmp, p, nvar, K9)
+        W[_YTMP, i] = W[_Y, i] + h * (A[9, 0] * W[0, i] + A[9, 3] * W[3, i] + A[9, 4] * W[4, i] +
+            A[9, 5] * W[5, i] + A[9, 6] * W[6, i] + A[9, 7] * W[7, i] + A[9, 8] * W[8, i])
+    rhs(md, m, W, _YTMP, p, nvar, 9)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[10, 0] * K0[i] + A[10, 3] * K3[i] + A[10, 4] * K4[i] +
-            A[10, 5] * K5[i] + A[10, 6] * K6[i] + A[10, 7] * K7[i] + A[10, 8] * K8[i] +
-            A[10, 9] * K9[i])
-    rhs(md, m, ytmp, p, nvar, K10)
+        W[_YTMP, i] = W[_Y, i] + h * (A[10, 0] * W[0, i] + A[10, 3] * W[3, i] + A[10, 4] * W[4, i] +
+            A[10, 5] * W[5, i] + A[10, 6] * W[6, i] + A[10, 7] * W[7, i] + A[10, 8] * W[8, i] +
+            A[10, 9] * W[9, i])
+    rhs(md, m, W, _YTMP, p, nvar, 10)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[11, 0] * K0[i] + A[11, 3] * K3[i] + A[11, 4] * K4[i] +
-            A[11, 5] * K5[i] + A[11, 6] * K6[i] + A[11, 7] * K7[i] + A[11, 8] * K8[i] +
-            A[11, 9] * K9[i] + A[11, 10] * K10[i])
-    rhs(md, m, ytmp, p, nvar, K11)
+        W[_YTMP, i] = W[_Y, i] + h * (A[11, 0] * W[0, i] + A[11, 3] * W[3, i] + A[11, 4] * W[4, i] +
+            A[11, 5] * W[5, i] + A[11, 6] * W[6, i] + A[11, 7] * W[7, i] + A[11, 8] * W[8, i] +
+            A[11, 9] * W[9, i] + A[11, 10] * W[10, i])
+    rhs(md, m, W, _YTMP, p, nvar, 11)
     for i in range(D):
-        ynew[i] = y[i] + h * (A[12, 0] * K0[i] + A[12, 5] * K5[i] + A[12, 6] * K6[i] +
-            A[12, 7] * K7[i] + A[12, 8] * K8[i] + A[12, 9] * K9[i] +
-            A[12, 10] * K10[i] + A[12, 11] * K11[i])
-    rhs(md, m, ynew, p, nvar, K12)
+        W[_YNEW, i] = W[_Y, i] + h * (A[12, 0] * W[0, i] + A[12, 5] * W[5, i] + A[12, 6] * W[6, i] +
+            A[12, 7] * W[7, i] + A[12, 8] * W[8, i] + A[12, 9] * W[9, i] +
+            A[12, 10] * W[10, i] + A[12, 11] * W[11, i])
+    rhs(md, m, W, _YNEW, p, nvar, 12)
 
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
-    y = W[_Y]
-    ytmp = W[_YTMP]
-    K0 = W[0]
-    K5 = W[5]
-    K6 = W[6]
-    K7 = W[7]
-    K8 = W[8]
-    K9 = W[9]
-    K10 = W[10]
-    K11 = W[11]
-    K12 = W[12]
-    K13 = W[13]
-    K14 = W[14]
-    K15 = W[15]
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[13, 0] * K0[i] + A[13, 6] * K6[i] + A[13, 7] * K7[i] +
-            A[13, 8] * K8[i] + A[13, 9] * K9[i] + A[13, 10] * K10[i] +
-            A[13, 11] * K11[i] + A[13, 12] * K12[i])
-    rhs(md, m, ytmp, p, nvar, K13)
+        W[_YTMP, i] = W[_Y, i] + h * (A[13, 0] * W[0, i] + A[13, 6] * W[6, i] + A[13, 7] * W[7, i] +
+            A[13, 8] * W[8, i] + A[13, 9] * W[9, i] + A[13, 10] * W[10, i] +
+            A[13, 11] * W[11, i] + A[13, 12] * W[12, i])
+    rhs(md, m, W, _YTMP, p, nvar, 13)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[14, 0] * K0[i] + A[14, 5] * K5[i] + A[14, 6] * K6[i] +
-            A[14, 7] * K7[i] + A[14, 10] * K10[i] + A[14, 11] * K11[i] +
-            A[14, 12] * K12[i] + A[14, 13] * K13[i])
-    rhs(md, m, ytmp, p, nvar, K14)
+        W[_YTMP, i] = W[_Y, i] + h * (A[14, 0] * W[0, i] + A[14, 5] * W[5, i] + A[14, 6] * W[6, i] +
+            A[14, 7] * W[7, i] + A[14, 10] * W[10, i] + A[14, 11] * W[11, i] +
+            A[14, 12] * W[12, i] + A[14, 13] * W[13, i])
+    rhs(md, m, W, _YTMP, p, nvar, 14)
     for i in range(D):
-        ytmp[i] = y[i] + h * (A[15, 0] * K0[i] + A[15, 5] * K5[i] + A[15, 6] * K6[i] +
-            A[15, 7] * K7[i] + A[15, 8] * K8[i] + A[15, 12] * K12[i] +
-            A[15, 13] * K13[i] + A[15, 14] * K14[i])
-    rhs(md, m, ytmp, p, nvar, K15)
+        W[_YTMP, i] = W[_Y, i] + h * (A[15, 0] * W[0, i] + A[15, 5] * W[5, i] + A[15, 6] * W[6, i] +
+            A[15, 7] * W[7, i] + A[15, 8] * W[8, i] + A[15, 12] * W[12, i] +
+            A[15, 13] * W[13, i] + A[15, 14] * W[14, i])
+    rhs(md, m, W, _YTMP, p, nvar, 15)
 
 
 
 @_inner
-def _combine_d5(W, s, h, out, D):
-    """out = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
+def _combine_d5(W, s, h, ro, D):
+    """W[ro] = y + h * sum_{j < s} A[s, j] K_j for Dormand-Prince 5(4)."""
     for i in range(D):
         acc = 0.0
         for j in range(s):
             acc += _D5_A[s, j] * W[j, i]
-        out[i] = W[_Y, i] + h * acc
+        W[ro, i] = W[_Y, i] + h * acc
 
 
 @_inner
@@ -534,9 +517,9 @@ def _stages(md, method, m, h, p, nvar, W, D):
         _stages_d8(md, m, h, p, nvar, W, D)
         return 12
     for s in range(1, 7):
-        out = W[_YNEW] if s == 6 else W[_YTMP]
-        _combine_d5(W, s, h, out, D)
-        rhs(md, m, out, p, nvar, W[s])
+        ro = _YNEW if s == 6 else _YTMP
+        _combine_d5(W, s, h, ro, D)
+        rhs(md, m, W, ro, p, nvar, s)
     return 6
 
 
@@ -591,7 +574,7 @@ _TWO_M512 = 2.0 ** -512
 _TWO_P512 = 2.0 ** 512
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
     """The norm of `_error_norm` with each scaled estimate multiplied by ``inv`` (so divided by inv)."""
     N = md[MD_N]
@@ -610,11 +593,9 @@ def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
 
 @_inner
 def _dense_rows(W, h, lo, hi, method):
-    y = W[_Y]
-    ynew = W[_YNEW]
     if method == METHOD_DOP853:
         for i in range(lo, hi):
-            dy = ynew[i] - y[i]
+            dy = W[_YNEW, i] - W[_Y, i]
             W[_F0, i] = dy
             W[_F0 + 1, i] = h * W[0, i] - dy
             W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
@@ -630,7 +611,7 @@ def _dense_rows(W, h, lo, hi, method):
                 W[_F0 + 3 + r, i] *= h
         return
     for i in range(lo, hi):
-        dy = ynew[i] - y[i]
+        dy = W[_YNEW, i] - W[_Y, i]
         bspl = h * W[0, i] - dy
         W[_F0, i] = dy
         W[_F0 + 1, i] = bspl
@@ -643,7 +624,8 @@ def _dense_rows(W, h, lo, hi, method):
 
 @_inner
 def _dense_coefficients(md, method, m, h, p, nvar, W, D):
-    """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number.
+    """Fill W[_F0 ..] with the dense-output coefficients of the accepted step; returns their number
+    and the flow evaluations it took.
 
     The interpolant is y(theta) = y0 + theta (F0 + (1 - theta) (F1 + theta (F2 + (1 - theta) (F3 +
     ...)))), theta = (t - t0)/h (Hairer's contd8 / contd5). DOP853 needs three more stages.
@@ -651,13 +633,14 @@ def _dense_coefficients(md, method, m, h, p, nvar, W, D):
     if method == METHOD_DOP853:
         _extra_stages_d8(md, m, h, p, nvar, W, D)
     _dense_rows(W, h, 0, D, method)  # state and variational columns alike, component by component
-    return 7 if method == METHOD_DOP853 else 4
+    if method == METHOD_DOP853:
+        return 7, 3
+    return 4, 0
 
 
 @_inner
-def dense_eval(W, nf, theta, n, out):
-    """out[:n] = interpolant of the last accepted step at theta in [0, 1]."""
-    y0 = W[_Y]
+def dense_eval(W, nf, theta, n):
+    """W[_YS, :n] = interpolant of the last accepted step at theta in [0, 1]."""
     for i in range(n):
         acc = 0.0
         for r in range(nf - 1, -1, -1):
@@ -665,12 +648,12 @@ def dense_eval(W, nf, theta, n, out):
                 acc = (acc + W[_F0 + r, i]) * theta
             else:
                 acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-        out[i] = y0[i] + acc
+        W[_YS, i] = W[_Y, i] + acc
 
 
 @_inner
-def _dense_deriv(W, nf, theta, n, out):
-    """out[:n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
+def _dense_deriv(W, nf, theta, n):
+    """W[_YS2, :n] = d/dtheta of the interpolant (forward-mode differentiation of the nested form)."""
     for i in range(n):
         acc = 0.0
         dacc = 0.0
@@ -681,10 +664,10 @@ def _dense_deriv(W, nf, theta, n, out):
             else:
                 dacc = dacc * (1.0 - theta) - (acc + W[_F0 + r, i])
                 acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-        out[i] = dacc
+        W[_YS2, i] = dacc
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _rms_scaled(a, b, kb, y, rtol, atol, D):
     """RMS of (a_i - kb b_i) / (atol + rtol |y_i|), computed without overflow of the squares.
 
@@ -706,50 +689,47 @@ def _rms_scaled(a, b, kb, y, rtol, atol, D):
     return m * math.sqrt(s / D)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _step_finite(W, nst, D):
     """True when the stages K_0 .. K_nst and the new state of the step just taken are finite (a
     non-finite error norm then only means an error estimate too large for float64's squares)."""
     for r in range(nst + 1):
-        if not _all_finite(W[r], D):
+        if not _row_finite(W, r, D):
             return False
-    return _all_finite(W[_YNEW], D)
+    return _row_finite(W, _YNEW, D)
 
 
 @_inner
 def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
-    """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp)."""
-    y = W[_Y]
-    f0 = W[0]
+    """Starting step size, Hairer-Norsett-Wanner Sec. II.4 (algorithm as in scipy's solve_ivp).
+    y = W[_Y], f0 = W[0] (scratch: W[_YTMP], W[1])."""
     d0 = 0.0
     d1 = 0.0
     for i in range(D):
-        sc = atol + abs(y[i]) * rtol
-        d0 += (y[i] / sc) ** 2
-        d1 += (f0[i] / sc) ** 2
+        sc = atol + abs(W[_Y, i]) * rtol
+        d0 += (W[_Y, i] / sc) ** 2
+        d1 += (W[0, i] / sc) ** 2
     d0 = math.sqrt(d0 / D)
     d1 = math.sqrt(d1 / D)
     if not math.isfinite(d0):
-        d0 = _rms_scaled(y, y, 0.0, y, rtol, atol, D)
+        d0 = _rms_scaled(W[_Y], W[_Y], 0.0, W[_Y], rtol, atol, D)
     if not math.isfinite(d1):
-        d1 = _rms_scaled(f0, f0, 0.0, y, rtol, atol, D)
+        d1 = _rms_scaled(W[0], W[0], 0.0, W[_Y], rtol, atol, D)
     if d0 < 1e-5 or d1 < 1e-5:
         h0 = 1e-6
     else:
         h0 = 0.01 * d0 / d1
     h0 = min(h0, t_span)
-    ytmp = W[_YTMP]
     for i in range(D):
-        ytmp[i] = y[i] + h0 * f0[i]
-    f1 = W[1]
-    rhs(md, m, ytmp, p, nvar, f1)
+        W[_YTMP, i] = W[_Y, i] + h0 * W[0, i]
+    rhs(md, m, W, _YTMP, p, nvar, 1)
     d2 = 0.0
     for i in range(D):
-        sc = atol + abs(y[i]) * rtol
-        d2 += ((f1[i] - f0[i]) / sc) ** 2
+        sc = atol + abs(W[_Y, i]) * rtol
+        d2 += ((W[1, i] - W[0, i]) / sc) ** 2
     d2 = math.sqrt(d2 / D) / h0
     if not math.isfinite(d2) and h0 > 0.0:
-        d2 = _rms_scaled(f1, f0, 1.0, y, rtol, atol, D) / h0
+        d2 = _rms_scaled(W[1], W[0], 1.0, W[_Y], rtol, atol, D) / h0
     if not math.isfinite(d2):
         return min(h0, max_step)
     order = 7.0 if method == METHOD_DOP853 else 4.0
@@ -763,27 +743,29 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
 # ---------------------------------------------------------------------------------------------
 # Guards.
 # ---------------------------------------------------------------------------------------------
-@_inner
-def _guard_rate(md, g, x, f, p, gg):
-    """(d gamma/dt, rounding level of gamma) at x with flow f; gg receives the gradient."""
+@_inline
+def _guard_rate(md, g, W, rx, rf, p, gg):
+    """(d gamma/dt, rounding level of gamma) at x = W[rx] with flow f = W[rf]; gg receives the
+    gradient."""
     N = md[MD_N]
-    mf_guard_grad(md, g, x, p, gg)
+    mf_guard_grad_at(md, g, W, rx * W.shape[1], p, gg)
     rate = 0.0
     scale = 0.0
     for i in range(N):
-        rate += gg[i] * f[i]
-        scale += abs(gg[i]) * abs(x[i])
+        rate += gg[i] * W[rf, i]
+        scale += abs(gg[i]) * abs(W[rx, i])
     return rate, scale
 
 
 @_inner
-def _guard_tol(md, g, x, p, gg, rtol, atol):
-    """Size of gamma that the integration error can account for at x (scale-invariant in gamma)."""
+def _guard_tol(md, g, W, p, gg, rtol, atol):
+    """Size of gamma that the integration error can account for at x = W[_YS] (scale-invariant in
+    gamma)."""
     N = md[MD_N]
-    mf_guard_grad(md, g, x, p, gg)
+    mf_guard_grad_at(md, g, W, _YS * W.shape[1], p, gg)
     s = 0.0
     for i in range(N):
-        s += abs(gg[i]) * (atol + rtol * abs(x[i]))
+        s += abs(gg[i]) * (atol + rtol * abs(W[_YS, i]))
     return s
 
 
@@ -798,12 +780,11 @@ def _sign(v):
 
 @_inner
 def _gamma_at(md, g, W, nf, theta, p):
-    """gamma on the interpolant at theta (theta = 1: the new state itself)."""
+    """gamma on the interpolant at theta (theta = 1: the new state itself), which W[_YS] receives."""
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
         # dense_eval written out: one call less on the hot path
         for i in range(N):
@@ -813,41 +794,44 @@ def _gamma_at(md, g, W, nf, theta, p):
                     acc = (acc + W[_F0 + r, i]) * theta
                 else:
                     acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-            xs[i] = W[_Y, i] + acc
-    return mf_guard(md, g, xs, p)
+            W[_YS, i] = W[_Y, i] + acc
+    return mf_guard_at(md, g, W, _YS * W.shape[1], p)
 
 
 @_inner
 def _gamma_dtheta(md, g, W, nf, theta, p, gg):
-    """d gamma(x(theta))/d theta on the interpolant."""
+    """d gamma(x(theta))/d theta on the interpolant (W[_YS] receives x(theta), W[_YS2] its derivative)."""
     N = md[MD_N]
-    xs = W[_YS]
-    dx = W[_YS2]
-    dense_eval(W, nf, theta, N, xs)
-    _dense_deriv(W, nf, theta, N, dx)
-    mf_guard_grad(md, g, xs, p, gg)
+    dense_eval(W, nf, theta, N)
+    _dense_deriv(W, nf, theta, N)
+    mf_guard_grad_at(md, g, W, _YS * W.shape[1], p, gg)
     acc = 0.0
     for i in range(N):
-        acc += gg[i] * dx[i]
+        acc += gg[i] * W[_YS2, i]
     return acc
 
 
 @_inner
-def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
-    """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0.
+def _illinois(md, g, W, nf, a, fa, b, fb, p, gg, tol, deriv, keep):
+    """Root of e(theta) in [a, b] with sign(fa) = -sign(fb) != 0, where e is gamma(x(theta))
+    (``deriv`` false) or d gamma(x(theta))/d theta (``deriv`` true: an extremum of gamma).
 
-    Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174), safeguarded by
-    bisection whenever two iterations fail to halve the bracket. Returns (theta, gamma) on the far
-    (post-crossing) side b, so that the state there has crossed the guard.
+    Illinois variant of regula falsi (Dowell & Jarratt, BIT 11 (1971) 168-174): the end value that
+    stays twice in a row is halved. Safeguarded by bisection at every third iteration while the
+    bracket is wider than ``keep`` times its width three iterations before (keep = 0.5: whenever
+    two iterations fail to halve it; keep = 0: at every third iteration). Stops when the bracket
+    is at most ``tol`` wide. Returns (hit, theta, e(theta), a, b, e(b) unhalved, b moved): hit when
+    e(theta) is zero or not finite at the iterate theta, otherwise the final bracket [a, b] (the
+    far side b keeps the sign of fb).
     """
     side = 0
     width_ref = b - a
     it = 0
-    fb_true = fb  # gamma at b itself (fb may be halved by the Illinois rule): no re-evaluation
+    fb_true = fb  # e at b itself (fb may be halved by the Illinois rule): no re-evaluation
     moved = False
-    while b - a > tol_theta and it < 200:
+    while b - a > tol and it < 200:
         it += 1
-        if it % 3 == 0 and b - a > 0.5 * width_ref:
+        if it % 3 == 0 and b - a > keep * width_ref:
             c = 0.5 * (a + b)
         else:
             c = b - fb * (b - a) / (fb - fa)
@@ -855,11 +839,12 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
                 c = 0.5 * (a + b)
         if it % 3 == 0:
             width_ref = b - a
-        fc = _gamma_at(md, g, W, nf, c, p)
-        if not math.isfinite(fc):
-            return c, fc
-        if fc == 0.0:
-            return c, 0.0
+        if deriv:
+            fc = _gamma_dtheta(md, g, W, nf, c, p, gg)
+        else:
+            fc = _gamma_at(md, g, W, nf, c, p)
+        if fc == 0.0 or not math.isfinite(fc):
+            return True, c, fc, a, b, fb_true, moved
         if _sign(fc) == _sign(fb):
             b = c
             fb = fc
@@ -874,6 +859,18 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
             if side == -1:
                 fb *= 0.5
             side = -1
+    return False, b, fb_true, a, b, fb_true, moved
+
+
+@_inner
+def _locate(md, g, W, nf, a, fa, b, fb, p, gg, tol_theta):
+    """Root of gamma(x(theta)) in [a, b] with sign(fa) = -sign(fb) != 0 (`_illinois`, bisection
+    whenever two iterations fail to halve the bracket). Returns (theta, gamma) on the far
+    (post-crossing) side b, so that the state there has crossed the guard."""
+    zero = nf - nf  # run-time False below: a literal would give _illinois a specialisation of its own
+    hit, c, fc, a, b, fb_true, moved = _illinois(md, g, W, nf, a, fa, b, fb, p, gg, tol_theta, zero != 0, 0.5)
+    if hit:
+        return c, (0.0 if fc == 0.0 else fc)
     if not moved:
         # b is the caller's end point: evaluate it here (also leaves W[_YS] at x(b))
         return b, _gamma_at(md, g, W, nf, b, p)
@@ -882,44 +879,24 @@ def _locate(md, g, W, nf, a, fa, b, fb, p, tol_theta):
 
 @_inner
 def _extremum(md, g, W, nf, a, b, p, gg):
-    """Zero of d gamma/d theta in [a, b] (sign change assumed); bisection-safeguarded Illinois."""
+    """Zero of d gamma/d theta in [a, b] (sign change assumed): `_illinois` on the derivative,
+    bisection at every third iteration, to 4 ulps of theta."""
     fa = _gamma_dtheta(md, g, W, nf, a, p, gg)
     fb = _gamma_dtheta(md, g, W, nf, b, p, gg)
     if fa == 0.0:
         return a
     if fb == 0.0 or _sign(fa) == _sign(fb):
         return b
-    side = 0
-    it = 0
-    while b - a > 4.0 * _EPS and it < 200:
-        it += 1
-        if it % 3 == 0:
-            c = 0.5 * (a + b)
-        else:
-            c = b - fb * (b - a) / (fb - fa)
-            if not (a < c < b):
-                c = 0.5 * (a + b)
-        fc = _gamma_dtheta(md, g, W, nf, c, p, gg)
-        if fc == 0.0 or not math.isfinite(fc):
-            return c
-        if _sign(fc) == _sign(fb):
-            b = c
-            fb = fc
-            if side == 1:
-                fa *= 0.5
-            side = 1
-        else:
-            a = c
-            fa = fc
-            if side == -1:
-                fb *= 0.5
-            side = -1
+    zero = nf - nf  # run-time True below: a literal would give _illinois a specialisation of its own
+    hit, c, _, a, b, _, _ = _illinois(md, g, W, nf, a, fa, b, fb, p, gg, 4.0 * _EPS, zero == 0, 0.0)
+    if hit:
+        return c
     return 0.5 * (a + b)
 
 
-@njit(cache=True, error_model="numpy")
-def _slides(md, g, y, p, s, W, gg):
-    """Is guard g, on which the state y sits and which the flow moves into its firing side s, a
+@_inner
+def _slides(md, g, p, s, W, gg):
+    """Is guard g, on which the state y = W[_Y] sits and which the flow moves into its firing side s, a
     sliding (chattering) surface?
 
     Yes when both sides' flows point into it: with y+ = R_g(y) and C the mode g leads to, C's
@@ -932,32 +909,31 @@ def _slides(md, g, y, p, s, W, gg):
     Scratch: W[_YTMP] (y+), W[1] (C's flow), gg; called only at the start of a segment.
     """
     N = md[MD_N]
-    yp = W[_YTMP]
-    fc = W[1]
-    mf_reset(md, g, y, p, yp)
-    if not _all_finite(yp, N):
+    S = W.shape[1]  # the row stride
+    mf_reset_at(md, g, W, _Y * S, p, W, _YTMP * S)
+    if not _row_finite(W, _YTMP, N):
         return False
     c = guard_target(md, g)
-    mf_flow(md, c, yp, p, fc)
-    if not _all_finite(fc, N):
+    mf_flow_at(md, c, W, _YTMP * S, p, W, S)
+    if not _row_finite(W, 1, N):
         return False
-    back, _ = _guard_rate(md, g, yp, fc, p, gg)
+    back, _ = _guard_rate(md, g, W, _YTMP, 1, p, gg)
     if not back * s < 0.0:
         return False
     for g2 in range(md[MD_NG]):
         if guard_mode(md, g2) != c:
             continue
-        gv2 = mf_guard(md, g2, yp, p)
-        r2, sc2 = _guard_rate(md, g2, yp, fc, p, gg)
+        gv2 = mf_guard_at(md, g2, W, _YTMP * S, p)
+        r2, sc2 = _guard_rate(md, g2, W, _YTMP, 1, p, gg)
         if not (math.isfinite(gv2) and math.isfinite(r2)) or r2 == 0.0:
             continue
         if abs(gv2) <= _NOISE_FACTOR * _EPS * (sc2 + abs(gv2)) and _direction_ok(md, g2, _sign(r2)) \
-                and mf_guard_active(md, g2, yp, p):
+                and mf_guard_active_at(md, g2, W, _YTMP * S, p):
             return True
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
     """|gamma| = |f| at x(theta) exceeds what the graze tolerance allows there.
 
@@ -968,16 +944,15 @@ def _beyond_graze_band(md, g, W, nf, theta, f, p, gg, rtol, atol):
     D gamma, which is invariant under scaling gamma and under powers of it (h**k / |D(h**k)| ~ h/k).
     """
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
-        dense_eval(W, nf, theta, N, xs)
-    return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, xs[:N], p, gg, rtol, atol)
+        dense_eval(W, nf, theta, N)
+    return abs(f) > _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj, thr, rate):
     """Is a crossing that the quadratic model calls a graze (slope ``rate`` at the root thr, the
     curvature over the step turning it back, the excursion within the tolerance) one?
@@ -995,7 +970,7 @@ def _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj
         return False
     r = rate
     if th <= thr:
-        tr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
+        tr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, 2.0 * _EPS)
         if not (math.isfinite(fr) and tr < th):
             return True
         r = _gamma_dtheta(md, g, W, nf, tr, p, gg) / h
@@ -1012,25 +987,134 @@ def _direction_ok(md, g, new_sign):
 @_inner
 def _active_at(md, g, W, nf, theta, p):
     N = md[MD_N]
-    xs = W[_YS]
     if theta == 1.0:
         for i in range(N):
-            xs[i] = W[_YNEW, i]
+            W[_YS, i] = W[_YNEW, i]
     else:
-        dense_eval(W, nf, theta, N, xs)
-    return mf_guard_active(md, g, xs, p)
+        dense_eval(W, nf, theta, N)
+    return mf_guard_active_at(md, g, W, _YS * W.shape[1], p)
 
 
-# Above the complexity ceiling: the guard scan of every step (hot path); to be split into named steps
-# with the benchmarks run before and after (CONTRIBUTING.md).
+# The guard scan of a step, in named steps: the samples (`_scan_guard`), a sign change between
+# two of them (`_sign_change`: a start on the guard, then the crossing itself, `_crossing`), the
+# graze test of a located root (`_is_graze`) and, without a sign change, the extremum between the
+# samples (`_scan_extremum`). The steps are inlined into `_scan_guard` by Numba (each is called
+# from one place): the same compiled code as one function, without its complexity.
+@_inline
+def _is_root(fr, f_last, fj, noise):
+    """The located point is a root, not a pole: |gamma| there at most _POLE_RATIO times the
+    bracket's values (or within the rounding level)."""
+    return math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj)) or abs(fr) <= noise)
+
+
+@_inline
+def _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last, th, fj, thr):
+    """Transversality of the root thr (W[_YS] holds x(thr)): a crossing whose excursion beyond zero
+    stays within the integration tolerance is a graze, not an event."""
+    rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
+    curv = (gdot_end - GW[g, _G_DOT]) / h
+    if not rate * curv < 0.0:
+        return False
+    excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
+    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
+    return excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last, th, fj,
+                                                  thr, rate)
+
+
+@_inline
+def _crossing(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, th_last, f_last, th, fj):
+    """A sign change in the guard's direction between (th_last, f_last) and (th, fj): returns
+    (kind, theta) with kind 0 when it is no event (a pole, or outside the guard's region)."""
+    thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, tol_theta)
+    ok = _is_root(fr, f_last, fj, noise)
+    if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
+        # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
+        # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
+        # resolution does not depend on t (the event time then rounds to the nearest
+        # representable time; the state is the interpolant's at the root)
+        thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, gg, 2.0 * _EPS)
+        ok = _is_root(fr, f_last, fj, noise)
+    if not (ok and _active_at(md, g, W, nf, thr, p)):
+        return 0, 1.0
+    if _is_graze(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, th_last, f_last, th, fj, thr):
+        return 2, thr
+    return 1, thr
+
+
+@_inline
+def _definite_before(md, g, W, nf, th, p, noise, s_ref):
+    """A point of (0, th) where gamma is beyond its rounding level on the reference side, halving
+    towards the start: (found, theta, gamma)."""
+    tt = th
+    for _q in range(64):
+        tt *= 0.5
+        ft = _gamma_at(md, g, W, nf, tt, p)
+        if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
+            return True, tt, ft
+    return False, th, 0.0
+
+
+@_inline
+def _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref, have_last, th_last,
+                 f_last, th, fj, sj):
+    """The sign of gamma changed from s_ref (last definite at (th_last, f_last) when have_last) to sj
+    at the sample (th, fj): returns (kind, theta) of the event there, kind 0 for none."""
+    if not have_last:
+        # the step started within the rounding level of zero (an event or a reset there): look
+        # for a point of (0, th) on the reference side; without one the crossing is at the start
+        found, th_last, f_last = _definite_before(md, g, W, nf, th, p, noise, s_ref)
+        if not found:
+            if _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
+                return 1, 0.0
+            return 0, 1.0
+    if not _direction_ok(md, g, sj):
+        return 0, 1.0
+    return _crossing(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, th_last, f_last, th, fj)
+
+
+@_inline
+def _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe):
+    """gamma at the extremum the is on the far side (-s_ref): a crossing pair that the samples
+    straddled, one root in [0, the] (to -s_ref), one in [the, 1] (back); the first that counts."""
+    f0 = GW[g, _G_VAL]
+    if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
+        thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, gg, tol_theta)
+        if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
+            return 1, thr, -s_ref
+    f1 = _gamma_at(md, g, W, nf, 1.0, p)
+    if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
+        thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, gg, tol_theta)
+        if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
+            return 1, thr, s_ref
+    return 0, 1.0, s_ref
+
+
+@_inline
+def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref):
+    """No crossing on the samples: when gamma turns towards zero and back within the step, its
+    extremum there is a graze or the middle of a crossing pair. Returns (kind, theta, new_sign)."""
+    if not (s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0):
+        return 0, 1.0, s_ref
+    the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
+    fe = _gamma_at(md, g, W, nf, the, p)
+    if not math.isfinite(fe):
+        return 0, 1.0, s_ref
+    if _sign(fe) == -s_ref and abs(fe) > noise:
+        return _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe)
+    if _direction_ok(md, g, -s_ref):
+        gtol = _GRAZE_FACTOR * _guard_tol(md, g, W, p, gg, rtol, atol)
+        if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
+            return 2, the, s_ref
+    return 0, 1.0, s_ref
+
+
 @_inner
-def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):  # noqa: C901
+def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
     """Look for the first event of guard g inside the accepted step.
 
     Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
     reference sign at the end of the step when nothing happened.
     """
-    N = md[MD_N]
     s_ref = GW[g, _G_SIGN]
     noise = GW[g, _G_NOISE]
     th_last = 0.0
@@ -1049,89 +1133,16 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
             # side, or for an 'either' guard, it is not an event
             if guard_direction(md, g) != 0 and _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
                 return 1, 0.0, sj
-            s_ref = sj
-            th_last = th
-            f_last = fj
-            have_last = True
-            continue
-        if sj == s_ref:
-            th_last = th
-            f_last = fj
-            have_last = True
-            continue
-        # sign change between the last definite point and this sample
-        if not have_last:
-            # the step started within the rounding level of zero (an event or a reset there): look
-            # for a point of (0, th) on the reference side, halving towards the start; without one
-            # the crossing is at the start itself
-            tt = th
-            for _q in range(64):
-                tt *= 0.5
-                ft = _gamma_at(md, g, W, nf, tt, p)
-                if math.isfinite(ft) and abs(ft) > noise and _sign(ft) == s_ref:
-                    th_last = tt
-                    f_last = ft
-                    have_last = True
-                    break
-            if not have_last:
-                if _direction_ok(md, g, sj) and _active_at(md, g, W, nf, 0.0, p):
-                    return 1, 0.0, sj
-                s_ref = sj
-                th_last = th
-                f_last = fj
-                have_last = True
-                continue
-        if _direction_ok(md, g, sj):
-            thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, tol_theta)
-            ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
-                                        or abs(fr) <= noise)
-            if not ok and math.isfinite(fr) and tol_theta > 4.0 * _EPS:
-                # at a large |t| the time resolution (tol_theta) can stop the bracket before gamma
-                # has shrunk enough to tell a root from a pole: locate again in theta alone, whose
-                # resolution does not depend on t (the event time then rounds to the nearest
-                # representable time; the state is the interpolant's at the root)
-                thr, fr = _locate(md, g, W, nf, th_last, f_last, th, fj, p, 2.0 * _EPS)
-                ok = math.isfinite(fr) and (abs(fr) <= _POLE_RATIO * max(abs(f_last), abs(fj))
-                                            or abs(fr) <= noise)
-            if ok and _active_at(md, g, W, nf, thr, p):
-                # transversality: a crossing whose excursion beyond zero stays within the
-                # integration tolerance is a graze, not an event
-                rate = _gamma_dtheta(md, g, W, nf, thr, p, gg) / h
-                curv = (gdot_end - GW[g, _G_DOT]) / h
-                if rate * curv < 0.0:
-                    excursion = abs(rate) * (abs(rate) / (2.0 * abs(curv)))
-                    gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
-                    if excursion <= gtol and _graze_confirmed(md, g, W, nf, h, p, gg, rtol, atol, th_last, f_last,
-                                                              th, fj, thr, rate):
-                        return 2, thr, sj
-                return 1, thr, sj
+        elif sj != s_ref:
+            kind, thr = _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref,
+                                     have_last, th_last, f_last, th, fj, sj)
+            if kind != 0:
+                return kind, thr, sj
         s_ref = sj
         th_last = th
         f_last = fj
         have_last = True
-    # no crossing found on the samples: look for an extremum towards zero (grazing, or a crossing
-    # pair that the samples straddled)
-    if s_ref != 0.0 and GW[g, _G_DOT] * s_ref < 0.0 and gdot_end * s_ref >= 0.0:
-        the = _extremum(md, g, W, nf, 0.0, 1.0, p, gg)
-        fe = _gamma_at(md, g, W, nf, the, p)
-        if math.isfinite(fe):
-            if _sign(fe) == -s_ref and abs(fe) > noise:
-                # missed crossing pair: one root in [0, the] (to -s_ref), one in [the, 1] (back)
-                f0 = GW[g, _G_VAL]
-                if _direction_ok(md, g, -s_ref) and _sign(f0) == s_ref and abs(f0) > noise:
-                    thr, fr = _locate(md, g, W, nf, 0.0, f0, the, fe, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
-                        return 1, thr, -s_ref
-                f1 = _gamma_at(md, g, W, nf, 1.0, p)
-                if _direction_ok(md, g, s_ref) and _sign(f1) == s_ref and abs(f1) > noise:
-                    thr, fr = _locate(md, g, W, nf, the, fe, 1.0, f1, p, tol_theta)
-                    if math.isfinite(fr) and _active_at(md, g, W, nf, thr, p):
-                        return 1, thr, s_ref
-            elif _direction_ok(md, g, -s_ref):
-                gtol = _GRAZE_FACTOR * _guard_tol(md, g, W[_YS, :N], p, gg, rtol, atol)
-                if abs(fe) <= gtol and _active_at(md, g, W, nf, the, p):
-                    return 2, the, s_ref
-    return 0, 1.0, s_ref
+    return _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref)
 
 
 @_inner
@@ -1162,7 +1173,6 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
         return True
     if min(abs(g0), abs(gend)) > (8.0 / 27.0) * h * (abs(GW[g, _G_DOT]) + abs(gdot_end)):
         return False
-    xs = W[_YS]
     for j in range(1, nsamp):
         th = j / nsamp
         th2 = th * th
@@ -1171,15 +1181,15 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
         h01 = 3.0 * th2 - 2.0 * th2 * th
         h11 = th2 * th - th2
         for i in range(N):
-            xs[i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
-        gj = mf_guard(md, g, xs, p)
+            W[_YS, i] = h00 * W[_Y, i] + h01 * W[_YNEW, i] + h * (h10 * W[0, i] + h11 * W[fsal, i])
+        gj = mf_guard_at(md, g, W, _YS * W.shape[1], p)
         if not math.isfinite(gj) or abs(gj) <= noise or _sign(gj) != s_ref:
             return True
     return False
 
 
 # inline: called every step, and a call would add a reference-count pair for GW
-@njit(**_INNER_OPTIONS, inline="always")
+@_inline
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1272,7 +1282,7 @@ def _step_cap(g, GW, gval, gdot, h):
 # reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's curvature grows
 # and gamma's own cap decides. A guard that never passes a pole is not affected.
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@_inline
 def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     """The step cap of guard g after the accepted step: ``cap`` (from `_step_cap`), raised to the
     reciprocal's time scale once the guard has passed a pole (its sign flipped in a step while its
@@ -1302,19 +1312,290 @@ def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     return max(cap, capw)
 
 
-@_inner
-def _store(md, out_t, out_y, n_out, t, x):
+@_inline
+def _store(md, out_t, out_y, n_out, t, W, r):
+    """Sample n_out: (t, W[r, :N])."""
     N = md[MD_N]
     out_t[n_out] = t
     for i in range(N):
-        out_y[n_out, i] = x[i]
+        out_y[n_out, i] = W[r, i]
     return n_out + 1
 
 
-# Above the complexity ceiling: the step loop (hot path); to be split into named steps with the
-# benchmarks run before and after (CONTRIBUTING.md).
-@njit(cache=True, error_model="numpy")
-def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,  # noqa: C901
+# ---------------------------------------------------------------------------------------------
+# `segment` in named steps: the start (the flow at the initial state, the guards' reference signs,
+# the first step size), then per step the step attempt with its error control, the event detection
+# over the mode's guards, the phase-rate check, and either the event (samples up to it, the state
+# at it) or the step's output. Every step is inlined into `segment` by Numba (each is called from
+# one place). `segment` is compiled without reference counting (`calls.entry_noalloc`): inlined,
+# each array parameter of a step is a copy of the caller's variable, which would otherwise cost a
+# reference-count pair in the step loop.
+# ---------------------------------------------------------------------------------------------
+@_inline
+def _finish(info, code, t, h, nsteps, nrej, nfev, n_out):
+    """Fill the info slots every return of `segment` leaves (so that none keeps a previous call's
+    counts) and return ``code``."""
+    info[INFO_T] = t
+    info[INFO_H] = h
+    info[INFO_NSTEPS] = nsteps
+    info[INFO_NREJECT] = nrej
+    info[INFO_NFEV] = nfev
+    info[INFO_NOUT] = n_out
+    return code
+
+
+@_inline
+def _start_status(md, W, D, t, info):
+    """SEG_FLOW_NONFINITE or SEG_PHASE_RATE when the initial state or its flow W[0] cannot be
+    integrated, else -1."""
+    if not (_row_finite(W, 0, D) and _row_finite(W, _Y, D)):
+        return SEG_FLOW_NONFINITE
+    if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
+        info[INFO_AUX] = W[0, md[MD_PHASE]]
+        info[INFO_AUX_T] = t
+        return SEG_PHASE_RATE
+    return -1
+
+
+@_inline
+def _init_guards(md, m, p, fresh, W, GW, gg):
+    """Each guard's value, rate and rounding level at the start of the segment (GW) and, on a fresh
+    start, its reference sign and curvature memories. Returns (has_guards, the guard of a sliding
+    surface the state sits on, -1 for none)."""
+    has_guards = False
+    slide_g = -1
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) != m:
+            continue
+        has_guards = True
+        gv = mf_guard_at(md, g, W, _Y * W.shape[1], p)
+        rate, scale = _guard_rate(md, g, W, _Y, 0, p, gg)
+        GW[g, _G_VAL] = gv
+        GW[g, _G_DOT] = rate
+        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
+        if fresh != 0:
+            GW[g, _G_CURV] = 0.0
+            GW[g, _G_WCURV] = -1.0
+            if _fresh_sign(md, g, p, fresh, W, GW, gg, gv, rate, slide_g < 0):
+                slide_g = g
+    return has_guards, slide_g
+
+
+@_inline
+def _fresh_sign(md, g, p, fresh, W, GW, gg, gv, rate, may_slide):
+    """Guard g's reference sign at a fresh start (see `segment`); True (the sign left as it was)
+    when ``may_slide`` and the state sits on it and it is a sliding surface (`_slides`)."""
+    if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
+        GW[g, _G_SIGN] = _sign(gv)
+        return False
+    if (may_slide and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
+            and mf_guard_active_at(md, g, W, _Y * W.shape[1], p) and _slides(md, g, p, _sign(rate), W, gg)):
+        # on the guard, moving into its firing side, and the mode it leads to moves back
+        # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
+        return True
+    if rate != 0.0 and math.isfinite(rate) and (
+            fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
+        GW[g, _G_SIGN] = _sign(rate)
+    else:
+        GW[g, _G_SIGN] = 0.0
+    return False
+
+
+@_inline
+def _first_step(md, method, m, p, nvar, W, D, GW, rtol, atol, t_span, max_step, h_init, has_guards):
+    """The first step size: h_init, else the automatic one; at most every guard's step cap.
+    Returns (h, flow evaluations)."""
+    nfev = 0
+    if h_init > 0.0:
+        h = h_init
+    else:
+        h = _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step)
+        nfev += 1
+    if has_guards:
+        for g in range(md[MD_NG]):
+            if guard_mode(md, g) == m:
+                c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
+                if c0 < h:
+                    h = c0
+    return h, nfev
+
+
+@_inline
+def _stop_status(t, t_end, nsteps, max_steps, cap, n_out, nsamp):
+    """The status that ends the step loop before the next step (t_end, step budget, full buffer), -1."""
+    if t >= t_end:
+        return SEG_T_END
+    if nsteps >= max_steps:
+        return SEG_MAX_STEPS
+    if cap > 0 and n_out + nsamp + 1 > cap:
+        return SEG_BUFFER_FULL
+    return -1
+
+
+@_inline
+def _clamp_step(h, max_step, min_step):
+    """h bounded by max_step and then from below by min_step (the time resolution)."""
+    if h > max_step:
+        h = max_step
+    if h < min_step:
+        h = min_step
+    return h
+
+
+@_inline
+def _step_factor(err, expo, rejected):
+    """Factor of the next step size after an accepted step with error norm err < 1 (Hairer's
+    control as in scipy: at most _MAX_FACTOR, at most 1 right after a rejection)."""
+    if err == 0.0:
+        factor = _MAX_FACTOR
+    else:
+        factor = min(_MAX_FACTOR, _SAFETY * err ** expo)
+    if rejected:
+        factor = min(1.0, factor)
+    return factor
+
+
+@_inline
+def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo):
+    """Steps from (t, W[_Y]) with size h, shrunk after each rejection, until one is accepted or h
+    falls below min_step. Returns (accepted, a non-finite step was rejected, the step's size hh, its
+    end t_new, the next step size, the last size tried, flow evaluations, rejections)."""
+    rejected = False
+    nonfinite = False
+    hh = h
+    t_new = t
+    nfev = 0
+    nrej = 0
+    while not h < min_step:
+        t_new = t + h
+        if t_new > t_end:
+            t_new = t_end
+        hh = t_new - t
+        _stages(md, method, m, hh, p, nvar, W, D)
+        nfev += nst
+        err = _error_norm(md, method, hh, rtol, atol, W, D)
+        if not math.isfinite(err):
+            # a finite step whose error estimate overflowed is just a step far too large
+            nonfinite = not _step_finite(W, nst, D)
+            h = hh * _MIN_FACTOR
+        elif err < 1.0:
+            return True, nonfinite, hh, t_new, hh * _step_factor(err, expo, rejected), h, nfev, nrej
+        else:
+            h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
+        rejected = True
+        nrej += 1
+    return False, nonfinite, hh, t_new, h, h, nfev, nrej
+
+
+@_inline
+def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp, fsal, rtol, atol, h_next):
+    """The earliest event of mode m's guards in the accepted step, and their step caps; GW moves to
+    the step's end. Returns (kind 0/1/2, theta, guard, next step size, nf, flow evaluations)."""
+    ev_kind = 0
+    ev_theta = 2.0
+    ev_g = -1
+    nfev = 0
+    tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) != m:
+            continue
+        gend = mf_guard_at(md, g, W, _YNEW * W.shape[1], p)
+        rate_end, scale_end = _guard_rate(md, g, W, _YNEW, fsal, p, gg)
+        if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
+            kind = 0
+            th = 1.0
+            ns = GW[g, _G_SIGN]
+        else:
+            if nf == 0:
+                # dense output only for a guard that may cross or touch zero in this step
+                nf, k = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
+                nfev += k
+            kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol, tol_theta)
+        if kind != 0 and th < ev_theta:
+            ev_kind = kind
+            ev_theta = th
+            ev_g = g
+        capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
+        if capg < h_next:
+            h_next = capg
+        GW[g, _G_SIGN] = ns
+        GW[g, _G_VAL] = gend
+        GW[g, _G_DOT] = rate_end
+        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
+    return ev_kind, ev_theta, ev_g, h_next, nf, nfev
+
+
+@_inline
+def _phase_rate_stop(ph, method, W, nst, nf, lim, t, hh, info):
+    """Averageable model (phase state ph): True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its
+    time) when the phase rate is <= 0 at a stage of the step at or before theta = lim."""
+    bad = -1
+    for s in range(nst + 1):
+        c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
+        if c_s <= lim and not W[s, ph] > 0.0:
+            bad = s
+            break
+    if bad < 0 and method == METHOD_DOP853 and nf > 0:
+        for s in range(13, 16):
+            if _D8_C[s] <= lim and not W[s, ph] > 0.0:
+                bad = s
+                break
+    if bad < 0:
+        return False
+    c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
+    info[INFO_AUX] = W[bad, ph]
+    info[INFO_AUX_T] = t + c_s * hh
+    return True
+
+
+@_inline
+def _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out):
+    """Store the samples before the event and the event state; W[_Y] becomes x_minus. Returns
+    (event time, samples stored)."""
+    N = md[MD_N]
+    cap = out_t.shape[0]
+    if cap > 0:
+        for j in range(1, nsamp + 1):
+            th = j / nsamp
+            if th >= ev_theta:
+                break
+            dense_eval(W, nf, th, N)
+            n_out = _store(md, out_t, out_y, n_out, t + th * hh, W, _YS)
+    if ev_theta >= 1.0:
+        t_ev = t_new
+        for i in range(D):
+            W[_YS, i] = W[_YNEW, i]
+    else:
+        t_ev = t + ev_theta * hh
+        dense_eval(W, nf, ev_theta, D)
+    if cap > 0:
+        n_out = _store(md, out_t, out_y, n_out, t_ev, W, _YS)
+    for i in range(D):
+        W[_Y, i] = W[_YS, i]
+    return t_ev, n_out
+
+
+@_inline
+def _store_step(md, W, nf, nsamp, t, hh, t_new, out_t, out_y, n_out):
+    """Store the accepted step's interior samples and its end; returns the samples stored."""
+    N = md[MD_N]
+    for j in range(1, nsamp):
+        th = j / nsamp
+        dense_eval(W, nf, th, N)
+        n_out = _store(md, out_t, out_y, n_out, t + th * hh, W, _YS)
+    return _store(md, out_t, out_y, n_out, t_new, W, _YNEW)
+
+
+@_inline
+def _advance(W, D, fsal):
+    """Move to the accepted step's end: W[_Y] and, first same as last, the flow W[0] there."""
+    for i in range(D):
+        W[_Y, i] = W[_YNEW, i]
+        W[0, i] = W[fsal, i]
+
+
+@entry_noalloc
+def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
             W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
 
@@ -1362,253 +1643,72 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
     nsamp = max(1, min(nsamp, MAX_SAMPLES))
     cap = out_t.shape[0]
     n_out = int(info[INFO_NOUT])
-    nsteps = 0
-    nrej = 0
-    nfev = 0
-    t = t0
-    code = SEG_T_END
     info[INFO_GUARD] = -1.0
     info[INFO_AUX] = 0.0
     info[INFO_AUX_T] = t0
-    y = W[_Y]
-    ynew = W[_YNEW]
+    zero = nvar - nvar  # run-time 0 (a literal would give the helpers a second specialisation)
 
-    rhs(md, m, y, p, nvar, W[0])
-    nfev += 1
-    if not (_all_finite(W[0], D) and _all_finite(y, D)):
-        info[INFO_T] = t
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_FLOW_NONFINITE
-    if md[MD_PHASE] >= 0 and not W[0, md[MD_PHASE]] > 0.0:
-        info[INFO_T] = t
-        info[INFO_AUX] = W[0, md[MD_PHASE]]
-        info[INFO_AUX_T] = t
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_PHASE_RATE
-
-    has_guards = False
-    slide_g = -1
-    for g in range(md[MD_NG]):
-        if guard_mode(md, g) != m:
-            continue
-        has_guards = True
-        gv = mf_guard(md, g, y, p)
-        rate, scale = _guard_rate(md, g, y, W[0], p, gg)
-        GW[g, _G_VAL] = gv
-        GW[g, _G_DOT] = rate
-        GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
-        if fresh != 0:
-            GW[g, _G_CURV] = 0.0
-            GW[g, _G_WCURV] = -1.0
-            if math.isfinite(gv) and abs(gv) > GW[g, _G_NOISE]:
-                GW[g, _G_SIGN] = _sign(gv)
-            elif (slide_g < 0 and rate != 0.0 and math.isfinite(rate) and _direction_ok(md, g, _sign(rate))
-                  and mf_guard_active(md, g, y, p) and _slides(md, g, y, p, _sign(rate), W, gg)):
-                # on the guard, moving into its firing side, and the mode it leads to moves back
-                # and fires at once: a sliding surface (reported, not crossed; see `_slides`)
-                slide_g = g
-            elif rate != 0.0 and math.isfinite(rate) and (
-                    fresh == 1 or guard_direction(md, g) == 0 or not _direction_ok(md, g, _sign(rate))):
-                GW[g, _G_SIGN] = _sign(rate)
-            else:
-                GW[g, _G_SIGN] = 0.0
+    rhs(md, m, W, _Y, p, nvar, 0)
+    code = _start_status(md, W, D, t0, info)
+    if code >= 0:
+        return _finish(info, code, t0, h_init, zero, zero, zero + 1, n_out)
+    has_guards, slide_g = _init_guards(md, m, p, fresh, W, GW, gg)
     if fresh != 0 and cap > 0 and n_out < cap:
-        n_out = _store(md, out_t, out_y, n_out, t, y)
+        n_out = _store(md, out_t, out_y, n_out, t0, W, _Y)
     if slide_g >= 0:
-        info[INFO_T] = t
-        info[INFO_H] = h_init
         info[INFO_GUARD] = slide_g
         info[INFO_AUX] = guard_target(md, slide_g)
-        info[INFO_NSTEPS] = 0.0
-        info[INFO_NREJECT] = 0.0
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_SLIDING
-
-    if t >= t_end:
-        info[INFO_T] = t
-        info[INFO_H] = h_init
-        info[INFO_NFEV] = nfev
-        info[INFO_NOUT] = n_out
-        return SEG_T_END
-    if h_init > 0.0:
-        h = h_init
-    else:
-        h = _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_end - t, max_step)
-        nfev += 1
-    if has_guards:
-        for g in range(md[MD_NG]):
-            if guard_mode(md, g) == m:
-                c0 = _step_cap(g, GW, GW[g, _G_VAL], GW[g, _G_DOT], 1.0)
-                if c0 < h:
-                    h = c0
-
+        return _finish(info, SEG_SLIDING, t0, h_init, zero, zero, zero + 1, n_out)
+    if t0 >= t_end:
+        return _finish(info, SEG_T_END, t0, h_init, zero, zero, zero + 1, n_out)
+    h, nfev = _first_step(md, method, m, p, nvar, W, D, GW, rtol, atol, t_end - t0, max_step, h_init, has_guards)
+    nfev += 1
+    nsteps = 0
+    nrej = 0
+    t = t0
     while True:
-        if t >= t_end:
-            code = SEG_T_END
-            break
-        if nsteps >= max_steps:
-            code = SEG_MAX_STEPS
-            break
-        if cap > 0 and n_out + nsamp + 1 > cap:
-            code = SEG_BUFFER_FULL
+        code = _stop_status(t, t_end, nsteps, max_steps, cap, n_out, nsamp)
+        if code >= 0:
             break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
-        if h > max_step:
-            h = max_step
-        if h < min_step:
-            h = min_step
-        rejected = False
-        nonfinite = False
-        accepted = False
-        hh = h
-        t_new = t
-        h_next = h
-        while True:
-            if h < min_step:
-                break
-            t_new = t + h
-            if t_new > t_end:
-                t_new = t_end
-            hh = t_new - t
-            _stages(md, method, m, hh, p, nvar, W, D)
-            nfev += nst
-            err = _error_norm(md, method, hh, rtol, atol, W, D)
-            if not math.isfinite(err):
-                # a finite step whose error estimate overflowed is just a step far too large
-                nonfinite = not _step_finite(W, nst, D)
-                rejected = True
-                nrej += 1
-                h = hh * _MIN_FACTOR
-                continue
-            if err < 1.0:
-                if err == 0.0:
-                    factor = _MAX_FACTOR
-                else:
-                    factor = min(_MAX_FACTOR, _SAFETY * err ** expo)
-                if rejected:
-                    factor = min(1.0, factor)
-                h_next = hh * factor
-                accepted = True
-                break
-            h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
-            rejected = True
-            nrej += 1
+        h = _clamp_step(h, max_step, min_step)
+        accepted, nonfinite, hh, t_new, h_next, h, k, r = _attempt_step(md, method, m, t, t_end, h, min_step, p,
+                                                                         nvar, W, D, rtol, atol, nst, expo)
+        nfev += k
+        nrej += r
         if not accepted:
             code = SEG_FLOW_NONFINITE if nonfinite else SEG_STEP_TOO_SMALL
             info[INFO_AUX_T] = t
             break
         nsteps += 1
-
         # dense output: always when samples are stored, otherwise only for a guard that may
-        # cross or touch zero in this step (`_needs_scan`); DOP853 pays three stages for it
+        # cross or touch zero in this step (`_detect_events`); DOP853 pays three stages for it
         nf = 0
         if cap > 0:
-            nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
-            if method == METHOD_DOP853:
-                nfev += 3
-
+            nf, k = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
+            nfev += k
         ev_kind = 0
         ev_theta = 2.0
         ev_g = -1
         if has_guards:
-            tol_theta = max(2.0 * _EPS * max(abs(t), abs(t_new)) / hh, 2.0 * _EPS)
-            for g in range(md[MD_NG]):
-                if guard_mode(md, g) != m:
-                    continue
-                gend = mf_guard(md, g, ynew, p)
-                rate_end, scale_end = _guard_rate(md, g, ynew, W[fsal], p, gg)
-                if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
-                    kind = 0
-                    th = 1.0
-                    ns = GW[g, _G_SIGN]
-                else:
-                    if nf == 0:
-                        nf = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
-                        if method == METHOD_DOP853:
-                            nfev += 3
-                    kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol,
-                                               tol_theta)
-                if kind != 0 and th < ev_theta:
-                    ev_kind = kind
-                    ev_theta = th
-                    ev_g = g
-                capg = _pole_cap(g, GW, gend, rate_end, hh, ns, _step_cap(g, GW, gend, rate_end, hh))
-                if capg < h_next:
-                    h_next = capg
-                GW[g, _G_SIGN] = ns
-                GW[g, _G_VAL] = gend
-                GW[g, _G_DOT] = rate_end
-                GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale_end + abs(gend))
-
-        if md[MD_PHASE] >= 0:
-            lim = ev_theta if ev_kind != 0 else 1.0
-            bad = -1
-            for s in range(nst + 1):
-                c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
-                if c_s <= lim and not W[s, md[MD_PHASE]] > 0.0:
-                    bad = s
-                    break
-            if bad < 0 and method == METHOD_DOP853 and nf > 0:
-                for s in range(13, 16):
-                    if _D8_C[s] <= lim and not W[s, md[MD_PHASE]] > 0.0:
-                        bad = s
-                        break
-            if bad >= 0:
-                c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
-                info[INFO_AUX] = W[bad, md[MD_PHASE]]
-                info[INFO_AUX_T] = t + c_s * hh
-                code = SEG_PHASE_RATE
-                break
-
+            ev_kind, ev_theta, ev_g, h_next, nf, k = _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW,
+                                                                   gg, nf, nsamp, fsal, rtol, atol, h_next)
+            nfev += k
+        if md[MD_PHASE] >= 0 and _phase_rate_stop(md[MD_PHASE], method, W, nst, nf, ev_theta if ev_kind != 0 else 1.0,
+                                                  t, hh, info):
+            code = SEG_PHASE_RATE
+            break
+        h = h_next
         if ev_kind != 0:
-            xs = W[_YS]
-            if cap > 0:
-                for j in range(1, nsamp + 1):
-                    th = j / nsamp
-                    if th >= ev_theta:
-                        break
-                    dense_eval(W, nf, th, N, xs)
-                    n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
-            if ev_theta >= 1.0:
-                t_ev = t_new
-                for i in range(D):
-                    xs[i] = ynew[i]
-            else:
-                t_ev = t + ev_theta * hh
-                dense_eval(W, nf, ev_theta, D, xs)
-            if cap > 0:
-                n_out = _store(md, out_t, out_y, n_out, t_ev, xs)
-            for i in range(D):
-                y[i] = xs[i]
-            t = t_ev
+            t, n_out = _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out)
             info[INFO_GUARD] = ev_g
             code = SEG_EVENT if ev_kind == 1 else SEG_GRAZING
-            h = h_next
             break
-
         if cap > 0:
-            xs = W[_YS]
-            for j in range(1, nsamp):
-                th = j / nsamp
-                dense_eval(W, nf, th, N, xs)
-                n_out = _store(md, out_t, out_y, n_out, t + th * hh, xs)
-            n_out = _store(md, out_t, out_y, n_out, t_new, ynew)
+            n_out = _store_step(md, W, nf, nsamp, t, hh, t_new, out_t, out_y, n_out)
+        _advance(W, D, fsal)
         t = t_new
-        for i in range(D):
-            y[i] = ynew[i]
-            W[0, i] = W[fsal, i]
-        h = h_next
-
-    info[INFO_T] = t
-    info[INFO_H] = h
-    info[INFO_NSTEPS] = nsteps
-    info[INFO_NREJECT] = nrej
-    info[INFO_NFEV] = nfev
-    info[INFO_NOUT] = n_out
-    return code
+    return _finish(info, code, t, h, nsteps, nrej, nfev, n_out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1686,7 +1786,7 @@ def saltation_jacobian(md, m, g, x, X, p, out):
 # Python per event (hybavg.simulate decides every status; this loop only hands back the events
 # that may end the run).
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@entry_noalloc
 def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_steps, W, GW, gg, info,
                out_t, out_y, seg_end, seg_mode, ev_t, ev_g, ev_xm, ev_xp, ictl, fctl):
     """Integrate from event to event, applying each reset, until something may end the run.
@@ -1766,7 +1866,7 @@ def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_s
                 return SEG_EVENT
 
 
-@njit(cache=True, error_model="numpy")
+@_inner
 def _close_segment(ictl, seg_end, seg_mode, m):
     k = ictl[RUN_I_NOUT]
     if k > ictl[RUN_I_SEG0]:

@@ -36,7 +36,18 @@ import math
 import numpy as np
 from numba import njit
 
-from .calls import guard_target, inner, mf_flow, mf_guard, mf_guard_active, mf_guard_grad, mf_reset, mf_reset_jac
+from .calls import (
+    guard_target,
+    inlined,
+    inner,
+    inner_alloc,
+    mf_flow,
+    mf_guard,
+    mf_guard_active,
+    mf_guard_grad,
+    mf_reset,
+    mf_reset_jac,
+)
 from .contract import (
     INFO_GUARD,
     INFO_NOUT,
@@ -88,13 +99,13 @@ RM_EPS = 2.220446049250313e-16
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
 
 # Kernels called only from compiled code carry no CPython or C wrapper (``inner``). A kernel called
-# from one place is inlined into it by Numba (``_inline``), so that it is not compiled, optimised and
+# from one place is inlined into it by Numba (``inlined``), so that it is not compiled, optimised and
 # linked as a library of its own and then optimised again in its caller (Numba links every callee's
 # module into its caller's and optimises the whole module again).
-_inline = njit(cache=True, error_model="numpy", inline="always")
+_inline = inlined
 
 
-@inner
+@inner_alloc
 def rm_workspace(md, n, nc):
     """The work arrays of :func:`rm_cycle_ws` for n states and nc section coordinates (allocated
     once per Newton search or evaluation: a cycle itself allocates nothing)."""
@@ -311,7 +322,7 @@ def rm_cycle_ws(md, u, p, icfg, fcfg, xref, want_jac, out_u, out_J, out_x, info,
     return _read_off(icfg, fcfg, want_jac, nc, x, X, out_u, out_J)
 
 
-@inner
+@inner_alloc
 def rm_solve(A, b, out):
     """Solve A out = b by Gaussian elimination with partial pivoting; False when singular."""
     n = b.shape[0]
