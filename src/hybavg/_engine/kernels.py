@@ -358,9 +358,9 @@ _D5_DENSE = np.array([-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700
 # The augmented state is y = (x, X) with X (N x nvar) stored column by column: y[N*(1 + j) + i] = X[i, j]
 # (blocks of N entries, so that loops over y run over blocks of compile-time length N).
 # ---------------------------------------------------------------------------------------------
-# inline="always": the branch on nvar then sits in each caller, and the call with its three array
-# arguments (about 20 ns, as much as a small model's flow) disappears
-@_inline
+# Not inlined by Numba (typing its body again at each of the 15 stage sites cost about 4 s of the
+# engine's compile); LLVM still inlines it into the stages, so the run time is the same (measured).
+@_inner
 def rhs(md, m, W, iy, p, nvar, io):
     """W[io] = F_m(W[iy, :N]); with ``nvar`` > 0 also W[io, N:] = DF_m(x) X for the N x nvar matrix
     X stored column by column in W[iy, N:N + N*nvar] (the generated ``flow_var``: F and DF share
@@ -414,7 +414,7 @@ def make_workspace(md, nvar):
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
 # derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
-@_inline
+@_inner
 def _stages_d8(md, m, h, p, nvar, W, D):
     """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
 
@@ -474,7 +474,7 @@ def _stages_d8(md, m, h, p, nvar, W, D):
 
 
 
-@_inline
+@_inner
 def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
