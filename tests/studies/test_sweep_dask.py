@@ -29,8 +29,11 @@ def assert_same_bits(a: hybavg.SweepResult, b: hybavg.SweepResult) -> None:
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[object]:
+    # no dashboard; the scheduler's own HTTP server (which dashboard_address=None leaves on port 8787) on a
+    # free port, so that a cluster someone else runs on this machine cannot fail the fixture
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=50)
+                                       dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                       silence_logs=50)
     # not the default client: a sweep given an address must work without one
     cl = distributed.Client(cluster, set_as_default=False)
     try:
