@@ -29,7 +29,9 @@ def test_every_simulation_path_shares_one_segment_specialisation() -> None:
     x0 = {s: 0.5 for s in system.states}
     for method in ("DOP853", "RK45"):
         hybavg.simulate(system, x0, t_max=0.5, method=method)
-    assert len(kernels.segment.signatures) == 1, kernels.segment.signatures
+    # the entry point simulate calls; the step loop (kernels.segment) is compiled inside it, so its own
+    # dispatcher holds no signature when the engine was loaded from the cache
+    assert len(kernels.run_events.signatures) == 1, kernels.run_events.signatures
 
 
 def test_engine_codegen_options_are_part_of_the_engine_hash_and_leave_numba_as_it_was(monkeypatch) -> None:
