@@ -83,9 +83,25 @@ _LIE_ORDER = 8          # longest Lie series tried for a closed-form flow
 
 # ====================================================================== helpers
 def _simp(e: sp.Basic) -> sp.Basic:
-    """Simplify a derived expression (trigonometric identities first, then the general simplifier)."""
-    e = sp.trigsimp(sp.together(e))
-    return sp.simplify(e)
+    """Simplify a derived expression (trigonometric identities first, then the general simplifier).
+
+    Remembered for the process (expressions are immutable and the simplification depends on the
+    expression alone): a derivation with other parameter values, another phase name or convention
+    meets many of the same expressions again, and their simplification is most of its time."""
+    e = sp.sympify(e)
+    if not isinstance(e, sp.Basic):  # a matrix: not hashable
+        return sp.simplify(sp.trigsimp(sp.together(e)))
+    hit = _SIMPLIFIED.get(e)
+    if hit is None:
+        hit = sp.simplify(sp.trigsimp(sp.together(e)))
+        if len(_SIMPLIFIED) >= 4096:
+            _SIMPLIFIED.pop(next(iter(_SIMPLIFIED)))
+        _SIMPLIFIED[e] = hit
+    return hit
+
+
+# expression -> its simplified form, oldest first (see _simp)
+_SIMPLIFIED: dict[sp.Basic, sp.Basic] = {}
 
 
 def _is_zero(e: sp.Basic) -> bool:
