@@ -54,3 +54,65 @@ def compiled_engine() -> None:
     with _engine_lock():
         ensure_engine()
 
+
+# ---------------------------------------------------------------------------------- xdist scheduling
+# `--dist loadfile` sends whole files to workers, so that a module fixture is computed once. Two changes
+# to it, both for the wall time of a run on few cores:
+#
+# * files that share per-process results form one unit: the derive tests meet the same SymPy
+#   derivations and simplifications (remembered per process by hybavg.derive) in three files;
+# * units are handed out costliest first (CPU seconds of a warm run, below; the other files after them,
+#   in collection order), so that the run does not end with one worker on a long file while the
+#   other idles. xdist's own order (most tests first) puts a file of 180 quick tests before one of 32
+#   slow ones.
+_GROUPS = {
+    "tests/studies/test_derive.py": "derive",
+    "tests/studies/test_derive_numeric_fold.py": "derive",
+    "tests/cli/test_derive.py": "derive",
+}
+_COSTLIEST_FIRST = (
+    "derive",                                           # about 80 s CPU together
+    "tests/studies/test_continuation_def1.py",          # 60 s
+    "tests/studies/test_continuation.py",               # 27 s
+    "tests/averaging/test_averaging.py",                # 12 s
+    "tests/report/test_report.py",
+    "tests/project/test_benchmarks_smoke.py",           # a subprocess: its CPU is not the worker's
+    "tests/engine/test_compile_cache.py",               # subprocesses
+    "tests/cli/test_sweep.py",                          # subprocesses
+    "tests/engine/test_event_throughput.py",
+    "tests/cli/test_continuation.py",
+    "tests/averaging/test_averaging_compare.py",
+    "tests/averaging/test_averaging_models.py",
+    "tests/simulation/test_simulate.py",
+    "tests/studies/test_continuation_bifurcations.py",
+    "tests/studies/test_sweep.py",
+    "tests/engine/test_codegen.py",
+    "tests/studies/test_sweep_dask.py",
+)
+
+
+def _unit(nodeid: str) -> str:
+    path = nodeid.split("::", 1)[0]
+    return _GROUPS.get(path, path)
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Items in the order their units are handed out (see above); within a file, as written."""
+    rank = {u: i for i, u in enumerate(_COSTLIEST_FIRST)}
+    order = {id(it): (rank.get(_unit(it.nodeid), len(rank)), k) for k, it in enumerate(items)}
+    items.sort(key=lambda it: order[id(it)])
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log: object) -> object:
+    """`--dist loadfile` with the units above, in collection order."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class _Units(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _unit(nodeid)
+
+    config.option.loadscopereorder = False
+    return _Units(config, log)
