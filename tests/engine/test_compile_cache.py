@@ -41,6 +41,7 @@ def _artefacts() -> set[str]:
 def test_labels_values_and_unused_parameters_reuse_the_compiled_code(caplog) -> None:
     base = _ball()
     compile_model(base)  # compiled (or loaded) once
+    caplog.clear()  # the base's own compile on a cold cache is not a variant's (a logger at INFO records it)
     before = _artefacts()
     variants = [
         _ball(name="another-name"),
