@@ -486,8 +486,8 @@ def _comparison(system: HybridSystem, rep: AveragingReport, eps_list: Sequence[f
     (DR_bar, Df_bar, S0, S1; the continuation's prediction, checked there against ``rep`` at the model's
     eps) give them at any eps. Def. 1's verdict and averageability come, as in compare(), from the
     analysis at the smallest eps (``rep`` itself when that is the model's eps). Without closed forms,
-    or for several modes, this is compare() itself. The slope is the least-squares line's, as in
-    compare() (scipy.stats.linregress), computed directly: importing scipy.stats costs seconds.
+    or for several modes, this is compare() itself. The slope is the least-squares slope of log error
+    on log eps, computed as compare() computes it (without importing scipy.stats).
     """
     from .averaging import _eig_distance, _true_fixed_point, _x2_star
     from .continuation import _Prediction
