@@ -998,8 +998,10 @@ def _active_at(md, g, W, nf, theta, p):
 # The guard scan of a step, in named steps: the samples (`_scan_guard`), a sign change between
 # two of them (`_sign_change`: a start on the guard, then the crossing itself, `_crossing`), the
 # graze test of a located root (`_is_graze`) and, without a sign change, the extremum between the
-# samples (`_scan_extremum`). The steps are inlined into `_scan_guard` by Numba (each is called
-# from one place): the same compiled code as one function, without its complexity.
+# samples (`_scan_extremum`). The two steps that run only when a sign change or a turn towards zero
+# shows up, `_sign_change` and `_scan_extremum`, are functions of their own (compiled once; LLVM may
+# still inline them), so that Numba does not type and lower them again inside `_scan_guard`; the
+# small steps within them are inlined into them by Numba (each is called from one place).
 @_inline
 def _is_root(fr, f_last, fj, noise):
     """The located point is a root, not a pole: |gamma| there at most _POLE_RATIO times the
@@ -1054,7 +1056,7 @@ def _definite_before(md, g, W, nf, th, p, noise, s_ref):
     return False, th, 0.0
 
 
-@_inline
+@_inner
 def _sign_change(md, g, W, nf, h, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref, have_last, th_last,
                  f_last, th, fj, sj):
     """The sign of gamma changed from s_ref (last definite at (th_last, f_last) when have_last) to sj
@@ -1089,7 +1091,7 @@ def _crossing_pair(md, g, W, nf, p, GW, gg, tol_theta, noise, s_ref, the, fe):
     return 0, 1.0, s_ref
 
 
-@_inline
+@_inner
 def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref):
     """No crossing on the samples: when gamma turns towards zero and back within the step, its
     extremum there is a graze or the middle of a crossing pair. Returns (kind, theta, new_sign)."""
@@ -1188,8 +1190,9 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
-# inline: called every step, and a call would add a reference-count pair for GW
-@_inline
+# a function of its own: called from two places (the first step and every accepted step), and
+# Numba's typing of its body at each inlined site cost about 4-5 s of the engine compile
+@_inner
 def _step_cap(g, GW, gval, gdot, h):
     """Largest next step that keeps a predicted zero of guard g inside the step (not beyond it).
 
@@ -1326,10 +1329,14 @@ def _store(md, out_t, out_y, n_out, t, W, r):
 # `segment` in named steps: the start (the flow at the initial state, the guards' reference signs,
 # the first step size), then per step the step attempt with its error control, the event detection
 # over the mode's guards, the phase-rate check, and either the event (samples up to it, the state
-# at it) or the step's output. Every step is inlined into `segment` by Numba (each is called from
-# one place). `segment` is compiled without reference counting (`calls.entry_noalloc`): inlined,
-# each array parameter of a step is a copy of the caller's variable, which would otherwise cost a
-# reference-count pair in the step loop.
+# at it) or the step's output. The per-step steps are inlined into `segment` by Numba (each is
+# called from one place). The steps that run once per segment (`_init_guards`, `_take_event`), the
+# phase-rate check and the step cap `_step_cap` (inlined, Numba typed its large body at both of its
+# call sites, about 4-5 s of the engine compile's front end) are functions of their own, compiled
+# once without reference counting (`calls.inner`; LLVM may still inline them: the stance loop, the
+# fixed point and the batch ran as fast, `benchmarks/RESULTS.md`). `segment` is compiled without
+# reference counting (`calls.entry_noalloc`): inlined, each array parameter of a step is a copy of
+# the caller's variable, which would otherwise cost a reference-count pair in the step loop.
 # ---------------------------------------------------------------------------------------------
 @_inline
 def _finish(info, code, t, h, nsteps, nrej, nfev, n_out):
@@ -1357,7 +1364,7 @@ def _start_status(md, W, D, t, info):
     return -1
 
 
-@_inline
+@_inner
 def _init_guards(md, m, p, fresh, W, GW, gg):
     """Each guard's value, rate and rounding level at the start of the segment (GW) and, on a fresh
     start, its reference sign and curvature memories. Returns (has_guards, the guard of a sliding
@@ -1525,30 +1532,32 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
     return ev_kind, ev_theta, ev_g, h_next, nf, nfev
 
 
-@_inline
+@_inner
 def _phase_rate_stop(ph, method, W, nst, nf, lim, t, hh, info):
     """Averageable model (phase state ph): True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its
     time) when the phase rate is <= 0 at a stage of the step at or before theta = lim."""
+    C8 = _D8_C
+    C5 = _D5_C
     bad = -1
     for s in range(nst + 1):
-        c_s = _D8_C[s] if method == METHOD_DOP853 else _D5_C[s]
+        c_s = C8[s] if method == METHOD_DOP853 else C5[s]
         if c_s <= lim and not W[s, ph] > 0.0:
             bad = s
             break
     if bad < 0 and method == METHOD_DOP853 and nf > 0:
         for s in range(13, 16):
-            if _D8_C[s] <= lim and not W[s, ph] > 0.0:
+            if C8[s] <= lim and not W[s, ph] > 0.0:
                 bad = s
                 break
     if bad < 0:
         return False
-    c_s = _D8_C[bad] if method == METHOD_DOP853 else _D5_C[bad]
+    c_s = C8[bad] if method == METHOD_DOP853 else C5[bad]
     info[INFO_AUX] = W[bad, ph]
     info[INFO_AUX_T] = t + c_s * hh
     return True
 
 
-@_inline
+@_inner
 def _take_event(md, W, D, nf, nsamp, t, hh, t_new, ev_theta, out_t, out_y, n_out):
     """Store the samples before the event and the event state; W[_Y] becomes x_minus. Returns
     (event time, samples stored)."""
