@@ -10,7 +10,8 @@ a place another user could have written.
 Inside it:
 
 - ``models/``: the generated source of each model's functions (``hybavg_model_<hash>.py``, the
-  file name is the SHA-256 of the text) and Numba's cache of their machine code;
+  file name is the SHA-256 of the text) and Numba's cache of their machine code, and the
+  descriptions of built model files (``description-<key>.json``, :mod:`hybavg._described`);
 - ``engine-<hash>/``: Numba's cache of the engine (:mod:`hybavg._engine`), the hash covering the
   text of every engine module, the Numba version and the Python version, so that any change of
   the engine, in any of its files, compiles it anew.

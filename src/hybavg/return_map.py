@@ -51,13 +51,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
-import sympy as sp
 
 from ._engine import contract as _c
 from .errors import (
     DomainError,
     FixedPointError,
-    ModelError,
     ParameterError,
     ReturnMapError,
     SectionError,
@@ -66,6 +64,7 @@ from .errors import (
 
 if TYPE_CHECKING:
     from ._codegen import CompiledModel
+    from ._described import ModelDescription, ModelText
     from .model import HybridSystem
 
 __all__ = ["BatchResult", "FixedPoint", "FixedPointBatch", "ReturnMap", "ReturnMapResult", "ReturnMapStatus",
@@ -551,7 +550,8 @@ class ReturnMap:
     Attributes
     ----------
     system : HybridSystem
-        The system (with the map's parameter values).
+        The system (with the map's parameter values). A map of a model whose description was
+        cached (:mod:`hybavg._described`) builds it from the model's text on first access.
     section : str
         The section guard.
     on : {'reset', 'guard'}
@@ -574,7 +574,7 @@ class ReturnMap:
         Step and reset budgets of one cycle.
     """
 
-    system: HybridSystem
+    _model: HybridSystem | ModelText = field(repr=False)
     section: str
     on: str
     coords: tuple[str, ...]
@@ -596,6 +596,17 @@ class ReturnMap:
 
     # ------------------------------------------------------------------ basics
     @property
+    def system(self) -> HybridSystem:
+        """The system (with the map's parameter values); see the class docstring."""
+        from ._described import ModelText
+
+        return self._model.build() if isinstance(self._model, ModelText) else self._model
+
+    @property
+    def _name(self) -> str:
+        return self._model.name
+
+    @property
     def dimension(self) -> int:
         """Number of section coordinates."""
         return len(self.coords)
@@ -608,7 +619,7 @@ class ReturnMap:
     def with_params(self, **values: float) -> ReturnMap:
         """The same map with some parameter values replaced (defaults that depend on the parameters,
         such as the reference point x* and max_time, are recomputed unless they were given)."""
-        return return_map(self.system, self.section, list(self.coords), on=self.on,
+        return return_map(self._model, self.section, list(self.coords), on=self.on,
                           params={**dict(self.params), **values}, **self._options)
 
     def at(self, **values: float) -> ReturnMap:
@@ -704,14 +715,14 @@ class ReturnMap:
         """P(point); raises a :class:`~hybavg.errors.ReturnMapError` subclass on failure."""
         code, u, out_u = self._cycle(point, False)
         if code != 0:
-            raise _map_error(ReturnMapStatus(int(code)), f"return map of {self.system.name!r} at {self._named(u)}")
+            raise _map_error(ReturnMapStatus(int(code)), f"return map of {self._name!r} at {self._named(u)}")
         return out_u
 
     def jacobian(self, point: Any) -> np.ndarray:
         """DP(point) from the variational equations with the saltation correction at each event."""
         code, u, out_J = self._cycle(point, True)
         if code != 0:
-            raise _map_error(ReturnMapStatus(int(code)), f"Jacobian of the return map of {self.system.name!r} at "
+            raise _map_error(ReturnMapStatus(int(code)), f"Jacobian of the return map of {self._name!r} at "
                                                 f"{self._named(u)}")
         return out_J
 
@@ -753,7 +764,7 @@ class ReturnMap:
         if code != 0:
             st = ReturnMapStatus(int(code))
             inner = ReturnMapStatus(int(info[3])) if int(info[3]) else st
-            what = (f"fixed point of the return map of {self.system.name!r} from "
+            what = (f"fixed point of the return map of {self._name!r} from "
                     f"{self._named(u0)}")
             if int(info[0]) == 0 and inner.reason not in ("diverged", "singular"):
                 detail = f"the map fails at the guess: {inner.message}"
@@ -773,7 +784,7 @@ class ReturnMap:
     @functools.cached_property
     def _fixed_point_common(self) -> dict[str, Any]:
         """The fields of a :class:`FixedPoint` that are the same for every fixed point of this map."""
-        return {"coords": self.coords, "section": self.section, "on": self.on, "model": self.system.name,
+        return {"coords": self.coords, "section": self.section, "on": self.on, "model": self._name,
                 "status": ReturnMapStatus.OK}
 
     # ------------------------------------------------------------------ batches
@@ -908,23 +919,65 @@ class ReturnMap:
         return np.ascontiguousarray(PP)
 
     def __repr__(self) -> str:
-        return (f"ReturnMap(model={self.system.name!r}, section={self.section!r}, on={self.on!r}, "
+        return (f"ReturnMap(model={self._name!r}, section={self.section!r}, on={self.on!r}, "
                 f"coords={self.coords!r}, params={dict(self.params)!r})")
 
 
 # ---------------------------------------------------------------------------------- factory
-def _averaging_point(system: HybridSystem, values: Mapping[str, float]) -> dict[str, float]:
-    """x* of the averaging data, evaluated at the parameter values."""
-    assert system.averaging is not None
-    subs = {system.symbol(k): sp.Float(v, 30) for k, v in values.items()}
-    out = {}
-    for name, expr in system.averaging.fixed_point.items():
-        val = sp.N(system.expand(expr).xreplace(subs), 30)
-        try:
-            out[name] = float(val)
-        except TypeError:
-            raise ModelError(f"averaging fixed point {name} = {expr} is not real at these parameters") from None
-    return out
+def _system_class() -> type[HybridSystem] | None:
+    """:class:`~hybavg.model.HybridSystem` if its module is loaded (else no object is one: the
+    check must not import the model layer, and SymPy with it)."""
+    import sys
+
+    mod = sys.modules.get("hybavg.model.system")
+    return None if mod is None else mod.HybridSystem  # type: ignore[no-any-return]
+
+
+def _resolve(model: Any, params: Mapping[str, float] | None,
+             ) -> tuple[HybridSystem | ModelText, CompiledModel, ModelDescription]:
+    """(the model as the map holds it, its compiled model, its description). A system is compiled
+    as given. A model file or built-in name (or the text a map holds) is looked up by its text in
+    the description cache (:mod:`hybavg._described`): on a hit nothing is parsed and SymPy is not
+    imported; otherwise the system is built, compiled and its description recorded."""
+    from . import _described
+    from ._codegen import compile_model
+
+    cls = _system_class()
+    if cls is not None and isinstance(model, cls):
+        system = model.with_params(**params) if params else model
+        compiled = compile_model(system)
+        return system, compiled, _described_or_raise(system, compiled, None)
+    if isinstance(model, _described.ModelText):
+        text, source, overrides = model.text, model.source, {**model.overrides, **(params or {})}
+    else:
+        from .model.source import model_text
+
+        (text, source), overrides = model_text(model), dict(params or {})
+    key = _described.description_key(text, overrides)
+    desc = _described.lookup(key) if key is not None else None
+    hit = _described.compiled_model(desc) if desc is not None else None
+    if desc is not None and hit is not None:
+        return _described.ModelText(text, source, overrides, desc.name), hit, desc
+    from .model.files import loads
+
+    system = loads(text, source=source)
+    if overrides:
+        system = system.with_params(**overrides)
+    compiled = compile_model(system)
+    return system, compiled, _described_or_raise(system, compiled, key)
+
+
+def _described_or_raise(system: HybridSystem, compiled: CompiledModel, key: str | None) -> ModelDescription:
+    """The description of a built system (recorded under ``key`` unless None); a model without
+    guards has no return map."""
+    from . import _described
+
+    if not compiled.guard_names:
+        raise ReturnMapError(f"model {system.name!r} has no guards: it has no return map")
+    desc = _described.describe(system, compiled)
+    if key is not None:
+        _described.record(key, desc)
+    return desc
 
 
 def return_map(model: Any, section: str | None = None, coords: Sequence[str] | str | None = None, *,
@@ -973,18 +1026,9 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
     ReturnMapError
         When the section or coordinates do not fit the model.
     """
-    from ._codegen import compile_model
-    from .model import HybridSystem
-    from .model.files import load_model
-
     options = {"reference": dict(reference) if reference else None, "rtol": rtol, "atol": atol,
                "max_time": max_time, "max_step": max_step, "max_steps": max_steps, "max_events": max_events}
-    system = model if isinstance(model, HybridSystem) else load_model(model)
-    if params:
-        system = system.with_params(**params)
-    compiled = compile_model(system)
-    if not compiled.guard_names:
-        raise ReturnMapError(f"model {system.name!r} has no guards: it has no return map")
+    held, compiled, desc = _resolve(model, params)
     if isinstance(coords, str):
         coords = [c.strip() for c in coords.split(",") if c.strip()]
     on = ("reset" if section is None else "guard") if on is None else on
@@ -992,21 +1036,21 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
         raise ReturnMapError(f"on must be 'reset' or 'guard', got {on!r}")
     section = compiled.guard_names[-1] if section is None else section
     if section not in compiled.guard_names:
-        raise ReturnMapError(f"no guard {section!r} in {system.name!r} "
+        raise ReturnMapError(f"no guard {section!r} in {desc.name!r} "
                              f"(guards: {', '.join(compiled.guard_names)})")
-    values = dict(system.params)
+    values = dict(desc.params)
     p = compiled.params_array(**values)
-    xstar = _averaging_point(system, values) if system.averaging is not None else None
+    xstar = desc.fixed_point
     ref = _reference_point(compiled, xstar, reference)
     coords = _checked_coords(compiled, coords)
     if on == "reset":
-        coords, elim = _reset_section_coords(system, coords)
+        coords, elim = _reset_section_coords(desc, coords)
     else:
-        coords, elim = _guard_section_coords(system, compiled, section, coords, ref, p)
+        coords, elim = _guard_section_coords(desc, compiled, section, coords, ref, p)
     if not (rtol > 0 and atol > 0):
         raise ReturnMapError(f"rtol and atol must be positive, got {rtol}, {atol}")
     if max_time is None:
-        max_time = _default_max_time(system, compiled, section, xstar, ref, p)
+        max_time = _default_max_time(desc, compiled, section, xstar, ref, p)
     if not (max_time > 0) or not (max_step > 0):
         raise ReturnMapError(f"max_time and max_step must be positive, got {max_time}, {max_step}")
     icfg = np.zeros(_I_SIZE + len(coords), dtype=np.int64)
@@ -1020,7 +1064,7 @@ def return_map(model: Any, section: str | None = None, coords: Sequence[str] | s
     fcfg = np.zeros(_c.RM_F_MAXSTEP + 1, dtype=np.float64)
     fcfg[_c.RM_F_RTOL], fcfg[_c.RM_F_ATOL], fcfg[_c.RM_F_MAXTIME] = rtol, atol, float(max_time)
     fcfg[_c.RM_F_PHASE], fcfg[_c.RM_F_MAXSTEP] = 0.0, float(max_step)  # Def. 1(v)(a): x1 = 0 on the section
-    return ReturnMap(system=system, section=section, on=on, coords=tuple(coords), eliminated=elim,
+    return ReturnMap(_model=held, section=section, on=on, coords=tuple(coords), eliminated=elim,
                      params=dict(values), reference=ref, rtol=float(rtol), atol=float(atol),
                      max_time=float(max_time), max_step=float(max_step), max_steps=int(max_steps),
                      max_events=int(max_events), _compiled=compiled, _icfg=icfg, _fcfg=fcfg, _p=p,
@@ -1051,22 +1095,21 @@ def _checked_coords(compiled: CompiledModel, coords: Sequence[str] | None) -> tu
     return coords
 
 
-def _reset_section_coords(system: HybridSystem, coords: tuple[str, ...] | None) -> tuple[tuple[str, ...], str]:
+def _reset_section_coords(desc: ModelDescription, coords: tuple[str, ...] | None) -> tuple[tuple[str, ...], str]:
     """(coordinates, eliminated state) on the reset image {x1 = 0}: the slow states, and the phase."""
-    avg = system.averaging
-    if avg is None:
-        raise ReturnMapError(f"model {system.name!r} has no averaging data, so its reset image has no "
+    if desc.phase is None:
+        raise ReturnMapError(f"model {desc.name!r} has no averaging data, so its reset image has no "
                              "chart x1 = 0: name a guard (section=..., on='guard')")
-    slow = tuple(avg.slow)
+    slow = desc.slow
     if coords is None:
-        return slow, avg.phase
+        return slow, desc.phase
     if sorted(coords) != sorted(slow):
         raise ReturnMapError(f"on the reset image the coordinates are the slow states {list(slow)}; "
                              f"got {list(coords)}")
-    return coords, avg.phase
+    return coords, desc.phase
 
 
-def _guard_section_coords(system: HybridSystem, compiled: CompiledModel, section: str,
+def _guard_section_coords(desc: ModelDescription, compiled: CompiledModel, section: str,
                           coords: tuple[str, ...] | None, ref: np.ndarray,
                           p: np.ndarray) -> tuple[tuple[str, ...], str]:
     """(coordinates, eliminated state) on a guard section: all states but the one solved from
@@ -1078,11 +1121,11 @@ def _guard_section_coords(system: HybridSystem, compiled: CompiledModel, section
             raise ReturnMapError(f"on a guard section the coordinates are all states but one (solved from "
                                  f"gamma = 0); got {list(coords)} of {list(states)}")
         return coords, left[0]
-    if system.averaging is not None:
-        elim = system.averaging.phase
+    if desc.phase is not None:
+        elim = desc.phase
     else:
         grad = np.zeros(len(states))
-        compiled.functions.guard_grad(compiled.guard_index(section), ref, p, grad)
+        compiled.call_direct("guard_grad", compiled.guard_index(section), ref, p, grad)
         if not np.all(np.isfinite(grad)) or not np.any(grad):
             raise ReturnMapError(f"guard {section!r} has a zero or non-finite gradient at the reference "
                                  f"point {dict(zip(states, ref, strict=True))}: give coords")
@@ -1090,14 +1133,13 @@ def _guard_section_coords(system: HybridSystem, compiled: CompiledModel, section
     return tuple(s for s in states if s != elim), elim
 
 
-def _default_max_time(system: HybridSystem, compiled: CompiledModel, section: str,
+def _default_max_time(desc: ModelDescription, compiled: CompiledModel, section: str,
                       xstar: Mapping[str, float] | None, ref: np.ndarray, p: np.ndarray) -> float:
     """100 nominal cycle times x1*/F1(x*) for a model with averaging data, else 1000 time units."""
-    avg = system.averaging
-    if xstar is None or avg is None:
+    if xstar is None or desc.phase is None:
         return 1000.0
     out = np.zeros(len(compiled.state_names))
-    compiled.functions.flow(compiled.mode_index(system.guard_mode(section).name), ref.copy(), p, out)
-    rate = float(out[compiled.state_index(avg.phase)])
-    x1s = xstar[avg.phase]
+    compiled.call_direct("flow", desc.guard_mode_index(section), ref.copy(), p, out)
+    rate = float(out[compiled.state_index(desc.phase)])
+    x1s = xstar[desc.phase]
     return 100.0 * abs(x1s) / rate if rate > 0 and x1s != 0 else 1000.0

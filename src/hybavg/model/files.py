@@ -1,4 +1,4 @@
-"""Model files (TOML) and the built-in models.
+"""Model files (TOML) and the built-in models (their text is read by :mod:`.source`).
 
 The layout is documented in ``docs/model-files.md``. Reading a file never executes anything: TOML is
 parsed by the standard library and every expression by :mod:`hybavg.model.expressions`'s whitelist parser.
@@ -6,23 +6,22 @@ parsed by the standard library and every expression by :mod:`hybavg.model.expres
 
 from __future__ import annotations
 
-import os
-import stat
 import sys
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..errors import ModelFileError, UnknownModelError
+from ..errors import ModelFileError
+from .source import MAX_FILE_BYTES, builtin_models, builtin_text, model_text, read_file_text
 from .system import HybridSystem, hybrid_system
+
+__all__ = ["MAX_FILE_BYTES", "builtin_models", "builtin_text", "load", "load_model", "loads", "system_from_dict"]
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-MAX_FILE_BYTES = 1_000_000
 _TOP_KEYS = {"name", "description", "state", "parameters", "averaging", "definitions", "flow", "guards",
              "modes", "oscillator"}
 # [oscillator] declares the phase-amplitude derivation (read and checked by hybavg.derive; the
@@ -179,67 +178,9 @@ def loads(text: str, *, source: str | None = None) -> HybridSystem:
     return system_from_dict(data, source=source)
 
 
-def _file_kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a directory"
-    if stat.S_ISFIFO(mode):
-        return "a named pipe (FIFO)"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def load(path: str | Path) -> HybridSystem:
     """Read a model file (a regular file of at most ``MAX_FILE_BYTES`` bytes; no more is read)."""
-    p = Path(path)
-    try:
-        st = os.stat(p)
-    except OSError as exc:
-        raise ModelFileError(f"cannot read model file {str(p)!r}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise ModelFileError(f"model file {str(p)!r} is {_file_kind(st.st_mode)}; expected a .toml file")
-    if st.st_size > MAX_FILE_BYTES:
-        raise ModelFileError(f"{p}: file of {st.st_size} bytes is larger than {MAX_FILE_BYTES} bytes")
-    try:
-        # O_NONBLOCK: should the path be replaced by a FIFO after the check, opening it does not hang
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-        with os.fdopen(fd, "rb") as fh:
-            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
-                raise ModelFileError(f"model file {str(p)!r} is not a regular file; expected a .toml file")
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ModelFileError(f"cannot read model file {str(p)!r}: {exc.strerror or exc}") from None
-    if len(raw) > MAX_FILE_BYTES:  # the file grew after the size check
-        raise ModelFileError(f"{p}: file larger than {MAX_FILE_BYTES} bytes")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ModelFileError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    return loads(text, source=str(p))
-
-
-def builtin_models() -> dict[str, str]:
-    """Names of the built-in models mapped to their one-line descriptions."""
-    out = {}
-    for entry in sorted(resources.files("hybavg.model").joinpath("builtins").iterdir(), key=lambda e: e.name):
-        if entry.name.endswith(".toml"):
-            text = entry.read_text(encoding="utf-8")
-            try:
-                desc = tomllib.loads(text).get("description", "")
-            except tomllib.TOMLDecodeError:  # pragma: no cover - shipped files are tested
-                desc = ""
-            out[entry.name[:-5]] = str(desc)
-    return out
-
-
-def builtin_text(name: str) -> str:
-    """Text of a built-in model file."""
-    entry = resources.files("hybavg.model").joinpath("builtins").joinpath(f"{name}.toml")
-    if not entry.is_file():
-        raise UnknownModelError(f"no built-in model {name!r} (built-ins: {', '.join(builtin_models())})")
-    return entry.read_text(encoding="utf-8")
+    return loads(read_file_text(path), source=str(Path(path)))
 
 
 def load_model(name_or_path: str | Path | HybridSystem, **params: float) -> HybridSystem:
@@ -263,17 +204,6 @@ def load_model(name_or_path: str | Path | HybridSystem, **params: float) -> Hybr
     if isinstance(name_or_path, HybridSystem):
         system = name_or_path
     else:
-        text_name = str(name_or_path)
-        path = Path(text_name)
-        if text_name in builtin_models():
-            system = loads(builtin_text(text_name), source=f"<built-in {text_name}>")
-        elif path.is_file():
-            system = load(path)
-        elif path.exists():  # a directory, FIFO or device: say what it is
-            system = load(path)
-        elif path.suffix == ".toml" or "/" in text_name or "\\" in text_name:
-            raise UnknownModelError(f"model file {text_name!r} does not exist")
-        else:
-            raise UnknownModelError(f"{text_name!r} is neither a built-in model nor a file "
-                                    f"(built-ins: {', '.join(builtin_models())})")
+        text, source = model_text(name_or_path)
+        system = loads(text, source=source)
     return system.with_params(**params) if params else system
