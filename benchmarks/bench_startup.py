@@ -2,8 +2,12 @@
 already compiled (unlike bench_compile.py, which compiles it first in an empty cache):
 
 - import: ``python -c "import hybavg"``;
+- numba-import: ``python -c "import numpy, numba"``, the floor of every command that runs compiled code;
 - help: ``hybavg --help``;
-- warm returnmap: ``hybavg returnmap hopper`` (engine and model cached);
+- warm returnmap: ``hybavg returnmap hopper`` (engine and model cached, and the model's description:
+  no SymPy);
+- edited returnmap: ``hybavg returnmap FILE`` of the hopper's text with a comment never seen before
+  (a model file just edited: engine and compiled model cached, the description not);
 - warm compare: ``hybavg compare hopper`` (engine and models cached);
 - first compare: ``hybavg compare hopper`` with only the engine in the cache;
 - first simulate / first returnmap: a 2-state model never seen before (engine cached).
@@ -37,7 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_compile import model_text  # noqa: E402  (the 2-state model of bench_compile.py)
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
-CASES = ("import", "help", "warm-returnmap", "warm-compare", "first-compare", "first-simulate", "first-returnmap")
+CASES = ("import", "numba-import", "help", "warm-returnmap", "edited-returnmap", "warm-compare", "first-compare",
+         "first-simulate", "first-returnmap")
 
 
 def run(src: str, cache: Path, argv: list[str]) -> tuple[float, float]:
@@ -50,6 +55,10 @@ def run(src: str, cache: Path, argv: list[str]) -> tuple[float, float]:
     wall = time.perf_counter() - t
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+
+
+def _hopper_text() -> str:
+    return (Path(SRC) / "hybavg" / "model" / "builtins" / "hopper.toml").read_text(encoding="utf-8")
 
 
 def seeded_cache(base: Path, shared: Path) -> Path:
@@ -67,12 +76,18 @@ def one(case: str, src: str, shared: Path, base: Path, serial: int) -> tuple[flo
     cli = ["-m", "hybavg", "--quiet"]
     if case == "import":
         return run(src, shared, ["-c", "import hybavg"])
+    if case == "numba-import":
+        return run(src, shared, ["-c", "import numpy, numba"])
     if case == "help":
         return run(src, shared, ["-m", "hybavg", "--help"])
     if case == "warm-returnmap":
         return run(src, shared, [*cli, "returnmap", "hopper"])
     if case == "warm-compare":
         return run(src, shared, [*cli, "compare", "hopper"])
+    if case == "edited-returnmap":
+        m = base / f"edited{serial}.toml"
+        m.write_text(f"# edit {serial} {time.time()!r}\n" + _hopper_text())
+        return run(src, shared, [*cli, "returnmap", str(m)])
     cache = seeded_cache(base, shared)
     try:
         if case == "first-compare":

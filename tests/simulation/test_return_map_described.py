@@ -160,25 +160,28 @@ def _damage_layout(p: Path) -> None:
 
 
 @pytest.mark.parametrize("damage", [_damage_garble, _damage_truncate, _damage_layout])
-def test_a_damaged_description_is_discarded_with_one_warning_and_rebuilt(
-        damage, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_damaged_description_is_discarded_with_one_warning_and_rebuilt(damage, tmp_path: Path) -> None:
     path = _unique_file(tmp_path, builtin_text("hopper"))
     want = hybavg.return_map(path).fixed_point()
     key = _key(path)
     entry = _described._path(key)
     assert entry.is_file()
     damage(entry)
-    log = logging.getLogger("hybavg")
-    old = log.propagate
-    log.propagate = True
+    records: list[logging.LogRecord] = []
+
+    class _Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record)
+
+    log, keep = logging.getLogger("hybavg"), _Keep(logging.WARNING)
+    log.addHandler(keep)
     try:
-        with caplog.at_level(logging.WARNING, logger="hybavg"):
-            P = hybavg.return_map(path)
-            again = hybavg.return_map(path)
+        P = hybavg.return_map(path)
+        again = hybavg.return_map(path)
     finally:
-        log.propagate = old
-    warnings = [r for r in caplog.records if "model-description" in r.getMessage()]
-    assert len(warnings) == 1 and str(entry) in warnings[0].getMessage()
+        log.removeHandler(keep)
+    warnings = [r.getMessage() for r in records if "model-description" in r.getMessage()]
+    assert len(warnings) == 1 and str(entry) in warnings[0]
     assert isinstance(P._model, hybavg.HybridSystem)      # rebuilt through the full path ...
     assert isinstance(again._model, _described.ModelText)  # ... and recorded again
     got = P.fixed_point()
