@@ -54,7 +54,7 @@ def kernel_alone(R: hybavg.ReturnMap, A0: np.ndarray, params: dict[str, np.ndarr
     info, st = np.zeros((M, 6)), np.zeros(M, dtype=np.int64)
 
     def run() -> None:
-        rmap.rm_batch(R._compiled.md, RM_OP_MAP, U, PK, R._icfg, R._fcfg, R.reference, False, 1.0, 0,
+        rmap.rm_batch(R._md, RM_OP_MAP, U, PK, R._icfg, R._fcfg, R.reference, False, 1.0, 0,
                       oU, oJ, oX, info, st, 0, M)
     return run, info
 

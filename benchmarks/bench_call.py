@@ -44,19 +44,18 @@ def main() -> None:
         CLOCK = time.process_time
     P = hybavg.return_map(args.model)
     u = P.default_guess() * 1.1
-    c = P._compiled
     nc = P.dimension
     U, PP = u.reshape(1, nc), P._pk.reshape(1, -1)
     out_U, out_J = np.empty((1, nc)), np.empty((1, nc, nc))
     out_X, info, st = np.empty((1, len(P.reference))), np.zeros((1, 6)), np.zeros(1, dtype=np.int64)
-    args_ = (c.md, U, PP, P._icfg, P._fcfg, P.reference)
+    args_ = (P._md, U, PP, P._icfg, P._fcfg, P.reference)
     n = 2000
     cases: dict[str, Callable[[], object]] = {}
     for jac in (False, True):
         name = "P.jacobian(x)" if jac else "P(x)"
         _loop(1, *args_, jac, out_U, out_J, out_X, info, st)
         cases[f"{name} loop"] = lambda j=jac: _loop(n, *args_, j, out_U, out_J, out_X, info, st)
-        cases[f"{name} raw"] = lambda j=jac: [rmap.rm_batch(c.md, RM_OP_MAP, U, PP, P._icfg, P._fcfg, P.reference, j,
+        cases[f"{name} raw"] = lambda j=jac: [rmap.rm_batch(P._md, RM_OP_MAP, U, PP, P._icfg, P._fcfg, P.reference, j,
                                                           1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
                                               for _ in range(n)]
         cases[f"{name} api"] = ((lambda: [P.jacobian(u) for _ in range(n)]) if jac

@@ -70,7 +70,7 @@ def main() -> None:
     from hybavg._engine import kernels
     from hybavg._engine.contract import INFO_NSTEPS, INFO_T, SEG_EVENT, W_Y
 
-    md = cm.md
+    md = kernels.bind(cm.md)  # the address of the compiled step loop, for kernels.call_segment
     p = cm.kernel_params(cm.params_array())
     omega, k, beta, eps, z0 = (system.params[n] for n in ("omega", "k", "beta", "eps", "z0"))
     y0 = np.array([z0, -args.a * omega])
@@ -80,6 +80,7 @@ def main() -> None:
     no_t = np.empty(0)
     no_y = np.empty((0, 2))
     seg = kernels.segment
+    seg_jit = kernels.call_segment  # the same compiled code, called from compiled code
     Y = W_Y
     nsamp = args.nsamp
 
@@ -101,8 +102,8 @@ def main() -> None:
         for _ in range(n):
             W[Y, 0] = y0[0]
             W[Y, 1] = y0[1]
-            seg(md, stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
-                W, GW, gg, info, no_t, no_y)
+            seg_jit(md, stance, 0.0, 10.0, p, rtol, atol, math.inf, 0.0, 0, 0, nsamp, 100000, 2,
+                    W, GW, gg, info, no_t, no_y)
             acc += info[INFO_T]
         return acc
 

@@ -664,9 +664,17 @@ class ReturnMap:
         out_X = np.full((1, self.reference.shape[0]), np.nan)  # kept where a model function raised
         info = np.zeros((1, 6))
         st = np.zeros(1, dtype=np.int64)
-        (_RMAP or _rmap()).rm_batch(self._compiled.md, op, u.reshape(1, nc), self._pk1, self._icfg, self._fcfg,
+        (_RMAP or _rmap()).rm_batch(self._md, op, u.reshape(1, nc), self._pk1, self._icfg, self._fcfg,
                                     self.reference, jacobian, tol, maxiter, out_U, out_J, out_X, info, st, 0, 1)
         return int(st[0]), out_U[0], out_J[0], out_X[0], info[0]
+
+    @functools.cached_property
+    def _md(self) -> np.ndarray:
+        """The model descriptor, bound to this process's engine (its md[MD_SEGMENT])."""
+        _RMAP or _rmap()
+        from ._engine.kernels import bind
+
+        return bind(self._compiled.md)
 
     @functools.cached_property
     def _pk1(self) -> np.ndarray:
@@ -696,7 +704,7 @@ class ReturnMap:
             out_U, out_J, out_X, info, st = _LEAN.outputs[shape]
         except (AttributeError, KeyError):
             out_U, out_J, out_X, info, st = _lean_outputs(shape)
-        (_RMAP or _rmap()).rm_batch(self._compiled.md, _OP_MAP, u.reshape(1, -1), self._pk1, self._icfg, self._fcfg,
+        (_RMAP or _rmap()).rm_batch(self._md, _OP_MAP, u.reshape(1, -1), self._pk1, self._icfg, self._fcfg,
                                     self.reference, jacobian, 1.0, 0, out_U, out_J, out_X, info, st, 0, 1)
         return int(st[0]), u, (out_J[0] if jacobian else out_U[0]).copy()
 
@@ -824,7 +832,7 @@ class ReturnMap:
         out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            run_batch(self._compiled.md, _OP_MAP, U, self._compiled.kernel_params(PP), self._icfg,
+            run_batch(self._md, _OP_MAP, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, bool(jacobian), 1.0, 0, out_U, out_J, out_X, out_info,
                       out_status, workers=workers, progress=progress)
         bad = out_status != ReturnMapStatus.OK
@@ -866,7 +874,7 @@ class ReturnMap:
         out_info = np.zeros((M, 6))
         out_status = np.zeros(M, dtype=np.int64)
         if M:
-            run_batch(self._compiled.md, _OP_NEWTON, U, self._compiled.kernel_params(PP), self._icfg,
+            run_batch(self._md, _OP_NEWTON, U, self._compiled.kernel_params(PP), self._icfg,
                       self._fcfg, self.reference, True, float(tol), int(maxiter), out_U, out_J, out_X,
                       out_info, out_status, workers=workers, progress=progress)
         bad = out_status != ReturnMapStatus.OK

@@ -531,6 +531,7 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     from ._engine.warmup import ensure_engine
 
     ensure_engine()
+    kernels.bind(md)
     W, GW, gg, info = kernels.make_workspace(md, 0)
     rec = _Record(n)
     t0f = float(t0)

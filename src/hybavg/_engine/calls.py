@@ -22,6 +22,7 @@ _cache.install_numba_hooks()  # before any cached engine function is defined
 
 from llvmlite import ir  # noqa: E402
 from numba import njit, types  # noqa: E402
+from numba.core import cgutils  # noqa: E402
 from numba.extending import intrinsic  # noqa: E402
 
 from .contract import (  # noqa: E402
@@ -183,6 +184,97 @@ def _call_i2_at(typingctx, addr, i, a, oa, b, ob):
     if _ints(addr, i, oa, ob) and _arrays(a, b):
         return types.int64(addr, i, a, oa, b, ob), _codegen_call_at("int", 2)
     return None
+
+
+# ------------------------------------------------------------------ engine functions by address
+# An engine kernel compiled once as a C function (a ``cfunc``) and called from other engine code
+# through its address (a run-time value): its code is then compiled, optimised and emitted once,
+# instead of being linked into every caller and optimised and emitted again there. Its arguments
+# travel in C form: an array as its data pointer followed by its shape (int64 each), an integer as
+# int64, a float as double.
+
+def c_argument_types(argtypes: tuple[types.Type, ...]) -> list[types.Type]:
+    """The C argument types of a kernel taking ``argtypes`` (arrays C-contiguous), by the rule above."""
+    out: list[types.Type] = []
+    for ty in argtypes:
+        if isinstance(ty, types.Array):
+            out += [types.CPointer(ty.dtype)] + [types.int64] * ty.ndim
+        elif isinstance(ty, types.Integer):
+            out.append(types.int64)
+        else:
+            out.append(types.float64)
+    return out
+
+
+@intrinsic
+def as_array(typingctx, ptr, shape):
+    """The C-contiguous array of shape ``shape`` (a tuple of integers) at data pointer ``ptr``,
+    borrowed (no owner: ``numba.carray`` does the same, but cannot be used where reference
+    counting is off)."""
+    if not (isinstance(ptr, types.CPointer) and isinstance(shape, types.UniTuple)
+            and isinstance(shape.dtype, types.Integer)):
+        return None
+    nd = len(shape)
+    arrty = types.Array(ptr.dtype, nd, "C")
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(arrty)(context, builder)
+        dims = [context.cast(builder, d, shape.dtype, types.intp) for d in cgutils.unpack_tuple(builder, args[1], nd)]
+        itemsize = context.get_abi_sizeof(context.get_data_type(ptr.dtype))
+        strides = []
+        acc = context.get_constant(types.intp, itemsize)
+        for d in reversed(dims):
+            strides.append(acc)
+            acc = builder.mul(acc, d)
+        strides.reverse()
+        context.populate_array(ary, data=args[0], shape=cgutils.pack_array(builder, dims),
+                               strides=cgutils.pack_array(builder, strides),
+                               itemsize=context.get_constant(types.intp, itemsize), meminfo=None)
+        return ary._getvalue()
+
+    return arrty(ptr, shape), codegen
+
+
+def _same_kind(got: types.Type, want: types.Type) -> bool:
+    if isinstance(want, types.Array):
+        return (isinstance(got, types.Array) and got.dtype == want.dtype and got.ndim == want.ndim
+                and got.layout == "C")
+    if isinstance(want, types.Integer):
+        return isinstance(got, types.Integer)
+    return isinstance(got, types.Float)
+
+
+def c_caller(argtypes: tuple[types.Type, ...]):
+    """An intrinsic ``call(addr, args)`` calling the C function at address ``addr`` (int64) with the
+    tuple ``args`` of the kinds ``argtypes`` (C-contiguous arrays of the same dtype and dimension,
+    integers, floats; anything else is a typing error) in C form; it returns the int64 result."""
+    argtypes = tuple(argtypes)
+
+    def codegen(context, builder, signature, llargs):
+        tup_ty = signature.args[1]
+        vals = []
+        for i, ty in enumerate(tup_ty.types):
+            v = builder.extract_value(llargs[1], i)
+            if isinstance(ty, types.Array):
+                ary = context.make_array(ty)(context, builder, value=v)
+                vals.append(ary.data)
+                vals += cgutils.unpack_tuple(builder, ary.shape, ty.ndim)
+            elif isinstance(ty, types.Integer):
+                vals.append(context.cast(builder, v, ty, types.int64))
+            else:
+                vals.append(context.cast(builder, v, ty, types.float64))
+        fnty = ir.FunctionType(_I64, [v.type for v in vals])
+        fn = builder.inttoptr(_int_arg(context, builder, signature.args[0], llargs[0]), fnty.as_pointer())
+        return builder.call(fn, vals)
+
+    @intrinsic
+    def call(typingctx, addr, args):
+        if (isinstance(addr, types.Integer) and isinstance(args, types.BaseTuple) and len(args) == len(argtypes)
+                and all(_same_kind(g, w) for g, w in zip(args.types, argtypes, strict=True))):
+            return types.int64(addr, args), codegen
+        return None
+
+    return call
 
 
 # ------------------------------------------------------------------ the model functions, by slot

@@ -16,6 +16,9 @@ A compiled model reaches the engine as one int64 array ``md`` (built by
     md[MD_NM]           number of modes
     md[MD_PHASE]        index of the averaging phase state, -1 when none
     md[MD_FLOW] ...     addresses of the model's compiled C functions (signatures below)
+    md[MD_SEGMENT]      address of the engine's own compiled `segment` (a C function, see
+                        :func:`hybavg._engine.kernels.bind`), written before the first kernel call
+                        in this process; 0 until then
     md[MD_HEADER + g]                guard g's mode
     md[MD_HEADER + NG + g]           the mode entered after guard g's reset
     md[MD_HEADER + 2 NG + g]         guard g's direction: +1 rising, -1 falling, 0 either
@@ -50,6 +53,7 @@ MD_GUARD_GRAD = 9
 MD_GUARD_ACTIVE = 10
 MD_RESET = 11
 MD_RESET_JAC = 12
+MD_SEGMENT = 13
 MD_HEADER = 16
 
 #: names of the model functions in the order of their descriptor slots

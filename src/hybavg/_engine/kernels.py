@@ -6,7 +6,9 @@ guard tables and the addresses of its compiled functions (called through
 :mod:`hybavg._engine.calls`).
 
 Entry points for other compiled code (for instance the return maps of :mod:`hybavg._engine.rmap`) are
-:func:`segment`, :func:`make_workspace` (allocate once, reuse for many segments), :func:`dense_eval`,
+:func:`call_segment` (the step loop, compiled once and called through ``md[MD_SEGMENT]``, which
+:func:`bind` fills; Python calls :func:`segment`), :func:`make_workspace` (allocate once, reuse for
+many segments), :func:`dense_eval`,
 :func:`apply_reset`, and the two factors of the event-to-event Jacobian, :func:`saltation` and
 :func:`reset_jacobian_product` (:func:`saltation_jacobian` composes them for Python callers).
 Status codes are the ``SEG_*`` constants, ``info`` slots the ``INFO_*`` constants of the contract.
@@ -24,11 +26,15 @@ quadratic model of each guard along the solution (see `_step_cap`).
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
-from numba import njit
+from numba import cfunc, njit, types
 
 from .calls import (
+    as_array,
+    c_argument_types,
+    c_caller,
     entry_noalloc,
     guard_direction,
     guard_mode,
@@ -82,6 +88,7 @@ from .contract import (
     MD_N,
     MD_NG,
     MD_PHASE,
+    MD_SEGMENT,
     METHOD_DOP853,
     RUN_F_H,
     RUN_F_RATIO,
@@ -1603,10 +1610,13 @@ def _advance(W, D, fsal):
         W[0, i] = W[fsal, i]
 
 
-@entry_noalloc
-def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
-            W, GW, gg, info, out_t, out_y):
+@_inline
+def _segment_body(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+                  W, GW, gg, info, out_t, out_y):
     """Integrate mode m from (t0, W[_Y]) to the first event of its guards, or to t_end.
+
+    Compiled once, as the C function `_segment_c` (see :func:`call_segment`); Python calls it
+    through :func:`segment`.
 
     Parameters (all positional, numba types fixed by the Python wrapper)
     ----------
@@ -1720,6 +1730,86 @@ def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsa
     return _finish(info, code, t, h, nsteps, nrej, nfev, n_out)
 
 
+# ---------------------------------------------------------------------------------------------
+# `segment` is compiled once, as a C function, and called through its address (md[MD_SEGMENT])
+# by run_events, the return-map cycle and Python: linked into each caller instead, its whole call
+# tree was optimised and emitted again in run_events, rm_cycle_ws and rm_batch (about a sixth of
+# the engine's compile). The arrays it takes are C-contiguous (hybavg passes whole work arrays
+# and leading row slices of them); a call with another layout is a typing error.
+# ---------------------------------------------------------------------------------------------
+_F1 = types.float64[::1]
+_F2 = types.float64[:, ::1]
+_I = types.int64
+_F = types.float64
+#: the argument types of `segment` (md, m, t0, t_end, p, rtol, atol, max_step, h_init, method,
+#: nvar, nsamp, max_steps, fresh, W, GW, gg, info, out_t, out_y)
+SEGMENT_ARGS = (types.int64[::1], _I, _F, _F, _F1, _F, _F, _F, _F, _I, _I, _I, _I, _I, _F2, _F2, _F1, _F1, _F1, _F2)
+_call_segment_at = c_caller(SEGMENT_ARGS)
+
+
+def _segment_c(md, nmd, m, t0, t_end, p, n_p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+               W, w0, w1, GW, g0, g1, gg, ngg, info, ninfo, out_t, nt, out_y, y0, y1):
+    """`segment` in C form (arrays as data pointer and shape; see :func:`hybavg._engine.calls.c_caller`)."""
+    return _segment_body(as_array(md, (nmd,)), m, t0, t_end, as_array(p, (n_p,)), rtol, atol, max_step, h_init,
+                         method, nvar, nsamp, max_steps, fresh, as_array(W, (w0, w1)), as_array(GW, (g0, g1)),
+                         as_array(gg, (ngg,)), as_array(info, (ninfo,)), as_array(out_t, (nt,)),
+                         as_array(out_y, (y0, y1)))
+
+
+#: no reference counting (see :mod:`hybavg._engine.calls`): the C form allocates nothing
+_SEGMENT_C_OPTIONS: dict = {"cache": True, "error_model": "numpy", "_nrt": False}
+_segment_lock = threading.Lock()
+_segment_cfunc: list = []
+
+
+def segment_address() -> int:
+    """The address of the compiled `segment` (compiled, or loaded from the cache, on first use)."""
+    if not _segment_cfunc:
+        with _segment_lock:
+            if not _segment_cfunc:
+                sig = types.int64(*c_argument_types(SEGMENT_ARGS))
+                _segment_cfunc.append(cfunc(sig, **_SEGMENT_C_OPTIONS)(_segment_c))
+    return int(_segment_cfunc[0].address)
+
+
+def bind(md: np.ndarray) -> np.ndarray:
+    """Write the address of the compiled `segment` into the model descriptor (md[MD_SEGMENT]) and
+    return md: every kernel that integrates reaches `segment` through it. A read-only md (as
+    :func:`hybavg._codegen.compile_model` makes it) stays read-only."""
+    addr = segment_address()
+    if md[MD_SEGMENT] != addr:
+        ro = not md.flags.writeable
+        if ro:
+            md.flags.writeable = True
+        md[MD_SEGMENT] = addr
+        if ro:
+            md.flags.writeable = False
+    return md
+
+
+@_inline
+def call_segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+                 W, GW, gg, info, out_t, out_y):
+    """`segment` for compiled callers: the one compiled copy, at md[MD_SEGMENT]."""
+    return _call_segment_at(md[MD_SEGMENT], (md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp,
+                                             max_steps, fresh, W, GW, gg, info, out_t, out_y))
+
+
+@entry_noalloc
+def _segment_entry(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+                   W, GW, gg, info, out_t, out_y):
+    return call_segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+                        W, GW, gg, info, out_t, out_y)
+
+
+def segment(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+            W, GW, gg, info, out_t, out_y):
+    """`_segment_body` (its docstring has the parameters and the rules) called from Python; binds md."""
+    bind(md)
+    return _segment_entry(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
+                          W, GW, gg, info, out_t, out_y)
+
+
 @njit(cache=True, error_model="numpy")
 def apply_reset(md, g, x, p, out):
     """out[:N] = R_g(x); returns False when the result is not finite."""
@@ -1827,9 +1917,9 @@ def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_s
         m = ictl[RUN_I_MODE]
         t = fctl[RUN_F_T]
         info[INFO_NOUT] = 0.0
-        code = segment(md, m, t, t_end, p, rtol, atol, max_step, fctl[RUN_F_H], method, zero, nsamp,
-                       max_steps - ictl[RUN_I_NSTEPS], ictl[RUN_I_FRESH], W, GW, gg, info,
-                       out_t[k:k + chunk], out_y[k:k + chunk])
+        code = call_segment(md, m, t, t_end, p, rtol, atol, max_step, fctl[RUN_F_H], method, zero, nsamp,
+                            max_steps - ictl[RUN_I_NSTEPS], ictl[RUN_I_FRESH], W, GW, gg, info,
+                            out_t[k:k + chunk], out_y[k:k + chunk])
         k += int(info[INFO_NOUT])
         ictl[RUN_I_NOUT] = k
         ictl[RUN_I_NSTEPS] += int(info[INFO_NSTEPS])

@@ -93,7 +93,7 @@ from .contract import (
     SEG_T_END,
 )
 from .contract import W_Y as _Y
-from .kernels import _all_finite, make_workspace, reset_jacobian_product, saltation, segment
+from .kernels import _all_finite, call_segment, make_workspace, reset_jacobian_product, saltation
 
 RM_EPS = 2.220446049250313e-16
 RM_NSAMP = 4         # interpolant samples per step scanned for guard crossings (engine default)
@@ -215,9 +215,9 @@ def _flow_segment(md, m, t, p, icfg, fcfg, want_jac, n, nc, nsteps, x, X, ws):
             for j in range(nc):
                 W[_Y, n * (1 + j) + i] = X[i, j]
     sinfo[INFO_NOUT] = 0.0
-    code = segment(md, m, t, fcfg[RM_F_MAXTIME], p, fcfg[RM_F_RTOL], fcfg[RM_F_ATOL], fcfg[RM_F_MAXSTEP], -1.0,
-                   zero + METHOD_DOP853, nvar, zero + RM_NSAMP, icfg[RM_I_MAXSTEPS] - nsteps, int(nc >= 0),
-                   W, GW, gg, sinfo, out_t, out_y)
+    code = call_segment(md, m, t, fcfg[RM_F_MAXTIME], p, fcfg[RM_F_RTOL], fcfg[RM_F_ATOL], fcfg[RM_F_MAXSTEP],
+                        -1.0, zero + METHOD_DOP853, nvar, zero + RM_NSAMP, icfg[RM_I_MAXSTEPS] - nsteps,
+                        int(nc >= 0), W, GW, gg, sinfo, out_t, out_y)
     for i in range(n):
         x[i] = W[_Y, i]
     return code
