@@ -130,6 +130,13 @@ def cache_root() -> Path:
         return _root
 
 
+def is_persistent() -> bool:
+    """Whether this process's cache directory is the configured one, kept across processes (not a
+    private temporary one, see :func:`cache_root`)."""
+    wanted = _configured()
+    return wanted is not None and cache_root() == wanted.resolve()
+
+
 def models_dir() -> Path:
     """Directory of the generated model modules and their Numba caches."""
     d = cache_root() / "models"

@@ -393,6 +393,18 @@ def hopper_claims(system: HybridSystem, rep: AveragingReport, exp: HopperExperim
 
 
 # ====================================================================== building
+def _compile_models(system: HybridSystem) -> None:
+    """Compile (or load) the functions of every model the report integrates, before anything needs
+    the engine: while the engine's first compile runs in another process (``hybavg report``), these
+    compiles overlap it instead of following it. Each is kept for the process (by content)."""
+    from ._codegen import compile_model
+    from .model.files import load_model
+
+    compile_model(system)
+    if is_paper_hopper(system):
+        compile_model(load_model("hopper-physical"))
+
+
 def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | None = None,
                  params: Mapping[str, float] | None = None,
                  progress: Callable[[str], None] | None = None) -> ModelReport:
@@ -428,6 +440,9 @@ def build_report(model: HybridSystem | str, *, eps_values: Sequence[float] | Non
         say(f"hybavg report: {name} ...")
         return time.perf_counter()
 
+    t0 = stage("the models' compiled functions")
+    _compile_models(system)
+    timings["model functions"] = time.perf_counter() - t0
     t0 = stage(f"Def. 1, f_bar, DR_bar, Thm. 1 and Cor. 1 for {system.name}")
     rep = analyze(system)
     timings["analysis"] = time.perf_counter() - t0
@@ -542,6 +557,23 @@ def _stamp(fig: Figure, rep: AveragingReport) -> None:
     note = _failure_note(rep)
     if note:
         fig.text(0.5, 0.995, note, ha="center", va="top", color="#b00000", fontsize=8, wrap=True)
+
+
+def warm_figures() -> None:
+    """Do matplotlib's one-time work (its imports, the font cache, the fonts and the mathtext parser
+    loaded by the first drawing, the PNG and PDF writers) now, on a figure that is thrown away: a
+    caller that waits for something else meanwhile (the engine's first compile) takes it off the
+    time to its first report."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2.0, 1.5))
+    ax = fig.subplots()
+    ax.loglog([1e-2, 1e-1], [1e-4, 1e-2], "o-", label=r"$\varepsilon^2$")
+    ax.set_title("warm-up")
+    ax.set_xlabel(r"$\varepsilon$")
+    ax.legend(fontsize="small")
+    for fmt in ("png", "pdf"):
+        fig.savefig(io.BytesIO(), format=fmt, dpi=FIGURE_DPI)
 
 
 def figure_convergence(cmp: Comparison, rep: AveragingReport) -> Figure:

@@ -55,8 +55,9 @@ def run_report(args: argparse.Namespace) -> int:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    from .._engine.warmup import compile_in_background
     from ..model.files import load_model
-    from ..report import build_report, write_report
+    from ..report import build_report, warm_figures, write_report
     from .analyze import _eps_list
     from .common import parse_assignments, print_json
 
@@ -68,8 +69,19 @@ def run_report(args: argparse.Namespace) -> int:
     system = load_model(args.model, **parse_assignments(args.param))
     name = os.path.splitext(os.path.basename(str(args.model)))[0]
     out = args.out or f"report-{name}"
-    rep = build_report(system, eps_values=eps, progress=say)
-    written = write_report(rep, out, progress=say)
+    # On first use the engine compiles in a second process while this one does the symbolic
+    # analysis, builds the model's functions and readies matplotlib (hybavg._engine.warmup).
+    compiling = compile_in_background()
+    if compiling is not None:
+        say("hybavg report: compiling the engine in the background (once per installation) ...")
+        warm_figures()
+    try:
+        rep = build_report(system, eps_values=eps, progress=say)
+        written = write_report(rep, out, progress=say)
+    finally:
+        if compiling is not None and compiling.poll() is None:  # the engine was never needed
+            compiling.terminate()
+            compiling.wait()
     say(f"hybavg report: done, {len(written)} files in {out}")
     if args.json:
         print_json(rep.to_dict())
