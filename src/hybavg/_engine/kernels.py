@@ -593,22 +593,36 @@ def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
 
 @_inner
 def _dense_rows(W, h, lo, hi, method):
+    """The dense-output coefficients W[_F0 ..] of components lo..hi-1 of the accepted step.
+
+    DOP853's four higher rows are written out (only K_0 and K_5 .. K_15 have nonzero weights in
+    _D8_D) and summed in a register, in the order of the weights and from 0.0 as the loop over the
+    tableau summed them in W (so the same bits): the loop, adding into W[_F0 + 3 + r, i] one weight
+    at a time, waited on a store and a load per term and took about a fifth of an event loop."""
     if method == METHOD_DOP853:
+        Dd = _D8_D  # one reference to the global tableau (Numba embeds a copy at every reference)
         for i in range(lo, hi):
             dy = W[_YNEW, i] - W[_Y, i]
             W[_F0, i] = dy
             W[_F0 + 1, i] = h * W[0, i] - dy
             W[_F0 + 2, i] = 2.0 * dy - h * (W[12, i] + W[0, i])
-        for r in range(4):
-            for i in range(lo, hi):
-                W[_F0 + 3 + r, i] = 0.0
-            for j in range(16):
-                c = _D8_D[r, j]
-                if c != 0.0:
-                    for i in range(lo, hi):
-                        W[_F0 + 3 + r, i] += c * W[j, i]
-            for i in range(lo, hi):
-                W[_F0 + 3 + r, i] *= h
+            k0 = W[0, i]
+            k5 = W[5, i]
+            k6 = W[6, i]
+            k7 = W[7, i]
+            k8 = W[8, i]
+            k9 = W[9, i]
+            k10 = W[10, i]
+            k11 = W[11, i]
+            k12 = W[12, i]
+            k13 = W[13, i]
+            k14 = W[14, i]
+            k15 = W[15, i]
+            for r in range(4):
+                acc = (0.0 + Dd[r, 0] * k0 + Dd[r, 5] * k5 + Dd[r, 6] * k6 + Dd[r, 7] * k7 + Dd[r, 8] * k8 +
+                       Dd[r, 9] * k9 + Dd[r, 10] * k10 + Dd[r, 11] * k11 + Dd[r, 12] * k12 + Dd[r, 13] * k13 +
+                       Dd[r, 14] * k14 + Dd[r, 15] * k15)
+                W[_F0 + 3 + r, i] = acc * h
         return
     for i in range(lo, hi):
         dy = W[_YNEW, i] - W[_Y, i]
@@ -638,9 +652,24 @@ def _dense_coefficients(md, method, m, h, p, nvar, W, D):
     return 4, 0
 
 
-@_inner
-def dense_eval(W, nf, theta, n):
-    """W[_YS, :n] = interpolant of the last accepted step at theta in [0, 1]."""
+@_inline
+def _interp(W, nf, theta, n):
+    """W[_YS, :n] = interpolant of the last accepted step at theta (the nested form of
+    `_dense_coefficients`). DOP853's seven coefficients are written out: the same operations in the
+    same order as the loop over them (from acc = 0.0, so the same bits), without the loop's
+    run-time length and parity test, which cost about a tenth of an event loop."""
+    if nf == 7:
+        s = 1.0 - theta
+        for i in range(n):
+            acc = (0.0 + W[_F0 + 6, i]) * theta
+            acc = (acc + W[_F0 + 5, i]) * s
+            acc = (acc + W[_F0 + 4, i]) * theta
+            acc = (acc + W[_F0 + 3, i]) * s
+            acc = (acc + W[_F0 + 2, i]) * theta
+            acc = (acc + W[_F0 + 1, i]) * s
+            acc = (acc + W[_F0, i]) * theta
+            W[_YS, i] = W[_Y, i] + acc
+        return
     for i in range(n):
         acc = 0.0
         for r in range(nf - 1, -1, -1):
@@ -649,6 +678,12 @@ def dense_eval(W, nf, theta, n):
             else:
                 acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
         W[_YS, i] = W[_Y, i] + acc
+
+
+@_inner
+def dense_eval(W, nf, theta, n):
+    """W[_YS, :n] = interpolant of the last accepted step at theta in [0, 1]."""
+    _interp(W, nf, theta, n)
 
 
 @_inner
@@ -786,15 +821,7 @@ def _gamma_at(md, g, W, nf, theta, p):
         for i in range(N):
             W[_YS, i] = W[_YNEW, i]
     else:
-        # dense_eval written out: one call less on the hot path
-        for i in range(N):
-            acc = 0.0
-            for r in range(nf - 1, -1, -1):
-                if r % 2 == 0:
-                    acc = (acc + W[_F0 + r, i]) * theta
-                else:
-                    acc = (acc + W[_F0 + r, i]) * (1.0 - theta)
-            W[_YS, i] = W[_Y, i] + acc
+        _interp(W, nf, theta, N)  # dense_eval inlined: one call less on the hot path
     return mf_guard_at(md, g, W, _YS * W.shape[1], p)
 
 
@@ -1111,8 +1138,9 @@ def _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noi
 
 
 @_inner
-def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_theta):
-    """Look for the first event of guard g inside the accepted step.
+def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gend, gdot_end, rtol, atol, tol_theta):
+    """Look for the first event of guard g inside the accepted step (gend, gdot_end: gamma and its
+    rate at the step's end, already evaluated by the caller).
 
     Returns (kind, theta, new_sign): kind 0 nothing, 1 event, 2 grazing; new_sign is the guard's
     reference sign at the end of the step when nothing happened.
@@ -1124,7 +1152,12 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gdot_end, rtol, atol, tol_
     have_last = s_ref != 0.0 and abs(f_last) > noise and _sign(f_last) == s_ref
     for j in range(1, nsamp + 1):
         th = j / nsamp
-        fj = _gamma_at(md, g, W, nf, th, p)
+        if j == nsamp:
+            # the last sample is the step's end (theta = 1: the new state itself), whose guard
+            # value the caller has: the same bits as evaluating it again
+            fj = gend
+        else:
+            fj = _gamma_at(md, g, W, nf, th, p)
         if not math.isfinite(fj) or abs(fj) <= noise:
             continue
         sj = _sign(fj)
@@ -1517,7 +1550,8 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
                 # dense output only for a guard that may cross or touch zero in this step
                 nf, k = _dense_coefficients(md, method, m, hh, p, nvar, W, D)
                 nfev += k
-            kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, rate_end, rtol, atol, tol_theta)
+            kind, th, ns = _scan_guard(md, g, W, nf, nsamp, hh, t, p, GW, gg, gend, rate_end, rtol, atol,
+                                       tol_theta)
         if kind != 0 and th < ev_theta:
             ev_kind = kind
             ev_theta = th
