@@ -1573,14 +1573,15 @@ def _phase_rate_stop(ph, method, W, nst, nf, lim, t, hh, info):
     C8 = _D8_C
     C5 = _D5_C
     bad = -1
+    # the rate's sign first: it is almost always positive, and the node c_s (a load from the
+    # tableau, chosen by the method) is then not needed (the same test, run every step)
     for s in range(nst + 1):
-        c_s = C8[s] if method == METHOD_DOP853 else C5[s]
-        if c_s <= lim and not W[s, ph] > 0.0:
+        if not W[s, ph] > 0.0 and (C8[s] if method == METHOD_DOP853 else C5[s]) <= lim:
             bad = s
             break
     if bad < 0 and method == METHOD_DOP853 and nf > 0:
         for s in range(13, 16):
-            if C8[s] <= lim and not W[s, ph] > 0.0:
+            if not W[s, ph] > 0.0 and C8[s] <= lim:
                 bad = s
                 break
     if bad < 0:
