@@ -3,8 +3,8 @@
 The engine is compiled by Numba on the first call of each entry point with a cache miss and then
 loaded from hybavg's cache (:mod:`hybavg._cache`). :func:`ensure_engine` runs once per process
 before the first kernel call: when the engine's cache directory has no completion marker, it
-announces the one-time compile on the ``hybavg`` logger (INFO), calls every entry point with the
-argument types the library uses (on a small built-in model), writes the marker and reports the
+announces the one-time compile on the ``hybavg`` logger (INFO), compiles every entry point for
+the argument types the library passes (no model is involved), writes the marker and reports the
 elapsed time. With a progress bar (tqdm) when ``progress`` is true and stderr is a terminal.
 
 One process compiles at a time: the compile holds a lock in the engine's cache directory, and a
@@ -25,8 +25,6 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
-
 logger = logging.getLogger("hybavg")
 
 _lock = threading.Lock()
@@ -35,59 +33,42 @@ _done = False
 _MARKER = "engine.compiled"
 _LOCK_FILE = "compile.lock"
 
-# A two-state averageable model with one guard and a region: every kernel path a model can take
-# (variational columns, regions, phase-rate checks) is compiled by running it.
-_WARMUP_MODEL = {
-    "name": "hybavg-warmup",
-    "states": ["psi", "a"],
-    "params": {"eps": 0.1},
-    "flow": {"psi": "1 + eps*a*sin(psi)", "a": "eps*(1 - a)*cos(psi)**2"},
-    "guards": [{"name": "turn", "expr": "psi - 2*pi", "direction": "rising", "where": ["a > 0"],
-                "reset": {"psi": "0", "a": "a"}}],
-    "averaging": {"phase": "psi", "slow": ["a"], "eps": "eps", "fixed_point": {"psi": "2*pi", "a": "1"}},
-}
-
 
 def _stages():
-    """(label, function) for each group of entry points, in the order they are compiled."""
-    from .._codegen import compile_model
-    from ..model import hybrid_system
-    from ..return_map import return_map
-    from ..simulate import simulate
+    """(label, function) for each group of entry points, in the order they are compiled.
 
-    system = hybrid_system(**_WARMUP_MODEL)  # type: ignore[arg-type]
+    Each entry point is compiled for the one signature every library path passes it (the arrays
+    C-contiguous and writable, the model descriptor ``md`` read-only; floats float64, counts int64;
+    tests/engine/test_engine_specialisations.py checks that the library adds no other): no model is
+    needed, so neither SymPy nor a model's own compile is on the way to the engine."""
+    from numba import types
 
-    def simulation() -> None:
-        simulate(system, {"psi": 0.0, "a": 0.5}, t_max=7.0)
-        simulate(system, {"psi": 0.0, "a": 0.5}, t_max=1.0, method="RK45")
+    from . import calls, kernels, rmap
+
+    md = types.Array(types.int64, 1, "C", readonly=True)
+    f1, f2, f3, i1 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1], types.int64[::1]
+    f, i, b = types.float64, types.int64, types.boolean
+
+    def compile_all(pairs) -> None:
+        for dispatcher, sig in pairs:
+            dispatcher.compile(sig)
 
     def model_functions() -> None:
-        c = compile_model(system)
-        f = c.functions
-        x = np.array([1.0, 0.5])
-        out = np.empty(2)
-        J = np.empty((2, 2))
-        p = c.params_array()
-        f.flow(0, x, p, out)
-        f.flow_jac(0, x, p, J)
-        f.flow_var(0, np.zeros(4), p, np.empty(4), 1)
-        f.guard(0, x, p)
-        f.guard_grad(0, x, p, out)
-        f.guard_active(0, x, p)
-        f.reset(0, x, p, out)
-        f.reset_jac(0, x, p, J)
-        from . import kernels
+        # the model functions as Python calls them (CompiledModel.functions), and the saltation
+        compile_all([(calls.mf_flow, (md, i, f1, f1, f1)), (calls.mf_flow_jac, (md, i, f1, f1, f2)),
+                     (calls.mf_flow_var, (md, i, f1, f1, f1, i)), (calls.mf_guard, (md, i, f1, f1)),
+                     (calls.mf_guard_grad, (md, i, f1, f1, f1)), (calls.mf_guard_active, (md, i, f1, f1)),
+                     (calls.mf_reset, (md, i, f1, f1, f1)), (calls.mf_reset_jac, (md, i, f1, f1, f2)),
+                     (kernels.saltation_jacobian, (md, i, i, f1, f2, f1, f2)), (kernels.make_workspace, (md, i))])
 
-        kernels.saltation_jacobian(c.md, 0, 0, x, np.eye(2), c.kernel_params(p), J)
+    def simulation() -> None:
+        kernels.segment_address()  # the step loop, a C function of its own
+        compile_all([(kernels.run_events, (md, f, f1, f, f, f, f, i, i, i, f2, f2, f1, f1, f1, f2, i1, i1, f1, i1,
+                                           f2, f2, i1, f1))])
 
     def return_maps() -> None:
         # every return-map path (P, DP, Newton, batches) is one compiled entry point: rm_batch
-        P = return_map(system)
-        P(np.array([0.9]))
-        P.jacobian(np.array([0.9]))
-        P.fixed_point()
-        P.batch(np.array([[0.9], [1.1]]), jacobian=True, workers=1)
-        P.fixed_point_batch(np.array([[0.9], [1.1]]), workers=1)
+        compile_all([(rmap.rm_batch, (md, i, f2, f2, i1, f1, f1, b, f, i, f2, f3, f2, f2, i1, i, i))])
 
     return [("model calls", model_functions), ("flow and events", simulation), ("return maps", return_maps)]
 

@@ -65,17 +65,18 @@ def run_report(args: argparse.Namespace) -> int:
         if not getattr(args, "quiet", False):
             print(msg, file=sys.stderr, flush=True)
 
-    eps = _eps_list(args.eps)
-    system = load_model(args.model, **parse_assignments(args.param))
-    name = os.path.splitext(os.path.basename(str(args.model)))[0]
-    out = args.out or f"report-{name}"
-    # On first use the engine compiles in a second process while this one does the symbolic
-    # analysis, builds the model's functions and readies matplotlib (hybavg._engine.warmup).
+    # On first use the engine compiles in a second process while this one reads the model, builds
+    # its functions, does the symbolic analysis and readies matplotlib (hybavg._engine.warmup).
     compiling = compile_in_background()
     if compiling is not None:
         say("hybavg report: compiling the engine in the background (once per installation) ...")
-        warm_figures()
     try:
+        eps = _eps_list(args.eps)
+        system = load_model(args.model, **parse_assignments(args.param))
+        name = os.path.splitext(os.path.basename(str(args.model)))[0]
+        out = args.out or f"report-{name}"
+        if compiling is not None:
+            warm_figures()
         rep = build_report(system, eps_values=eps, progress=say)
         written = write_report(rep, out, progress=say)
     finally:
