@@ -1,11 +1,11 @@
 """Shared test configuration: deterministic hypothesis, Agg backend, a per-run model cache, and the
-engine compiled once before the first test (by one process: see :func:`compiled_engine`)."""
+engine compiled once before the first test (by one process: see :func:`_compile_engine`)."""
 
 from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import matplotlib
 import pytest
@@ -40,31 +40,104 @@ def _engine_lock() -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compiled_engine() -> None:
-    """Compile (or load) the engine once, before the first test, so that no test's time or log
-    records include the one-time engine compile.
+# `ready`: the engine is compiled or loaded in this process; `held`: this process holds the lock.
+_state = {"ready": False, "held": False}
+
+
+def _locked_ensure_engine(ensure_engine: Callable[..., None]) -> Callable[..., None]:
+    """``ensure_engine`` that compiles (or loads) the engine under the file lock on its first call in
+    this process. Every library path into the engine calls ``ensure_engine`` first, so a test that
+    reaches the engine without having asked for it (a file wrongly listed in ``_ENGINE_FREE``) waits
+    for the other process's compile, or compiles under the lock itself, rather than compiling it at the
+    same time. The nested calls the warm-up makes through the library while it holds the lock go
+    straight through (taking the lock again from this process would wait for ever)."""
+
+    def locked(*args: object, **kwargs: object) -> None:
+        if _state["ready"] or _state["held"]:
+            ensure_engine(*args, **kwargs)
+            return
+        with _engine_lock():
+            _state["held"] = True
+            try:
+                ensure_engine(*args, **kwargs)
+            finally:
+                _state["held"] = False
+        _state["ready"] = True
+
+    return locked
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    from hybavg._engine import warmup
+
+    warmup.ensure_engine = _locked_ensure_engine(warmup.ensure_engine)  # type: ignore[method-assign]
+
+
+def _compile_engine() -> None:
+    """Compile (or load) the engine, once per process, before the first test that needs it, so that no
+    test's time or log records include the one-time engine compile (it is the setup of that test).
 
     With xdist every worker is a process of its own and would compile the whole engine at the same
     time as the others (twice the CPU for the same cache files). The first worker to take the lock
     compiles; the others wait for it and then find the engine in the cache.
     """
-    from hybavg._engine.warmup import ensure_engine
+    from hybavg._engine import warmup
 
-    with _engine_lock():
-        ensure_engine()
+    warmup.ensure_engine()
+
+
+# Files none of whose tests run the engine (pure SymPy, the model-file parser, documentation and
+# argument checks: checked by recording every call of ensure_engine while they ran). Their tests
+# do not wait for the engine: while one worker compiles it on a cold cache, the other runs these
+# (they are handed out first, see below). A file listed here by mistake is still correct, only
+# slower: its first call into the engine waits for the compile (see _locked_ensure_engine). A test
+# here must not start a process that runs the engine: that process would compile it on its own.
+_ENGINE_FREE = frozenset({
+    "tests/model/test_fuzz_model_files.py",
+    "tests/model/test_hardening_input.py",
+    "tests/model/test_model.py",
+    "tests/model/test_modelwriter.py",
+    "tests/model/test_parser.py",
+    "tests/model/test_parser_fuzz.py",
+    "tests/model/test_parser_fuzz_regressions.py",
+    "tests/model/test_system_helpers.py",
+    "tests/project/test_citations.py",
+    "tests/project/test_docstrings.py",
+    "tests/project/test_result_classes.py",
+    "tests/averaging/test_stability_units.py",
+    "tests/averaging/test_compare_pairing.py",
+    "tests/averaging/test_compare_slope.py",
+    "tests/averaging/test_averaging_package.py",
+    "tests/report/test_html.py",
+    "tests/cli/test_errors.py",
+})
+
+
+def _needs_engine(nodeid: str) -> bool:
+    return nodeid.split("::", 1)[0] not in _ENGINE_FREE
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """The engine before every test outside _ENGINE_FREE, and before its module's fixtures (some
+    call the kernels directly, not through the library)."""
+    if _needs_engine(item.nodeid):
+        _compile_engine()
 
 
 # ---------------------------------------------------------------------------------- xdist scheduling
-# `--dist loadfile` sends whole files to workers, so that a module fixture is computed once. Two changes
-# to it, both for the wall time of a run on few cores:
+# `--dist loadfile` sends whole files to workers, so that a module fixture is computed once. Three changes
+# to it, all for the wall time of a run on few cores:
 #
 # * files that share per-process results form one unit: the derive tests meet the same SymPy
 #   derivations and simplifications (remembered per process by hybavg.derive) in three files;
 # * units are handed out costliest first (CPU seconds of a warm run, below; the other files after them,
 #   in collection order), so that the run does not end with one worker on a long file while the
 #   other idles. xdist's own order (most tests first) puts a file of 180 quick tests before one of 32
-#   slow ones.
+#   slow ones;
+# * but the engine-free units (_ENGINE_FREE) right after the first unit: on a cold cache the first
+#   worker compiles the engine for that unit while the others run these instead of waiting for it
+#   (xdist gives each worker one unit to start with, and the next when it is nearly done).
 _GROUPS = {
     "tests/studies/test_derive.py": "derive",
     "tests/studies/test_derive_numeric_fold.py": "derive",
@@ -96,10 +169,24 @@ def _unit(nodeid: str) -> str:
     return _GROUPS.get(path, path)
 
 
+def _engine_free_unit(paths: set[str]) -> bool:
+    return all(p in _ENGINE_FREE for p in paths)
+
+
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
     """Items in the order their units are handed out (see above); within a file, as written."""
     rank = {u: i for i, u in enumerate(_COSTLIEST_FIRST)}
-    order = {id(it): (rank.get(_unit(it.nodeid), len(rank)), k) for k, it in enumerate(items)}
+    paths: dict[str, set[str]] = {}
+    for it in items:
+        paths.setdefault(_unit(it.nodeid), set()).add(it.nodeid.split("::", 1)[0])
+    first_seen = {u: k for k, u in enumerate(paths)}
+    by_cost = sorted(paths, key=lambda u: (rank.get(u, len(rank)), first_seen[u]))
+    free = [u for u in by_cost if _engine_free_unit(paths[u])]
+    engine = [u for u in by_cost if not _engine_free_unit(paths[u])]
+    # the costliest unit that needs the engine first (its worker compiles the engine on a cold cache),
+    # then every engine-free unit (for the other workers meanwhile), then the rest, costliest first
+    position = {u: i for i, u in enumerate(engine[:1] + free + engine[1:])}
+    order = {id(it): (position[_unit(it.nodeid)], k) for k, it in enumerate(items)}
     items.sort(key=lambda it: order[id(it)])
 
 
