@@ -86,8 +86,9 @@ def _compile_engine() -> None:
     warmup.ensure_engine()
 
 
-# Files none of whose tests run the engine (pure SymPy, the model-file parser, documentation and
-# argument checks: checked by recording every call of ensure_engine while they ran). Their tests
+# Files none of whose tests run the engine (pure SymPy, the model-file parser, documentation checks:
+# checked by recording every call of ensure_engine while each file ran alone in a new process; in one
+# process with other files a result remembered from an earlier file hides the call). Their tests
 # do not wait for the engine: while one worker compiles it on a cold cache, the other runs these
 # (they are handed out first, see below). A file listed here by mistake is still correct, only
 # slower: its first call into the engine waits for the compile (see _locked_ensure_engine). A test
@@ -103,13 +104,11 @@ _ENGINE_FREE = frozenset({
     "tests/model/test_system_helpers.py",
     "tests/project/test_citations.py",
     "tests/project/test_docstrings.py",
-    "tests/project/test_result_classes.py",
+    "tests/averaging/test_averaging.py",
+    "tests/averaging/test_averaging_models.py",
     "tests/averaging/test_stability_units.py",
     "tests/averaging/test_compare_pairing.py",
     "tests/averaging/test_compare_slope.py",
-    "tests/averaging/test_averaging_package.py",
-    "tests/report/test_html.py",
-    "tests/cli/test_errors.py",
 })
 
 
