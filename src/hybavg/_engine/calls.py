@@ -206,16 +206,30 @@ def c_argument_types(argtypes: tuple[types.Type, ...]) -> list[types.Type]:
     return out
 
 
+def _array_view(ptr, shape, readonly: bool):
+    if not (isinstance(ptr, types.CPointer) and isinstance(shape, types.UniTuple)
+            and isinstance(shape.dtype, types.Integer)):
+        return None
+    return _view_codegen(ptr, shape, types.Array(ptr.dtype, len(shape), "C", readonly=readonly))
+
+
 @intrinsic
 def as_array(typingctx, ptr, shape):
     """The C-contiguous array of shape ``shape`` (a tuple of integers) at data pointer ``ptr``,
     borrowed (no owner: ``numba.carray`` does the same, but cannot be used where reference
     counting is off)."""
-    if not (isinstance(ptr, types.CPointer) and isinstance(shape, types.UniTuple)
-            and isinstance(shape.dtype, types.Integer)):
-        return None
+    return _array_view(ptr, shape, False)
+
+
+@intrinsic
+def as_readonly_array(typingctx, ptr, shape):
+    """`as_array` typed read-only: hybavg passes the model descriptor read-only everywhere, so that
+    each kernel taking it keeps one specialisation."""
+    return _array_view(ptr, shape, True)
+
+
+def _view_codegen(ptr, shape, arrty):
     nd = len(shape)
-    arrty = types.Array(ptr.dtype, nd, "C")
 
     def codegen(context, builder, signature, args):
         ary = context.make_array(arrty)(context, builder)

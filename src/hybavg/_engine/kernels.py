@@ -33,6 +33,7 @@ from numba import cfunc, njit, types
 
 from .calls import (
     as_array,
+    as_readonly_array,
     c_argument_types,
     c_caller,
     entry_noalloc,
@@ -432,52 +433,53 @@ def _stages_d8(md, m, h, p, nvar, W, D):
     """
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
+    z = D - D  # run-time 0: rhs's row arguments as int64, not one Literal[int] specialisation each
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[1, 0] * W[0, i])
-    rhs(md, m, W, _YTMP, p, nvar, 1)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 1)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[2, 0] * W[0, i] + A[2, 1] * W[1, i])
-    rhs(md, m, W, _YTMP, p, nvar, 2)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 2)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[3, 0] * W[0, i] + A[3, 2] * W[2, i])
-    rhs(md, m, W, _YTMP, p, nvar, 3)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 3)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[4, 0] * W[0, i] + A[4, 2] * W[2, i] + A[4, 3] * W[3, i])
-    rhs(md, m, W, _YTMP, p, nvar, 4)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 4)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[5, 0] * W[0, i] + A[5, 3] * W[3, i] + A[5, 4] * W[4, i])
-    rhs(md, m, W, _YTMP, p, nvar, 5)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 5)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[6, 0] * W[0, i] + A[6, 3] * W[3, i] + A[6, 4] * W[4, i] +
             A[6, 5] * W[5, i])
-    rhs(md, m, W, _YTMP, p, nvar, 6)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 6)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[7, 0] * W[0, i] + A[7, 3] * W[3, i] + A[7, 4] * W[4, i] +
             A[7, 5] * W[5, i] + A[7, 6] * W[6, i])
-    rhs(md, m, W, _YTMP, p, nvar, 7)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 7)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[8, 0] * W[0, i] + A[8, 3] * W[3, i] + A[8, 4] * W[4, i] +
             A[8, 5] * W[5, i] + A[8, 6] * W[6, i] + A[8, 7] * W[7, i])
-    rhs(md, m, W, _YTMP, p, nvar, 8)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 8)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[9, 0] * W[0, i] + A[9, 3] * W[3, i] + A[9, 4] * W[4, i] +
             A[9, 5] * W[5, i] + A[9, 6] * W[6, i] + A[9, 7] * W[7, i] + A[9, 8] * W[8, i])
-    rhs(md, m, W, _YTMP, p, nvar, 9)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 9)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[10, 0] * W[0, i] + A[10, 3] * W[3, i] + A[10, 4] * W[4, i] +
             A[10, 5] * W[5, i] + A[10, 6] * W[6, i] + A[10, 7] * W[7, i] + A[10, 8] * W[8, i] +
             A[10, 9] * W[9, i])
-    rhs(md, m, W, _YTMP, p, nvar, 10)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 10)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[11, 0] * W[0, i] + A[11, 3] * W[3, i] + A[11, 4] * W[4, i] +
             A[11, 5] * W[5, i] + A[11, 6] * W[6, i] + A[11, 7] * W[7, i] + A[11, 8] * W[8, i] +
             A[11, 9] * W[9, i] + A[11, 10] * W[10, i])
-    rhs(md, m, W, _YTMP, p, nvar, 11)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 11)
     for i in range(D):
         W[_YNEW, i] = W[_Y, i] + h * (A[12, 0] * W[0, i] + A[12, 5] * W[5, i] + A[12, 6] * W[6, i] +
             A[12, 7] * W[7, i] + A[12, 8] * W[8, i] + A[12, 9] * W[9, i] +
             A[12, 10] * W[10, i] + A[12, 11] * W[11, i])
-    rhs(md, m, W, _YNEW, p, nvar, 12)
+    rhs(md, m, W, z + _YNEW, p, nvar, z + 12)
 
 
 
@@ -486,21 +488,22 @@ def _extra_stages_d8(md, m, h, p, nvar, W, D):
     """The three extra DOP853 stages 13..15 of the dense output (D = N + N*nvar with the variational eq.)"""
     # one reference to each global tableau (Numba embeds a copy of a global array at every reference)
     A = _D8_A
+    z = D - D  # run-time 0: rhs's row arguments as int64, not one Literal[int] specialisation each
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[13, 0] * W[0, i] + A[13, 6] * W[6, i] + A[13, 7] * W[7, i] +
             A[13, 8] * W[8, i] + A[13, 9] * W[9, i] + A[13, 10] * W[10, i] +
             A[13, 11] * W[11, i] + A[13, 12] * W[12, i])
-    rhs(md, m, W, _YTMP, p, nvar, 13)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 13)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[14, 0] * W[0, i] + A[14, 5] * W[5, i] + A[14, 6] * W[6, i] +
             A[14, 7] * W[7, i] + A[14, 10] * W[10, i] + A[14, 11] * W[11, i] +
             A[14, 12] * W[12, i] + A[14, 13] * W[13, i])
-    rhs(md, m, W, _YTMP, p, nvar, 14)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 14)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h * (A[15, 0] * W[0, i] + A[15, 5] * W[5, i] + A[15, 6] * W[6, i] +
             A[15, 7] * W[7, i] + A[15, 8] * W[8, i] + A[15, 12] * W[12, i] +
             A[15, 13] * W[13, i] + A[15, 14] * W[14, i])
-    rhs(md, m, W, _YTMP, p, nvar, 15)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 15)
 
 
 
@@ -764,7 +767,8 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
     h0 = min(h0, t_span)
     for i in range(D):
         W[_YTMP, i] = W[_Y, i] + h0 * W[0, i]
-    rhs(md, m, W, _YTMP, p, nvar, 1)
+    z = D - D  # run-time 0 (see _stages_d8)
+    rhs(md, m, W, z + _YTMP, p, nvar, z + 1)
     d2 = 0.0
     for i in range(D):
         sc = atol + abs(W[_Y, i]) * rtol
@@ -1702,7 +1706,7 @@ def _segment_body(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nva
     info[INFO_AUX_T] = t0
     zero = nvar - nvar  # run-time 0 (a literal would give the helpers a second specialisation)
 
-    rhs(md, m, W, _Y, p, nvar, 0)
+    rhs(md, m, W, zero + _Y, p, nvar, zero)
     code = _start_status(md, W, D, t0, info)
     if code >= 0:
         return _finish(info, code, t0, h_init, zero, zero, zero + 1, n_out)
@@ -1785,7 +1789,7 @@ _call_segment_at = c_caller(SEGMENT_ARGS)
 def _segment_c(md, nmd, m, t0, t_end, p, n_p, rtol, atol, max_step, h_init, method, nvar, nsamp, max_steps, fresh,
                W, w0, w1, GW, g0, g1, gg, ngg, info, ninfo, out_t, nt, out_y, y0, y1):
     """`segment` in C form (arrays as data pointer and shape; see :func:`hybavg._engine.calls.c_caller`)."""
-    return _segment_body(as_array(md, (nmd,)), m, t0, t_end, as_array(p, (n_p,)), rtol, atol, max_step, h_init,
+    return _segment_body(as_readonly_array(md, (nmd,)), m, t0, t_end, as_array(p, (n_p,)), rtol, atol, max_step, h_init,
                          method, nvar, nsamp, max_steps, fresh, as_array(W, (w0, w1)), as_array(GW, (g0, g1)),
                          as_array(gg, (ngg,)), as_array(info, (ninfo,)), as_array(out_t, (nt,)),
                          as_array(out_y, (y0, y1)))

@@ -7,10 +7,12 @@ announces the one-time compile on the ``hybavg`` logger (INFO), compiles every e
 the argument types the library passes (no model is involved), writes the marker and reports the
 elapsed time. With a progress bar (tqdm) when ``progress`` is true and stderr is a terminal.
 
-One process compiles at a time: the compile holds a lock in the engine's cache directory, and a
-process that needs the engine meanwhile waits for it (and says so), then loads what the other
-compiled. :func:`compile_in_background` starts the compile in a separate process, so that a caller
-with engine-free work to do first (``hybavg report``) overlaps the two.
+The compile is in stages (``_stages``), each compiled by one process at a time: a stage's compile
+holds a lock in the engine's cache directory, and a process that needs the engine meanwhile
+compiles the stages nobody holds and then waits for the others (and says so), loading what the
+others compiled. :func:`compile_in_background` starts two processes taking the stages from both
+ends, so that the compile uses two cores and a caller with engine-free work to do first
+(``hybavg report``) overlaps it with that work.
 """
 
 from __future__ import annotations
@@ -31,7 +33,6 @@ _lock = threading.Lock()
 _done = False
 
 _MARKER = "engine.compiled"
-_LOCK_FILE = "compile.lock"
 
 
 def _stages():
@@ -73,34 +74,46 @@ def _stages():
     return [("model calls", model_functions), ("flow and events", simulation), ("return maps", return_maps)]
 
 
+#: the stages in the order one process compiles them; a second process (see
+#: :func:`compile_in_background`) takes them from the other end
+_ORDER = ("flow and events", "model calls", "return maps")
+
+
 @contextlib.contextmanager
-def _compile_lock(d: Path) -> Iterator[None]:
-    """Hold the engine directory's compile lock (an advisory lock on a file in it) for the block:
-    a second process that needs the engine while one compiles it waits for it and then loads it
-    from the cache instead of compiling it again. Where no lock can be taken (no ``fcntl``, a
-    read-only cache) the block runs without one."""
+def _stage_lock(d: Path, label: str, wait: bool) -> Iterator[bool]:
+    """Hold the lock of one compile stage (an advisory lock on a file in the engine's cache
+    directory) for the block, which receives True; with ``wait`` false and the lock held by
+    another process it receives False at once. With ``wait`` it waits (and says so). Where no lock
+    can be taken (no ``fcntl``, a read-only cache) the block runs without one."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not on this platform's CI
-        yield
+        yield True
         return
     try:
-        fd = os.open(d / _LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o600)
+        fd = os.open(d / f"compile-{label.replace(' ', '-')}.lock", os.O_RDWR | os.O_CREAT, 0o600)
     except OSError:
-        yield
+        yield True
         return
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            if not wait:
+                yield False
+                return
             t0 = time.perf_counter()
-            logger.info("waiting for the hybavg engine compile in another process (cached in %s)", d)
+            logger.info("waiting for the hybavg engine compile in another process (%s; cached in %s)", label, d)
             fcntl.flock(fd, fcntl.LOCK_EX)
-            logger.info("the hybavg engine compile in another process ended after %.1f s of waiting",
+            logger.info("the hybavg engine compile in another process (%s) ended after %.1f s of waiting", label,
                         time.perf_counter() - t0)
-        yield
+        yield True
     finally:
         os.close(fd)  # releases the lock
+
+
+def _stage_done(d: Path, label: str) -> Path:
+    return d / f"stage-{label.replace(' ', '-')}.compiled"
 
 
 def is_compiled() -> bool:
@@ -113,21 +126,29 @@ def is_compiled() -> bool:
         return False
 
 
-def compile_in_background() -> subprocess.Popen | None:
-    """Start compiling the engine in a separate process (``python -m hybavg --quiet warmup``) when
-    it is not compiled yet and the cache persists across processes, and return that process (None
-    when nothing was started). A caller with other work to do first (the report's symbolic
-    analysis, its model's own functions) overlaps it with the compile; its first kernel call then
-    waits for the compile (:func:`ensure_engine` holds the compile lock) and loads the engine."""
+def compile_in_background(processes: int = 2) -> list[subprocess.Popen]:
+    """Start compiling the engine in two separate processes when it is not compiled yet and the
+    cache persists across processes, and return them (none when nothing was started). The two
+    take the stages from the two ends of the list, so on two cores the compile takes about the
+    time of its largest stage (the step loop's call tree is compiled once, as a C function, and
+    the return maps only call it: the stages share little code). A caller with other work to do
+    first (the report's symbolic analysis, its models' own functions) overlaps it with the compile;
+    its first kernel call waits for the stages still running (:func:`ensure_engine`) and loads them.
+    With ``processes=1`` the one process takes the stages from the end that :func:`ensure_engine`
+    (in the caller) does not start from."""
     from .. import _cache
 
     if _done or is_compiled() or not _cache.is_persistent():
-        return None
-    try:
-        return subprocess.Popen([sys.executable, "-m", "hybavg", "--quiet", "warmup"], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    except OSError:
-        return None
+        return []
+    procs = []
+    for order in ((_ORDER[::-1], _ORDER) if processes > 1 else (_ORDER[::-1],)):
+        try:
+            procs.append(subprocess.Popen([sys.executable, "-m", "hybavg._engine.warmup", *order],
+                                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL))
+        except OSError:
+            break
+    return procs
 
 
 def ensure_engine(progress: bool = True) -> None:
@@ -145,37 +166,60 @@ def ensure_engine(progress: bool = True) -> None:
         if marker.is_file():
             _done = True
             return
-        with _compile_lock(d):
-            if marker.is_file():  # compiled by another process while this one waited
-                _done = True
-                return
-            _compile(d, marker, progress)
+        _done = True  # nothing below calls back into the library, but a reentrant call must not recurse
+        try:
+            compile_stages(_ORDER, progress)
+        except BaseException:
+            _done = False
+            raise
 
 
-def _compile(d: Path, marker: Path, progress: bool) -> None:
-    global _done
+def compile_stages(order: tuple[str, ...] | list[str], progress: bool = False) -> None:
+    """Compile the engine's stages in ``order``, each unless another process has compiled it or is
+    compiling it (its lock is held): those are waited for at the end, so that on return every stage
+    is compiled and cached; then the engine's completion marker is written."""
     from .. import _cache
 
-    _done = True  # the warm-up calls below go through the library, which calls us again
-    try:
-        t0 = time.perf_counter()
-        logger.info("compiling the hybavg engine (once per installation; cached in %s)", d)
-        stages = _stages()
-        bar = None
-        if progress and sys.stderr.isatty() and logger.isEnabledFor(logging.INFO):
-            from tqdm import tqdm
+    d = _cache.engine_dir()
+    stages = dict(_stages())
+    todo = [label for label in order if not _stage_done(d, label).is_file()]
+    t0 = time.perf_counter()
+    compiled = False
+    bar = None
+    busy = []
+    for label in todo:
+        with _stage_lock(d, label, wait=False) as mine:
+            if not mine:
+                busy.append(label)
+                continue
+            if _stage_done(d, label).is_file():
+                continue
+            if not compiled:
+                logger.info("compiling the hybavg engine (once per installation; cached in %s)", d)
+                compiled = True
+                if progress and sys.stderr.isatty() and logger.isEnabledFor(logging.INFO):
+                    from tqdm import tqdm
 
-            bar = tqdm(total=len(stages), desc="hybavg engine", unit="stage", file=sys.stderr, leave=False)
-        for label, fn in stages:
+                    bar = tqdm(total=len(todo), desc="hybavg engine", unit="stage", file=sys.stderr, leave=False)
             if bar is not None:
                 bar.set_postfix_str(label)
-            fn()
+            stages[label]()
+            _cache.atomic_write(_stage_done(d, label), b"ok\n")
             if bar is not None:
                 bar.update(1)
-        if bar is not None:
-            bar.close()
-        _cache.atomic_write(marker, b"ok\n")
+    if bar is not None:
+        bar.close()
+    for label in busy:
+        with _stage_lock(d, label, wait=True):
+            if not _stage_done(d, label).is_file():  # the other process stopped before the end
+                stages[label]()
+                _cache.atomic_write(_stage_done(d, label), b"ok\n")
+    _cache.atomic_write(d / _MARKER, b"ok\n")
+    if compiled:
         logger.info("compiled the hybavg engine in %.1f s", time.perf_counter() - t0)
-    except BaseException:
-        _done = False
-        raise
+
+
+if __name__ == "__main__":  # python -m hybavg._engine.warmup STAGE ...: compile_in_background's processes
+    from hybavg._engine import warmup as _warmup  # this module under its own name (one `_done`)
+
+    _warmup.compile_stages(sys.argv[1:])

@@ -78,10 +78,15 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_warmup(args: argparse.Namespace) -> int:
-    from .._engine.warmup import ensure_engine
+    from .._engine.warmup import compile_in_background, ensure_engine
 
     t0 = time.perf_counter()
-    ensure_engine()
+    helpers = compile_in_background(processes=1)  # a second core takes the stages from the other end
+    try:
+        ensure_engine()
+    finally:
+        for proc in helpers:
+            proc.wait()
     if not args.quiet:
         print(f"hybavg: the engine is compiled and cached ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     return 0

@@ -68,21 +68,22 @@ def run_report(args: argparse.Namespace) -> int:
     # On first use the engine compiles in a second process while this one reads the model, builds
     # its functions, does the symbolic analysis and readies matplotlib (hybavg._engine.warmup).
     compiling = compile_in_background()
-    if compiling is not None:
-        say("hybavg report: compiling the engine in the background (once per installation) ...")
+    if compiling:
+        say("hybavg report: compiling the engine in the background, in two processes (once per installation) ...")
     try:
         eps = _eps_list(args.eps)
         system = load_model(args.model, **parse_assignments(args.param))
         name = os.path.splitext(os.path.basename(str(args.model)))[0]
         out = args.out or f"report-{name}"
-        if compiling is not None:
+        if compiling:
             warm_figures()
         rep = build_report(system, eps_values=eps, progress=say)
         written = write_report(rep, out, progress=say)
     finally:
-        if compiling is not None and compiling.poll() is None:  # the engine was never needed
-            compiling.terminate()
-            compiling.wait()
+        for proc in compiling:
+            if proc.poll() is None:  # the engine was never needed
+                proc.terminate()
+                proc.wait()
     say(f"hybavg report: done, {len(written)} files in {out}")
     if args.json:
         print_json(rep.to_dict())
