@@ -633,8 +633,11 @@ def _phase_at_guard(form: OscillatorForm, gexpr: sp.Basic, where: Sequence[sp.Ba
     g0 = _simp(gexpr.subs(e, 0))
     try:
         roots = sp.solve(g0, psi)
-    except NotImplementedError:  # SymPy has no method for this guard: no closed-form root, so the
-        roots = []               # DerivationError below asks for the fixed point instead
+    except NotImplementedError:  # SymPy has no method for this guard: the chart needs x1* in closed form
+        raise DerivationError(f"the guard {to_text(g0)} = 0 (at eps = 0) has no closed-form solution for "
+                              f"{form.phase} (SymPy has no method for it): the phase x1* where the cycle "
+                              "meets the guard is needed in closed form; write the guard so that it can be "
+                              "solved for the phase") from None
     cands = []
     for r in roots:
         if r.free_symbols - set(form.symbols[p] for p in form.source.params):

@@ -138,6 +138,10 @@ def compile_in_background(processes: int = 2) -> list[subprocess.Popen]:
     (in the caller) does not start from."""
     from .. import _cache
 
+    try:
+        import fcntl  # noqa: F401  (without the stage locks the processes would compile the same stages)
+    except ImportError:  # pragma: no cover - not on this platform's CI
+        return []
     if _done or is_compiled() or not _cache.is_persistent():
         return []
     procs = []
