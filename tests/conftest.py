@@ -145,7 +145,10 @@ _GROUPS = {
 _COSTLIEST_FIRST = (
     "derive",                                           # about 80 s CPU together
     "tests/studies/test_continuation_def1.py",          # 60 s
+    "tests/simulation/test_return_map_random.py",       # 60 s on a cold cache (a new model each)
+    "tests/simulation/test_event_storage.py",           # 36 s on a cold cache
     "tests/studies/test_continuation.py",               # 27 s
+    "tests/engine/test_multiple_root_guards.py",        # 25 s on a cold cache
     "tests/averaging/test_averaging.py",                # 12 s
     "tests/report/test_report.py",
     "tests/project/test_benchmarks_smoke.py",           # a subprocess: its CPU is not the worker's
