@@ -56,12 +56,19 @@ def _locked_ensure_engine(ensure_engine: Callable[..., None]) -> Callable[..., N
         if _state["ready"] or _state["held"]:
             ensure_engine(*args, **kwargs)
             return
+        from hybavg._engine import warmup
+
         with _engine_lock():
             _state["held"] = True
+            # on a cold cache a second process takes the compile's stages from the other end (the
+            # engine is ready in about the time of its largest stage), as `hybavg warmup` does
+            helpers = warmup.compile_in_background(processes=1)
             try:
                 ensure_engine(*args, **kwargs)
             finally:
                 _state["held"] = False
+                for proc in helpers:
+                    proc.wait()
         _state["ready"] = True
 
     return locked
