@@ -27,6 +27,9 @@ def _no_method_for(unknown: str, monkeypatch) -> None:
         return real(eqs, *args, **kw)
 
     monkeypatch.setattr(derive_mod.sp, "solve", solve)
+    # derivations and fold plans are remembered per process: start from none, so that this one runs
+    monkeypatch.setattr(derive_mod, "_DERIVATIONS", {})
+    monkeypatch.setattr(derive_mod, "_PLANS", {})
 
 
 def _rayleigh() -> hybavg.HybridSystem:
