@@ -3,9 +3,8 @@ engine compiled once before the first test (by one process: see :func:`_compile_
 
 from __future__ import annotations
 
-import contextlib
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import matplotlib
 import pytest
@@ -20,73 +19,46 @@ settings.load_profile("hybavg")
 os.environ.setdefault("HYBAVG_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".hybavg-cache"))
 
 
-@contextlib.contextmanager
-def _engine_lock() -> Iterator[None]:
-    """An exclusive lock on a file beside the engine's cache, held while the engine is compiled (POSIX
-    only; elsewhere no lock: each process then compiles the engine itself, as without this)."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    from hybavg import _cache
-
-    path = _cache.engine_dir() / "compile.lock"
-    with open(path, "a+b") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+# `ready`: the engine is compiled or loaded in this process.
+_state = {"ready": False}
 
 
-# `ready`: the engine is compiled or loaded in this process; `held`: this process holds the lock.
-_state = {"ready": False, "held": False}
+def _with_helper(ensure_engine: Callable[..., None]) -> Callable[..., None]:
+    """``ensure_engine`` whose first call in this process, on a cold cache, starts a second process
+    taking the compile's stages from the other end (as ``hybavg warmup`` does). One process compiles
+    each stage (the library locks it, hybavg._engine.warmup): another worker, or a test that reaches
+    the engine without having asked for it (a file wrongly listed in ``_ENGINE_FREE``), waits for
+    the stages being compiled and loads them rather than compiling them again."""
 
-
-def _locked_ensure_engine(ensure_engine: Callable[..., None]) -> Callable[..., None]:
-    """``ensure_engine`` that compiles (or loads) the engine under the file lock on its first call in
-    this process. Every library path into the engine calls ``ensure_engine`` first, so a test that
-    reaches the engine without having asked for it (a file wrongly listed in ``_ENGINE_FREE``) waits
-    for the other process's compile, or compiles under the lock itself, rather than compiling it at the
-    same time. The nested calls the warm-up makes through the library while it holds the lock go
-    straight through (taking the lock again from this process would wait for ever)."""
-
-    def locked(*args: object, **kwargs: object) -> None:
-        if _state["ready"] or _state["held"]:
+    def first(*args: object, **kwargs: object) -> None:
+        if _state["ready"]:
             ensure_engine(*args, **kwargs)
             return
         from hybavg._engine import warmup
 
-        with _engine_lock():
-            _state["held"] = True
-            # on a cold cache a second process takes the compile's stages from the other end (the
-            # engine is ready in about the time of its largest stage), as `hybavg warmup` does
-            helpers = warmup.compile_in_background(processes=1)
-            try:
-                ensure_engine(*args, **kwargs)
-            finally:
-                _state["held"] = False
-                for proc in helpers:
-                    proc.wait()
+        helpers = warmup.compile_in_background(processes=1)
+        try:
+            ensure_engine(*args, **kwargs)
+        finally:
+            for proc in helpers:
+                proc.wait()
         _state["ready"] = True
 
-    return locked
+    return first
 
 
 def pytest_configure(config: pytest.Config) -> None:
     from hybavg._engine import warmup
 
-    warmup.ensure_engine = _locked_ensure_engine(warmup.ensure_engine)  # type: ignore[method-assign]
+    warmup.ensure_engine = _with_helper(warmup.ensure_engine)  # type: ignore[method-assign]
 
 
 def _compile_engine() -> None:
     """Compile (or load) the engine, once per process, before the first test that needs it, so that no
     test's time or log records include the one-time engine compile (it is the setup of that test).
 
-    With xdist every worker is a process of its own and would compile the whole engine at the same
-    time as the others (twice the CPU for the same cache files). The first worker to take the lock
-    compiles; the others wait for it and then find the engine in the cache.
+    With xdist every worker is a process of its own; the library lets one process compile each stage
+    of the engine, and the others wait for it and then find it in the cache (see `_with_helper`).
     """
     from hybavg._engine import warmup
 
@@ -98,8 +70,7 @@ def _compile_engine() -> None:
 # process with other files a result remembered from an earlier file hides the call). Their tests
 # do not wait for the engine: while one worker compiles it on a cold cache, the other runs these
 # (they are handed out first, see below). A file listed here by mistake is still correct, only
-# slower: its first call into the engine waits for the compile (see _locked_ensure_engine). A test
-# here must not start a process that runs the engine: that process would compile it on its own.
+# slower: its first call into the engine waits for the compile (the library's stage locks).
 _ENGINE_FREE = frozenset({
     "tests/model/test_fuzz_model_files.py",
     "tests/model/test_hardening_input.py",
