@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 logger = logging.getLogger("hybavg")
 
@@ -188,38 +189,40 @@ def compile_stages(order: tuple[str, ...] | list[str], progress: bool = False) -
     stages = dict(_stages())
     todo = [label for label in order if not _stage_done(d, label).is_file()]
     t0 = time.perf_counter()
-    compiled = False
-    bar = None
+    bar: list[Any] = []   # [] before the first compile of this call, then [tqdm bar or None]
+
+    def run(label: str) -> None:
+        """Compile one stage (its lock held) unless another process has; announce the first."""
+        if _stage_done(d, label).is_file():
+            return
+        if not bar:
+            logger.info("compiling the hybavg engine (once per installation; cached in %s)", d)
+            show = progress and sys.stderr.isatty() and logger.isEnabledFor(logging.INFO)
+            if show:
+                from tqdm import tqdm
+            bar.append(tqdm(total=len(todo), desc="hybavg engine", unit="stage", file=sys.stderr, leave=False)
+                       if show else None)
+        if bar[0] is not None:
+            bar[0].set_postfix_str(label)
+        stages[label]()
+        _cache.atomic_write(_stage_done(d, label), b"ok\n")
+        if bar[0] is not None:
+            bar[0].update(1)
+
     busy = []
     for label in todo:
         with _stage_lock(d, label, wait=False) as mine:
-            if not mine:
+            if mine:
+                run(label)
+            else:
                 busy.append(label)
-                continue
-            if _stage_done(d, label).is_file():
-                continue
-            if not compiled:
-                logger.info("compiling the hybavg engine (once per installation; cached in %s)", d)
-                compiled = True
-                if progress and sys.stderr.isatty() and logger.isEnabledFor(logging.INFO):
-                    from tqdm import tqdm
-
-                    bar = tqdm(total=len(todo), desc="hybavg engine", unit="stage", file=sys.stderr, leave=False)
-            if bar is not None:
-                bar.set_postfix_str(label)
-            stages[label]()
-            _cache.atomic_write(_stage_done(d, label), b"ok\n")
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
-    for label in busy:
+    for label in busy:                         # held by another process: wait, and take over if it stopped
         with _stage_lock(d, label, wait=True):
-            if not _stage_done(d, label).is_file():  # the other process stopped before the end
-                stages[label]()
-                _cache.atomic_write(_stage_done(d, label), b"ok\n")
+            run(label)
     _cache.atomic_write(d / _MARKER, b"ok\n")
-    if compiled:
+    if bar:
+        if bar[0] is not None:
+            bar[0].close()
         logger.info("compiled the hybavg engine in %.1f s", time.perf_counter() - t0)
 
 
