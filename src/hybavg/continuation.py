@@ -782,6 +782,8 @@ class _Engine:
         self.f = family
         self.n = family.rm.dimension
         self.tol = tol
+        #: relative residuals of the points accepted at the map's noise floor (above tol, within 10 tol)
+        self.noise_floor: list[float] = []
 
     def state(self, y: np.ndarray) -> _State:
         x, p = y[:-1], float(y[-1])
@@ -817,6 +819,7 @@ class _Engine:
             y[-1] = fixed_p
         last = math.inf
         settled = False
+        floor: list[tuple[float, int, _State]] = []
         for it in range(1, MAX_CORRECTOR_ITER + 1):
             st = self.state(y)
             G = st.P - y[:-1]
@@ -840,15 +843,30 @@ class _Engine:
                 raise _CorrectorFailure("non-finite Newton step")
             sx = 10 * self.tol * max(1.0, float(np.max(np.abs(y[:-1]))))
             sp_ = 10 * self.tol * max(1.0, abs(float(y[-1])))
+            small_step = float(np.max(np.abs(dy[:-1]))) <= sx and abs(float(dy[-1])) <= sp_
             if self.converged(st) and abs(float(r[n])) <= sp_:
                 # residual at tolerance: accept when Newton's estimate of the remaining error is as small,
                 # or after one more full Newton step (like ReturnMap.fixed_point): near a multiplier 1
                 # the estimate is the integration noise amplified by 1/|1 - lambda| and may stay above it
-                if (float(np.max(np.abs(dy[:-1]))) <= sx and abs(float(dy[-1])) <= sp_) or settled:
+                if small_step or settled:
                     return st, it
                 settled = True
+                floor = []
             else:
                 settled = False
+                # the map's noise floor: a full Newton step of size h changes the residual by
+                # (DP - I) h + O(h^2), so after a step within 10 tol the new residual is the map's own
+                # error at that scale; when it stays above tol (but within 10 tol) Newton cannot reduce it
+                # further. Two such iterations in a row: accept the one with the smaller residual.
+                res = float(np.max(np.abs(G)))
+                if small_step and res <= sx and abs(float(r[n])) <= sp_:
+                    floor.append((res, it, st))
+                    if len(floor) >= 2:
+                        res, k, best = min(floor[-2:], key=lambda e: e[0])
+                        self.noise_floor.append(res / max(1.0, float(np.max(np.abs(best.y[:-1])))))
+                        return best, it
+                else:
+                    floor = []
             size = float(np.linalg.norm(dy))
             if it > 3 and size > 2 * last:
                 raise _CorrectorFailure("Newton's corrections grow")
@@ -1435,6 +1453,10 @@ class _Tracer:
         tr.specials.append(SpecialPoint(kind="end", point=tr.points[-1], message=tr.stop_reason,
                                         segment=len(tr.points) - 2))
         validity = self._validity() if self.pred is not None else None
+        if self.eng.noise_floor:
+            self.notes.append(f"{len(self.eng.noise_floor)} corrector solution(s) accepted at the map's noise floor "
+                              f"(residual up to {max(self.eng.noise_floor):.3g} max(1, |x|), above tol: the "
+                              f"integration error exceeds it; Newton's steps there were within 10 tol)")
         return Branch(model=self.system.name, parameter=self.param, coords=tuple(self.rm.coords), start=s.start,
                       stop=s.stop, points=tuple(tr.points), special_points=tuple(tr.specials),
                       stop_reason=tr.stop_reason, validity=validity, eig_atol=float(s.eig_atol),
@@ -1476,7 +1498,10 @@ def continuation(model: Any, param: str | None = None, start: float | None = Non
         A point is on the branch when |P(x) - x|_inf <= tol max(1, |x|_inf) and Newton's next correction
         (the estimated distance to the branch) is at most 10 tol max(1, |x|_inf) in x and 10 tol
         max(1, |p|) in p, or, when that estimate is above (integration noise over |1 - lambda| near a
-        multiplier 1), after one more full Newton step with the residual still within tol.
+        multiplier 1), after one more full Newton step with the residual still within tol. Where the
+        map's own integration error keeps the residual above tol (within 10 tol), two successive Newton
+        steps within 10 tol accept the point with the smaller residual (the map's noise floor; the
+        branch's ``notes`` say how many and how large).
     eig_atol, eig_rtol : float
         Tolerance of the validity range: |lambda_true - lambda_pred| <= eig_atol + eig_rtol max|lambda_true|
         (defaults :data:`EIG_ATOL` = 1e-2, :data:`EIG_RTOL` = 1e-2).
