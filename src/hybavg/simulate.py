@@ -19,6 +19,9 @@ Event rules (what the engine guarantees)
 * The earliest crossing of all guards of the mode wins; at exactly equal times the guard listed
   first (lowest global index, i.e. the order of the model's guard list) wins.
 * ``x_minus`` is the state on the far side of the crossing (gamma has just changed sign or is 0).
+* After a reset the integration goes on with the step size it had reached at the event (unless
+  ``first_step`` is given), capped as at any step by the guards' predicted zeros; only the run's
+  first segment starts from the automatic step-size estimate.
 * A flow that starts on a guard (its value within rounding of zero, e.g. right after a reset):
   if the flow moves it strictly to one side, continuing to that side is not an event (an
   identity reset on the guard just crossed does not fire again; moving away does not fire),
@@ -482,7 +485,9 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     max_steps : int
         Total step budget (status MAX_STEPS when spent).
     first_step : float, optional
-        Initial step size of every flow segment (default: automatic).
+        Initial step size of every flow segment. Default: automatic (Hairer, Norsett & Wanner, Solving
+        ODEs I, Sec. II.4) at the start of the run; after a reset, the step size the integration had
+        reached at the event (the error control's proposal there, capped by the guards).
     zeno_resolution : float
         Relative time resolution of a Zeno accumulation: when event times shrink geometrically
         towards a time within ``t_max``, the run stops with status ZENO once the time left to the

@@ -22,10 +22,15 @@ def test_elastic_ball_events_at_large_absolute_times(t0: float) -> None:
     assert tr.status is SimulationStatus.T_MAX, tr.message
     want = np.array([(2 * k + 1) * T1 for k in range(6)])   # 0.4515 .. 4.967 s after t0
     assert tr.n_events == 6
-    tol = max(1e-9, 8 * math.ulp(t0 + 5.0))  # the time resolution at t0
-    np.testing.assert_allclose(tr.event_times - t0, want, rtol=0, atol=tol)
+    # the time resolution of one event at t0: the root is located to a bracket of 2 eps |t| in time
+    # (kernels._detect_events' tol_theta), and its time t + theta h is rounded (half an ulp); the
+    # next flight starts from that time and from the state at the root, so the errors of the events
+    # before add up: event k (1-based) is within k times that
+    tol = max(1e-9, 2 * np.finfo(float).eps * (t0 + 5.0) + 0.5 * math.ulp(t0 + 5.0))
+    k = np.arange(1, 7)
+    assert np.all(np.abs(tr.event_times - t0 - want) <= k * tol), (tr.event_times - t0 - want) / math.ulp(t0 + 5.0)
     v = math.sqrt(2 * G)
-    for e in tr.events:  # each impact on the floor at the speed of the drop, to the time resolution
+    for e in tr.events:  # each impact on the floor (to one event's resolution) at the speed of the drop
         assert abs(e.x_minus[0]) <= v * tol + 1e-9 and abs(abs(e.x_minus[1]) - v) <= 2 * G * tol * tr.n_events + 1e-6
 
 

@@ -1988,11 +1988,17 @@ def run_events(md, t_end, p, rtol, atol, max_step, h_first, method, nsamp, max_s
         ne += 1
         ictl[RUN_I_NEV] = ne
         _close_segment(ictl, seg_end, seg_mode, m)
-        ictl[RUN_I_MODE] = guard_target(md, g)
+        m_next = guard_target(md, g)
+        ictl[RUN_I_MODE] = m_next
         for i in range(N):
             W[_Y, i] = xp[i]
         ictl[RUN_I_FRESH] = 1
-        fctl[RUN_F_H] = h_first
+        # back in the same mode (the same vector field), the next segment starts with the step the
+        # integration had reached (the error control's proposal at the event, capped by the guards
+        # there): the automatic first step (Hairer-Norsett-Wanner II.4) is a cautious guess that the
+        # step control then grows back over several steps after every reset. In another mode the
+        # flow's scales are others: the automatic step. A user's first_step is kept.
+        fctl[RUN_F_H] = h_first if (h_first > 0.0 or m_next != m) else info[INFO_H]
         if g == ictl[RUN_I_UNTIL] or ne >= ictl[RUN_I_MAXEV]:
             return SEG_EVENT
         if ne >= 2 and ev_t[ne - 1] - ev_t[ne - 2] <= fctl[RUN_F_SAME] * (np.nextafter(abs(t), np.inf) - abs(t)):
