@@ -37,3 +37,20 @@ def test_hundred_thousand_events_with_bounded_memory() -> None:
     per_event = (peak - samples * 3 * 8) / n
     assert per_event < 3000, per_event
     assert tr.events[-1].x_minus.flags.writeable is False and tr.segments[5].t.flags.writeable is False
+
+
+def test_after_a_reset_into_the_same_mode_the_step_size_is_carried_over() -> None:
+    # the elastic ball: every impact resets into the same mode, so each flight goes on with the step
+    # the integration had reached (about 3 steps per bounce: the flight of 0.9 s at rtol 1e-9), where
+    # an automatic first step after every impact grows back over about 7 (7.0 per bounce before);
+    # a given first_step starts every segment, as documented
+    kw = {"params": {"e": 1.0}, "t_max": 1e12, "max_events": 1000, "max_steps": 10**6}
+    carried = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, **kw)
+    fixed = hybavg.simulate("bouncing-ball", {"h": 1.0, "v": 0.0}, first_step=1e-3, **kw)
+    assert carried.n_events == fixed.n_events == 1000
+    assert carried.n_steps <= 3.5 * 1000 < 6 * 1000 <= fixed.n_steps
+    # the same impacts, to the integration's accuracy (rtol 1e-9, 1000 flights)
+    np.testing.assert_allclose(carried.event_times, fixed.event_times, rtol=1e-8)
+    t_fall = math.sqrt(2.0 / G)
+    k = np.arange(1, 1001)
+    assert np.max(np.abs(carried.event_times - t_fall * (2 * k - 1))) < 1e-6 * t_fall
