@@ -19,6 +19,7 @@ atomically, and are compiled from their text (never from a ``.pyc``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import sys
@@ -247,6 +248,14 @@ class CompiledModel:
         if not isinstance(a, np.ndarray) or a.dtype != np.float64 or not a.flags.c_contiguous:
             raise TypeError("model functions take C-contiguous float64 arrays")
         return a
+
+    @functools.cached_property
+    def defaults(self) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+        """(the declared parameter values as a vector, ``kernel_params`` of it, name -> value), made
+        once per model for runs without overrides. The arrays are the engine's arguments (writable,
+        so that they match the kernels' one signature): do not modify them."""
+        p = self.params_array()
+        return p, self.kernel_params(p), dict(zip(self.param_names, p.tolist(), strict=True))
 
     def kernel_params(self, p: np.ndarray) -> np.ndarray:
         """The parameters the kernels take (the used ones) from full vectors (NP,) or (M, NP)."""

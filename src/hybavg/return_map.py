@@ -646,6 +646,10 @@ class ReturnMap:
             if not all(map(math.isfinite, u.tolist())):
                 raise ReturnMapError(f"{what} must be finite, got {u}")
             return u
+        if type(point) is float and len(self.coords) == 1:  # a one-dimensional map's point as a number
+            if not math.isfinite(point):
+                raise ReturnMapError(f"{what} must be finite, got [{point}]")
+            return np.array([point])
         if isinstance(point, Mapping):
             missing = [c for c in self.coords if c not in point]
             extra = [k for k in point if k not in self.coords]
@@ -672,7 +676,8 @@ class ReturnMap:
         nc = u.shape[0]
         out_U = np.empty((1, nc))
         out_J = np.empty((1, nc, nc))
-        out_X = np.full((1, self.reference.shape[0]), np.nan)  # kept where a model function raised
+        out_X = np.empty((1, self.reference.shape[0]))
+        out_X.fill(np.nan)  # kept where the cycle stops before it writes the end state
         info = np.zeros((1, 6))
         st = np.zeros(1, dtype=np.int64)
         (_RMAP or _rmap()).rm_batch(self._md, op, u.reshape(1, nc), self._pk1, self._icfg, self._fcfg,

@@ -376,12 +376,22 @@ def resolve_compiled(model: Any, params: Mapping[str, float] | None = None) -> t
     else:
         compiled = model
         name = str(getattr(model, "name", "model"))
-    p = compiled.params_array(**dict(params or {}))
+    if not params:
+        p, _, pdict = compiled.defaults
+        return compiled, name, p, dict(pdict)
+    p = compiled.params_array(**dict(params))
     pdict = {k: float(v) for k, v in zip(compiled.param_names, p, strict=True)}
     return compiled, name, p, pdict
 
 
 def _initial_state(x0: Any, names: Sequence[str]) -> np.ndarray:
+    if type(x0) is dict and len(x0) == len(names) and all(k in x0 for k in names):  # the common case, quickly
+        try:
+            x = np.array([float(x0[k]) for k in names], dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise SimulationError(f"x0: {exc}") from None
+        if all(map(math.isfinite, x.tolist())):
+            return x
     if isinstance(x0, Mapping):
         unknown = [k for k in x0 if k not in names]
         if unknown:
@@ -531,11 +541,9 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
     h_first = float(first_step) if first_step else 0.0
     guard_target = compiled.guard_target
     md = compiled.md
-    pk = compiled.kernel_params(p)
-    from ._engine import kernels
-    from ._engine.warmup import ensure_engine
-
-    ensure_engine()
+    defaults = compiled.defaults
+    pk = defaults[1] if p is defaults[0] else compiled.kernel_params(p)
+    kernels = _engine_kernels()
     kernels.bind(md)
     W, GW, gg, info = kernels.make_workspace(md, 0)
     rec = _Record(n)
@@ -590,16 +598,35 @@ def simulate(model: Any, x0: Any, mode: str | int | None = None, *, t_max: float
         # the reset state starts the next (not integrated) segment
         rec.single(t, x, m)
     segments, events = rec.build(md, mode_names, guard_names, guard_target)
-    return HybridTrajectory(
+    # every field given, events and segments already records: the dataclass' __init__ (a
+    # per-field object.__setattr__ and __post_init__'s conversions) is not needed
+    traj = object.__new__(HybridTrajectory)
+    traj.__dict__.update(
         model=name, state_names=names, mode_names=mode_names, status=stop.status, message=stop.message,
         t0=t0f, t_final=t, x_final=_ro(x), mode_final=mode_names[m], events=events,
         segments=segments, zeno_time=stop.zeno_time, grazing_guard=stop.grazing_guard,
         sliding_guard=stop.sliding_guard, n_steps=int(ictl[RUN_I_NSTEPS]), n_rejected=int(ictl[RUN_I_NREJ]),
         n_fev=int(ictl[RUN_I_NFEV]), params=pdict, method=method, rtol=float(rtol), atol=float(atol))
+    return traj
 
 
 # ---------------------------------------------------------------------------------------------
 # the pieces of simulate's driver loop
+_kernels: list[Any] = []
+
+
+def _engine_kernels() -> Any:
+    """The compiled engine's kernels module, imported (and the engine compiled or loaded: numba and
+    the engine are imported only when a simulation runs) on the first call of the process."""
+    if not _kernels:
+        from ._engine import kernels
+        from ._engine.warmup import ensure_engine
+
+        ensure_engine()
+        _kernels.append(kernels)
+    return _kernels[0]
+
+
 _CHUNK = 4096   # samples per engine call (beyond it the engine returns SEG_BUFFER_FULL and resumes)
 
 
@@ -679,10 +706,19 @@ class _Record:
 # is the samples themselves, not twice that. ``refcheck=False`` is safe here because no view of a
 # buffer outlives the call that made it (the engine's arguments, the driver's temporary slices).
 def _trimmed(a: np.ndarray, used: int) -> np.ndarray:
-    """``a`` cut to its first ``used`` rows, in place, read-only."""
-    a.resize((used, *a.shape[1:]), refcheck=False)
+    """``a``'s first ``used`` rows, read-only: cut in place when the unused rows take more than
+    _TRIM_BYTES, else a view (cheaper)."""
+    if (a.shape[0] - used) * (a.itemsize * (a.size // max(1, a.shape[0]))) > _TRIM_BYTES:
+        a.resize((used, *a.shape[1:]), refcheck=False)
+    else:
+        a = a[:used]
     a.flags.writeable = False
     return a
+
+
+#: unused buffer rows kept as a view's slack (at most a page per buffer: a run's memory stays its
+#: samples, events and segments, and a short run's event and segment buffers are not reallocated)
+_TRIM_BYTES = 4096
 
 
 def _grown(a: np.ndarray, size: int) -> np.ndarray:
