@@ -1199,8 +1199,16 @@ def plot_sweep(result: SweepResult, *, axes: Sequence[Axes] | None = None, cmap:
     pb = boundary(a0, prho, colors="red", linestyles="dashed", linewidths=1.5)
     from matplotlib.lines import Line2D
 
-    a0.legend(handles=[Line2D([], [], color="white", lw=2, label="true |lambda| = 1"),
-                       Line2D([], [], color="red", ls="--", lw=1.5, label="predicted |lambda| = 1")],
+    def label(what: str, drawn: Any, Z: np.ndarray) -> str:
+        """The legend entry; a boundary that is not drawn says where the grid is instead."""
+        if drawn is not None:
+            return f"{what} |lambda| = 1"
+        Zm = np.ma.masked_invalid(Z)
+        side = "" if Zm.count() == 0 else (" (all < 1)" if Zm.max() < 1 else " (all > 1)" if Zm.min() > 1 else "")
+        return f"{what} |lambda| = 1: not in the grid{side}"
+
+    a0.legend(handles=[Line2D([], [], color="white", lw=2, label=label("true", tb, rho)),
+                       Line2D([], [], color="red", ls="--", lw=1.5, label=label("predicted", pb, prho))],
               loc="upper right", framealpha=0.6, facecolor="grey")
     a0.set(xlabel=xn, ylabel=yn, title=f"{result.model}: true spectral radius")
     with np.errstate(divide="ignore", invalid="ignore"):

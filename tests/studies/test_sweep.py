@@ -202,6 +202,21 @@ def test_plot_has_boundaries_and_error_panel() -> None:
     assert a0.get_xlabel() == "k" and a0.get_ylabel() == "beta"
     assert "error" in a1.get_title()
     np.testing.assert_allclose(out.image.get_array().reshape(8, 7), res.grid(rho))
+    assert [t.get_text() for t in a0.get_legend().get_texts()] == ["true |lambda| = 1", "predicted |lambda| = 1"]
+    import matplotlib.pyplot as plt
+
+    plt.close(out.figure)
+
+
+def test_plot_legend_says_when_a_boundary_is_not_in_the_grid() -> None:
+    # k in [0.3, 0.7], beta in [5, 20]: the paper's hopper is stable on the whole grid (true and predicted)
+    res = hybavg.sweep("hopper", {"k": np.linspace(0.3, 0.7, 3), "beta": np.linspace(5.0, 20.0, 3)},
+                       progress=False)
+    assert np.nanmax(res.spectral_radius) < 1 and np.nanmax(res.predicted_spectral_radius) < 1
+    out = plot_sweep(res)
+    assert out.true_boundary is None and out.predicted_boundary is None
+    assert [t.get_text() for t in out.axes[0].get_legend().get_texts()] == [
+        "true |lambda| = 1: not in the grid (all < 1)", "predicted |lambda| = 1: not in the grid (all < 1)"]
     import matplotlib.pyplot as plt
 
     plt.close(out.figure)
