@@ -819,7 +819,7 @@ class _Engine:
             y[-1] = fixed_p
         last = math.inf
         settled = False
-        floor: list[tuple[float, int, _State]] = []
+        floor: list[tuple[float, _State]] = []
         for it in range(1, MAX_CORRECTOR_ITER + 1):
             st = self.state(y)
             G = st.P - y[:-1]
@@ -860,9 +860,9 @@ class _Engine:
                 # further. Two such iterations in a row: accept the one with the smaller residual.
                 res = float(np.max(np.abs(G)))
                 if small_step and res <= sx and abs(float(r[n])) <= sp_:
-                    floor.append((res, it, st))
+                    floor.append((res, st))
                     if len(floor) >= 2:
-                        res, k, best = min(floor[-2:], key=lambda e: e[0])
+                        res, best = min(floor[-2:], key=lambda e: e[0])
                         self.noise_floor.append(res / max(1.0, float(np.max(np.abs(best.y[:-1])))))
                         return best, it
                 else:
