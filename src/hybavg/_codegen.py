@@ -34,6 +34,7 @@ import numpy as np
 
 from . import _cache
 from ._engine.contract import (
+    MD_GUARD_VG,
     MD_HEADER,
     MD_N,
     MD_NG,
@@ -50,7 +51,7 @@ if TYPE_CHECKING:
 
 #: version of the generated text and of its calling convention (part of every file's hash; read by
 #: :mod:`hybavg._generate`, which writes the text)
-GENERATOR_VERSION = "4"
+GENERATOR_VERSION = "5"
 
 logger = logging.getLogger("hybavg")
 _lock = threading.Lock()
@@ -292,6 +293,8 @@ def descriptor(n: int, n_used: int, n_modes: int, phase: int, generated: Any, gu
     md[MD_N], md[MD_NP], md[MD_NG], md[MD_NM], md[MD_PHASE] = n, n_used, ng, n_modes, phase
     for name, slot in zip(MODEL_FUNCTIONS, MODEL_FUNCTION_SLOTS, strict=True):
         md[slot] = getattr(generated, name).address
+    vg = getattr(generated, "guard_vg", None)  # optional (hand-written test models have none)
+    md[MD_GUARD_VG] = vg.address if vg is not None else 0
     md[MD_HEADER:MD_HEADER + ng] = guard_modes
     md[MD_HEADER + ng:MD_HEADER + 2 * ng] = guard_targets
     md[MD_HEADER + 2 * ng:MD_HEADER + 3 * ng] = guard_directions

@@ -8,6 +8,7 @@ whose text is already in the cache imports no SymPy; :func:`hybavg._codegen.gene
 
 from __future__ import annotations
 
+import re
 from typing import TYPE_CHECKING
 
 import sympy as sp
@@ -61,6 +62,10 @@ def _cse_body(exprs: list[sp.Basic], printer: _Printer, indent: str) -> tuple[li
     return lines, [printer.doprint(e) for e in reduced]
 
 
+#: a common subexpression's name in printed text (``c_0``, ``c_12``)
+_CSE_NAME = re.compile(r"\bc_(\d+)\b")
+
+
 def _used_parameters(system: HybridSystem, exprs: list[sp.Basic]) -> tuple[int, ...]:
     """Indices (declaration order) of the parameters that the expressions use."""
     free: set[sp.Basic] = set()
@@ -102,6 +107,7 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
         "_VOID_NCOL = types.void(types.int64, _P, _P, _P, types.int64)",
         "_FLOAT = types.float64(types.int64, _P, _P)",
         "_INT = types.int64(types.int64, _P, _P)",
+        "_FLOAT_OUT = types.float64(types.int64, _P, _P, _P)",
         "",
     ]
 
@@ -160,6 +166,25 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
     emit("guard", "_FLOAT", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
     emit("guard_grad", "_VOID", "g, x, p, out",
          [(f"g == {i}", list(sp.Matrix([e]).jacobian(state_vec)), "vec") for i, e in enumerate(gexprs)], None)
+    # guard_vg: gamma and its gradient in one call (the engine wants both at every step's end). Each
+    # is printed exactly as in guard and guard_grad (its own common subexpressions; the gradient's
+    # renamed e_k), so both are the same operations in the same order, hence the same bits (Numba
+    # compiles without fast-math); LLVM evaluates a call both share (tan, sin, cos of a state) once.
+    lines.append('@cfunc(_FLOAT_OUT, cache=True, error_model="numpy")')
+    lines.append("def guard_vg(g, x, p, out):")
+    lines.extend(unpack)
+    for i, e in enumerate(gexprs):
+        lines.append(f"    if g == {i}:")
+        vbody, vprinted = _cse_body([e], printer, "        ")
+        lines.extend(vbody)
+        lines.append(f"        v = {vprinted[0]}")
+        gbody, gprinted = _cse_body(list(sp.Matrix([e]).jacobian(state_vec)), printer, "        ")
+        lines.extend(_CSE_NAME.sub(r"e_\1", ln) for ln in gbody)
+        renamed = [_CSE_NAME.sub(r"e_\1", v) for v in gprinted]
+        lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(renamed))
+        lines.append("        return v")
+    lines.append("    return math.nan")
+    lines.append("")
     region = []
     for i, ws in enumerate(wheres_raw):
         # the region: every margin positive (lhs < rhs becomes rhs - lhs > 0)

@@ -32,6 +32,7 @@ from .contract import (  # noqa: E402
     MD_GUARD,
     MD_GUARD_ACTIVE,
     MD_GUARD_GRAD,
+    MD_GUARD_VG,
     MD_HEADER,
     MD_NG,
     MD_RESET,
@@ -175,6 +176,14 @@ def _call_f2_at(typingctx, addr, i, a, oa, b, ob):
     """double f(int64 i, a.data + oa, b.data + ob) at address addr."""
     if _ints(addr, i, oa, ob) and _arrays(a, b):
         return types.float64(addr, i, a, oa, b, ob), _codegen_call_at("float", 2)
+    return None
+
+
+@intrinsic
+def _call_f3_at(typingctx, addr, i, a, oa, b, ob, c, oc):
+    """double f(int64 i, a.data + oa, b.data + ob, c.data + oc) at address addr."""
+    if _ints(addr, i, oa, ob, oc) and _arrays(a, b, c):
+        return types.float64(addr, i, a, oa, b, ob, c, oc), _codegen_call_at("float", 3)
     return None
 
 
@@ -364,6 +373,16 @@ def mf_guard_at(md, g, x, ox, p):
 def mf_guard_grad_at(md, g, x, ox, p, out):
     """out[:N] = d gamma_g/dx at x[ox:ox + N]."""
     _call_v3_at(md[MD_GUARD_GRAD], g, x, ox, p, ox - ox, out, ox - ox)
+
+
+@inner
+def mf_guard_vg_at(md, g, x, ox, p, out):
+    """gamma_g(x[ox:ox + N]; p), and out[:N] = d gamma_g/dx there, in one call when the model has
+    ``guard_vg`` (md[MD_GUARD_VG] != 0), else by ``guard`` and ``guard_grad``: the same bits."""
+    if md[MD_GUARD_VG] != 0:
+        return _call_f3_at(md[MD_GUARD_VG], g, x, ox, p, ox - ox, out, ox - ox)
+    _call_v3_at(md[MD_GUARD_GRAD], g, x, ox, p, ox - ox, out, ox - ox)
+    return _call_f2_at(md[MD_GUARD], g, x, ox, p, ox - ox)
 
 
 @inner

@@ -19,6 +19,8 @@ A compiled model reaches the engine as one int64 array ``md`` (built by
     md[MD_SEGMENT]      address of the engine's own compiled `segment` (a C function, see
                         :func:`hybavg._engine.kernels.bind`), written before the first kernel call
                         in this process; 0 until then
+    md[MD_GUARD_VG]     address of ``guard_vg`` (below), 0 when the model has none (the engine
+                        then calls ``guard`` and ``guard_grad``)
     md[MD_HEADER + g]                guard g's mode
     md[MD_HEADER + NG + g]           the mode entered after guard g's reset
     md[MD_HEADER + 2 NG + g]         guard g's direction: +1 rising, -1 falling, 0 either
@@ -32,6 +34,8 @@ are row-major N x N)::
                                    augmented state y = (x, X), X (N x ncol) column by column
     guard(g, x, p) -> float        gamma_g(x; p)
     guard_grad(g, x, p, out)       out[j] = d gamma_g/dx_j
+    guard_vg(g, x, p, out) -> float   gamma_g(x; p), and out[j] = d gamma_g/dx_j: the two above in one
+                                   call, each value the same bits as theirs (optional)
     guard_active(g, x, p) -> int   1 when every strict inequality of the guard's region holds
     reset(g, x, p, out)            out = R_g(x; p)
     reset_jac(g, x, p, out)        out[i N + j] = dR_g,i/dx_j
@@ -54,6 +58,7 @@ MD_GUARD_ACTIVE = 10
 MD_RESET = 11
 MD_RESET_JAC = 12
 MD_SEGMENT = 13
+MD_GUARD_VG = 14
 MD_HEADER = 16
 
 #: names of the model functions in the order of their descriptor slots

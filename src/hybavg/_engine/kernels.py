@@ -47,6 +47,7 @@ from .calls import (
     mf_guard_at,
     mf_guard_grad,
     mf_guard_grad_at,
+    mf_guard_vg_at,
     mf_reset,
     mf_reset_at,
     mf_reset_jac,
@@ -803,6 +804,21 @@ def _guard_rate(md, g, W, rx, rf, p, gg):
     return rate, scale
 
 
+@_inline
+def _guard_value_rate(md, g, W, rx, rf, p, gg):
+    """(gamma, d gamma/dt, rounding level of gamma) at x = W[rx] with flow f = W[rf]; gg receives the
+    gradient. gamma and its gradient come from one model call (``guard_vg``: the bits of ``guard``
+    and ``guard_grad``, with a call they share, a tan or sin and cos of a state, made once)."""
+    N = md[MD_N]
+    gv = mf_guard_vg_at(md, g, W, rx * W.shape[1], p, gg)
+    rate = 0.0
+    scale = 0.0
+    for i in range(N):
+        rate += gg[i] * W[rf, i]
+        scale += abs(gg[i]) * abs(W[rx, i])
+    return gv, rate, scale
+
+
 @_inner
 def _guard_tol(md, g, W, p, gg, rtol, atol):
     """Size of gamma that the integration error can account for at x = W[_YS] (scale-invariant in
@@ -1419,8 +1435,7 @@ def _init_guards(md, m, p, fresh, W, GW, gg):
         if guard_mode(md, g) != m:
             continue
         has_guards = True
-        gv = mf_guard_at(md, g, W, _Y * W.shape[1], p)
-        rate, scale = _guard_rate(md, g, W, _Y, 0, p, gg)
+        gv, rate, scale = _guard_value_rate(md, g, W, _Y, 0, p, gg)
         GW[g, _G_VAL] = gv
         GW[g, _G_DOT] = rate
         GW[g, _G_NOISE] = _NOISE_FACTOR * _EPS * (scale + abs(gv))
@@ -1550,8 +1565,7 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
     for g in range(md[MD_NG]):
         if guard_mode(md, g) != m:
             continue
-        gend = mf_guard_at(md, g, W, _YNEW * W.shape[1], p)
-        rate_end, scale_end = _guard_rate(md, g, W, _YNEW, fsal, p, gg)
+        gend, rate_end, scale_end = _guard_value_rate(md, g, W, _YNEW, fsal, p, gg)
         if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
             kind = 0
             th = 1.0
