@@ -23,10 +23,12 @@ and rebuilt (with one warning line), never crashed on.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import logging
 import os
+import shutil
 import stat
 import sys
 import tempfile
@@ -124,6 +126,7 @@ def cache_root() -> Path:
                 return _root
             reason = f"{wanted} is not a safe cache directory: {reason_or_none}"
         tmp = Path(tempfile.mkdtemp(prefix="hybavg-cache-"))  # private (0700) and unique
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # for this process only: gone at its exit
         warn_once("cache:" + str(wanted),
                   f"hybavg: {reason}; compiled code is kept for this process only (in {tmp}). "
                   "Set HYBAVG_CACHE_DIR to a directory of your own to keep it.")

@@ -163,6 +163,19 @@ def test_unsafe_cache_directory_is_never_used(tmp_path, monkeypatch) -> None:
         _cache.cache_root()
 
 
+def test_the_private_fallback_directory_is_removed_when_the_process_exits(tmp_path) -> None:
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)
+    env = {**os.environ, "HYBAVG_CACHE_DIR": str(shared), "PYTHONPATH": SRC}
+    code = "from hybavg import _cache; r = _cache.cache_root(); (r / 'models').mkdir(); print(r)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    root = Path(p.stdout.strip())
+    assert root.name.startswith("hybavg-cache-") and root.parent != shared
+    assert not root.exists()
+
+
 def test_cache_directory_is_created_private(tmp_path, monkeypatch) -> None:
     target = tmp_path / "new" / "hybavg-cache"
     monkeypatch.setenv("HYBAVG_CACHE_DIR", str(target))
