@@ -164,8 +164,8 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
     lines.append("")
     gexprs = [prep(e) for e in gexprs_raw]
     emit("guard", "_FLOAT", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
-    emit("guard_grad", "_VOID", "g, x, p, out",
-         [(f"g == {i}", list(sp.Matrix([e]).jacobian(state_vec)), "vec") for i, e in enumerate(gexprs)], None)
+    ggrads = [list(sp.Matrix([e]).jacobian(state_vec)) for e in gexprs]  # guard_grad's and guard_vg's
+    emit("guard_grad", "_VOID", "g, x, p, out", [(f"g == {i}", d, "vec") for i, d in enumerate(ggrads)], None)
     # guard_vg: gamma and its gradient in one call (the engine wants both at every step's end). Each
     # is printed exactly as in guard and guard_grad (its own common subexpressions; the gradient's
     # renamed e_k), so both are the same operations in the same order, hence the same bits (Numba
@@ -178,7 +178,7 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
         vbody, vprinted = _cse_body([e], printer, "        ")
         lines.extend(vbody)
         lines.append(f"        v = {vprinted[0]}")
-        gbody, gprinted = _cse_body(list(sp.Matrix([e]).jacobian(state_vec)), printer, "        ")
+        gbody, gprinted = _cse_body(ggrads[i], printer, "        ")
         lines.extend(_CSE_NAME.sub(r"e_\1", ln) for ln in gbody)
         renamed = [_CSE_NAME.sub(r"e_\1", v) for v in gprinted]
         lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(renamed))

@@ -708,7 +708,7 @@ class _Record:
 def _trimmed(a: np.ndarray, used: int) -> np.ndarray:
     """``a``'s first ``used`` rows, read-only: cut in place when the unused rows take more than
     _TRIM_BYTES, else a view (cheaper)."""
-    if (a.shape[0] - used) * (a.itemsize * (a.size // max(1, a.shape[0]))) > _TRIM_BYTES:
+    if (a.shape[0] - used) * a.strides[0] > _TRIM_BYTES:  # the buffers are C-contiguous: a row's bytes
         a.resize((used, *a.shape[1:]), refcheck=False)
     else:
         a = a[:used]

@@ -794,11 +794,17 @@ def _initial_step(md, method, m, p, nvar, W, D, rtol, atol, t_span, max_step):
 def _guard_rate(md, g, W, rx, rf, p, gg):
     """(d gamma/dt, rounding level of gamma) at x = W[rx] with flow f = W[rf]; gg receives the
     gradient."""
-    N = md[MD_N]
     mf_guard_grad_at(md, g, W, rx * W.shape[1], p, gg)
+    return _rate_and_scale(md, W, rx, rf, gg)
+
+
+@_inline
+def _rate_and_scale(md, W, rx, rf, gg):
+    """(d gamma/dt = D gamma . f, rounding level sum |D gamma_i| |x_i|) from the gradient gg at
+    x = W[rx] and the flow f = W[rf]."""
     rate = 0.0
     scale = 0.0
-    for i in range(N):
+    for i in range(md[MD_N]):
         rate += gg[i] * W[rf, i]
         scale += abs(gg[i]) * abs(W[rx, i])
     return rate, scale
@@ -809,13 +815,8 @@ def _guard_value_rate(md, g, W, rx, rf, p, gg):
     """(gamma, d gamma/dt, rounding level of gamma) at x = W[rx] with flow f = W[rf]; gg receives the
     gradient. gamma and its gradient come from one model call (``guard_vg``: the bits of ``guard``
     and ``guard_grad``, with a call they share, a tan or sin and cos of a state, made once)."""
-    N = md[MD_N]
     gv = mf_guard_vg_at(md, g, W, rx * W.shape[1], p, gg)
-    rate = 0.0
-    scale = 0.0
-    for i in range(N):
-        rate += gg[i] * W[rf, i]
-        scale += abs(gg[i]) * abs(W[rx, i])
+    rate, scale = _rate_and_scale(md, W, rx, rf, gg)
     return gv, rate, scale
 
 
