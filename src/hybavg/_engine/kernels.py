@@ -518,11 +518,13 @@ def _combine_d5(W, s, h, ro, D):
         W[ro, i] = W[_Y, i] + h * acc
 
 
-@_inner
+@_inline
 def _stages(md, method, m, h, p, nvar, W, D):
     """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
 
-    Row s-1 of each tableau holds the weights b, so its combination is the new state.
+    Row s-1 of each tableau holds the weights b, so its combination is the new state. Inlined
+    into the step (one call site); `_stages_d8` stays a call: inlining its body too saved 0.1 us of
+    a 15-attempt stance and cost about 4 s of the engine compile (measured).
     """
     if method == METHOD_DOP853:
         _stages_d8(md, m, h, p, nvar, W, D)
@@ -537,7 +539,7 @@ def _stages(md, method, m, h, p, nvar, W, D):
 # The work array is indexed in place (W[j, i]) rather than through row views (K0 = W[0]): a view
 # is a new array object whose reference count Numba increments and decrements (two atomic
 # operations), and in the step loop those cost more than the error norm itself. Same arithmetic.
-@_inner
+@_inline
 def _error_sums(md, W, rtol, atol, lo, hi, method, inv):
     """Sums of the squared scaled error estimates over components lo..hi-1 of the step from W[_Y] to
     W[_YNEW] (DOP853: the 5th- and 3rd-order estimates; RK45: the 4th-order one and 0), each estimate
@@ -570,14 +572,14 @@ def _error_sums(md, W, rtol, atol, lo, hi, method, inv):
     return e5, 0.0
 
 
-@_inner
+@_inline
 def _error_norm(md, method, h, rtol, atol, W, D):
     """Scaled error norm of the step just taken (the RMS norm of Hairer's codes, as in scipy)."""
     err = _error_norm_scaled(md, method, h, rtol, atol, W, D, 1.0)
     if not math.isfinite(err):
         # the squares overflowed (atol = 1e-200 at a component that is 0, a flow of size 1e200):
         # the same norm with every estimate scaled by 2^-512, and the result by 2^512
-        err = _error_norm_scaled(md, method, h, rtol, atol, W, D, _TWO_M512) * _TWO_P512
+        err = _error_norm_rescaled(md, method, h, rtol, atol, W, D, _TWO_M512) * _TWO_P512
     return err
 
 
@@ -585,8 +587,7 @@ _TWO_M512 = 2.0 ** -512
 _TWO_P512 = 2.0 ** 512
 
 
-@_inner
-def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
+def _error_norm_scaled_py(md, method, h, rtol, atol, W, D, inv):
     """The norm of `_error_norm` with each scaled estimate multiplied by ``inv`` (so divided by inv)."""
     N = md[MD_N]
     lo = D - D  # a run-time 0: a literal would give Numba a second specialisation to compile
@@ -600,6 +601,16 @@ def _error_norm_scaled(md, method, h, rtol, atol, W, D, inv):
             return 0.0
         return abs(h) * e5 / math.sqrt((e5 + 0.01 * e3) * D)
     return abs(h) * math.sqrt(e5 / D)
+
+
+# The error norm of every step attempt is inlined into the step (`_error_norm`, the common path of
+# `_error_norm_scaled` and both `_error_sums`): as calls between compiled functions, each passing the
+# work array and the descriptor as Numba's exploded array structs, the three levels took 0.8 us of
+# a 9.4 us stance of 15 attempts and about 5% of a batch of return maps (benchmarks/RESULTS.md). The
+# overflow retry, rare, stays a call (`_error_norm_rescaled`, the same function): a second inlined
+# copy would add about 5 s to the engine compile for nothing.
+_error_norm_scaled = _inline(_error_norm_scaled_py)
+_error_norm_rescaled = _inner(_error_norm_scaled_py)
 
 
 @_inner
