@@ -20,6 +20,8 @@ from hybavg._engine.contract import (
     INFO_NREJECT,
     INFO_NSTEPS,
     INFO_T,
+    METHOD_DOP853,
+    METHOD_RK45,
     RUN_F_RATIO,
     RUN_F_SAME,
     RUN_F_SIZE,
@@ -131,3 +133,23 @@ def test_the_event_loop_counts_the_steps_of_a_run_that_stops_after_an_event_once
     assert code == K.SEG_FLOW_NONFINITE
     assert ictl[RUN_I_NEV] == 1
     assert (ictl[RUN_I_NSTEPS], ictl[RUN_I_NREJ]) == (steps, rejected)
+
+
+@pytest.mark.parametrize(("method", "per_rejected", "per_accepted"), [(METHOD_DOP853, 11, 12), (METHOD_RK45, 6, 6)])
+def test_flow_evaluations_per_step(eng, method, per_rejected, per_accepted) -> None:
+    # DOP853's last stage K_12 = F(ynew) has zero weight in both error estimates (_D8_E5[12] = _D8_E3[12]
+    # = 0): it is evaluated only for an accepted step (Hairer's dop853.f), so a rejected step costs 11
+    # evaluations and an accepted one 12. RK45's K_6 is in its estimate: 6 for every attempt. With a
+    # first step given (no automatic first step) and no guard (no dense output), the one more
+    # evaluation is the flow at the start.
+    ws = K.make_workspace(eng.md, 0)
+    W, GW, gg, info = ws
+    W[K._Y, :] = [1.0, 0.0]
+    code = K.segment(eng.md, 0, 0.0, 5.0, eng.params_array(), 1e-9, 1e-12, math.inf, 3.0, method, 0, 4, 10000, 2,
+                     W, GW, gg, info, np.empty(0), np.empty((0, 2)))
+    assert code == K.SEG_T_END
+    nsteps, nrej = int(info[INFO_NSTEPS]), int(info[INFO_NREJECT])
+    assert nrej >= 1 and nsteps >= 5  # the first step of 3.0 is far too large
+    assert info[INFO_NFEV] == 1 + per_accepted * nsteps + per_rejected * nrej
+    # the steps themselves are those of the oscillator x = cos t: at t = 5 the state is (cos 5, -sin 5)
+    assert abs(W[K._Y, 0] - math.cos(5.0)) < 1e-7 and abs(W[K._Y, 1] + math.sin(5.0)) < 1e-7

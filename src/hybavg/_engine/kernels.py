@@ -421,11 +421,13 @@ def make_workspace(md, nvar):
 
 # ---------------------------------------------------------------------------------------------
 # One Runge-Kutta step from W[_Y] with size h: stages in W[0..], the new state in W[_YNEW]; the
-# derivative at the new state (FSAL) in W[12] (DOP853) or W[6] (RK45). W[0] must hold F(y).
+# derivative at the new state (FSAL) in W[12] (DOP853, once the step is accepted: `_fsal_stage`) or
+# W[6] (RK45). W[0] must hold F(y).
 # ---------------------------------------------------------------------------------------------
 @_inner
 def _stages_d8(md, m, h, p, nvar, W, D):
-    """DOP853 stages 1..11, ynew and K_12 = F(ynew) (D = N + N*nvar with the variational equation).
+    """DOP853 stages 1..11 and ynew (D = N + N*nvar with the variational equation); K_12 = F(ynew)
+    is `_fsal_stage`'s, after the error test.
 
     Written out (generated from _D8_A, zero weights skipped): with the tableau a compile-time
     constant this runs about twice as fast as the loop over the tableau. The loops over the D
@@ -480,7 +482,6 @@ def _stages_d8(md, m, h, p, nvar, W, D):
         W[_YNEW, i] = W[_Y, i] + h * (A[12, 0] * W[0, i] + A[12, 5] * W[5, i] + A[12, 6] * W[6, i] +
             A[12, 7] * W[7, i] + A[12, 8] * W[8, i] + A[12, 9] * W[9, i] +
             A[12, 10] * W[10, i] + A[12, 11] * W[11, i])
-    rhs(md, m, W, z + _YNEW, p, nvar, z + 12)
 
 
 
@@ -520,7 +521,9 @@ def _combine_d5(W, s, h, ro, D):
 
 @_inline
 def _stages(md, method, m, h, p, nvar, W, D):
-    """One step's stages K_1 .. K_s-1, the new state W[_YNEW] and the FSAL stage F(ynew).
+    """One step's stages K_1 .. K_s-1 and the new state W[_YNEW] (RK45: also its FSAL stage F(ynew),
+    which its error estimate weighs; DOP853's, which its estimates do not, `_fsal_stage` evaluates
+    after the error test). Returns the flow evaluations.
 
     Row s-1 of each tableau holds the weights b, so its combination is the new state. Inlined
     into the step (one call site); `_stages_d8` stays a call: inlining its body too saved 0.1 us of
@@ -528,7 +531,7 @@ def _stages(md, method, m, h, p, nvar, W, D):
     """
     if method == METHOD_DOP853:
         _stages_d8(md, m, h, p, nvar, W, D)
-        return 12
+        return 11
     for s in range(1, 7):
         ro = _YNEW if s == 6 else _YTMP
         _combine_d5(W, s, h, ro, D)
@@ -1534,6 +1537,22 @@ def _step_factor(err, expo, rejected):
 
 
 @_inline
+def _fsal_stage(md, method, m, p, nvar, W, D):
+    """DOP853's K_12 = F(ynew), the next step's K_0 (first same as last), for the dense output, the
+    guards' rates and the phase-rate test. Its weights in both error estimates are zero (_D8_E5[12] =
+    _D8_E3[12] = 0, Hairer-Norsett-Wanner II.10), so it is evaluated after the error test, as in
+    Hairer's dop853.f: for an accepted step, and for a rejected one only when its error norm is not
+    finite (`_step_finite` then looks at all 13 stages). A rejected step costs 11 evaluations, not
+    12; the steps and every value are unchanged. Returns the flow evaluations (0 for RK45, whose
+    K_6 its estimate weighs: `_stages` evaluates it)."""
+    if method == METHOD_DOP853:
+        z = D - D
+        rhs(md, m, W, z + _YNEW, p, nvar, z + 12)
+        return 1
+    return 0
+
+
+@_inline
 def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo):
     """Steps from (t, W[_Y]) with size h, shrunk after each rejection, until one is accepted or h
     falls below min_step. Returns (accepted, a non-finite step was rejected, the step's size hh, its
@@ -1549,14 +1568,15 @@ def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, ato
         if t_new > t_end:
             t_new = t_end
         hh = t_new - t
-        _stages(md, method, m, hh, p, nvar, W, D)
-        nfev += nst
+        nfev += _stages(md, method, m, hh, p, nvar, W, D)
         err = _error_norm(md, method, hh, rtol, atol, W, D)
         if not math.isfinite(err):
             # a finite step whose error estimate overflowed is just a step far too large
+            nfev += _fsal_stage(md, method, m, p, nvar, W, D)
             nonfinite = not _step_finite(W, nst, D)
             h = hh * _MIN_FACTOR
         elif err < 1.0:
+            nfev += _fsal_stage(md, method, m, p, nvar, W, D)
             return True, nonfinite, hh, t_new, hh * _step_factor(err, expo, rejected), h, nfev, nrej
         else:
             h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
