@@ -35,6 +35,7 @@ import numpy as np
 
 from . import _cache
 from ._engine.contract import (
+    MD_FLOW_GUARD_VG,
     MD_GUARD_VG,
     MD_HEADER,
     MD_N,
@@ -52,7 +53,7 @@ if TYPE_CHECKING:
 
 #: version of the generated text and of its calling convention (part of every file's hash; read by
 #: :mod:`hybavg._generate`, which writes the text)
-GENERATOR_VERSION = "5"
+GENERATOR_VERSION = "6"
 
 logger = logging.getLogger("hybavg")
 _lock = threading.Lock()
@@ -304,6 +305,8 @@ def descriptor(n: int, n_used: int, n_modes: int, phase: int, generated: Any, gu
         md[slot] = getattr(generated, name).address
     vg = getattr(generated, "guard_vg", None)  # optional (hand-written test models have none)
     md[MD_GUARD_VG] = vg.address if vg is not None else 0
+    fvg = getattr(generated, "flow_guard_vg", None)  # optional, as guard_vg
+    md[MD_FLOW_GUARD_VG] = fvg.address if fvg is not None else 0
     md[MD_HEADER:MD_HEADER + ng] = guard_modes
     md[MD_HEADER + ng:MD_HEADER + 2 * ng] = guard_targets
     md[MD_HEADER + 2 * ng:MD_HEADER + 3 * ng] = guard_directions

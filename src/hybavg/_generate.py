@@ -66,6 +66,16 @@ def _cse_body(exprs: list[sp.Basic], printer: _Printer, indent: str) -> tuple[li
 _CSE_NAME = re.compile(r"\bc_(\d+)\b")
 
 
+def _value_and_gradient(gexpr: sp.Basic, grad: list[sp.Basic], printer: _Printer, out: str) -> list[str]:
+    """Lines of a guard case: its value v and its gradient into ``out`` (each printed as in guard
+    and guard_grad, the gradient's common subexpressions renamed e_k), then ``return v``."""
+    vbody, vprinted = _cse_body([gexpr], printer, "        ")
+    gbody, gprinted = _cse_body(grad, printer, "        ")
+    renamed = [_CSE_NAME.sub(r"e_\1", v) for v in gprinted]
+    return [*vbody, f"        v = {vprinted[0]}", *(_CSE_NAME.sub(r"e_\1", ln) for ln in gbody),
+            *(f"        {out}[{k}] = {v}" for k, v in enumerate(renamed)), "        return v"]
+
+
 def _used_parameters(system: HybridSystem, exprs: list[sp.Basic]) -> tuple[int, ...]:
     """Indices (declaration order) of the parameters that the expressions use."""
     free: set[sp.Basic] = set()
@@ -108,6 +118,7 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
         "_FLOAT = types.float64(types.int64, _P, _P)",
         "_INT = types.int64(types.int64, _P, _P)",
         "_FLOAT_OUT = types.float64(types.int64, _P, _P, _P)",
+        "_FLOAT_OUT2 = types.float64(types.int64, _P, _P, _P, _P)",
         "",
     ]
 
@@ -173,16 +184,27 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
     lines.append('@cfunc(_FLOAT_OUT, cache=True, error_model="numpy")')
     lines.append("def guard_vg(g, x, p, out):")
     lines.extend(unpack)
-    for i, e in enumerate(gexprs):
+    for i in range(len(gexprs)):
         lines.append(f"    if g == {i}:")
-        vbody, vprinted = _cse_body([e], printer, "        ")
-        lines.extend(vbody)
-        lines.append(f"        v = {vprinted[0]}")
-        gbody, gprinted = _cse_body(ggrads[i], printer, "        ")
-        lines.extend(_CSE_NAME.sub(r"e_\1", ln) for ln in gbody)
-        renamed = [_CSE_NAME.sub(r"e_\1", v) for v in gprinted]
-        lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(renamed))
-        lines.append("        return v")
+        lines.extend(_value_and_gradient(gexprs[i], ggrads[i], printer, "out"))
+    lines.append("    return math.nan")
+    lines.append("")
+    # flow_guard_vg: at a step's end the engine wants the flow there (the next step's first stage)
+    # and the value and gradient of the mode's first guard. The flow is printed exactly as in flow
+    # (its common subexpressions renamed f_k), the guard exactly as in guard_vg, so every value has
+    # the bits of those functions; LLVM evaluates once what they share (sin and cos of a state; a
+    # guard that is a component of the flow, as a liftoff at zero stance force).
+    mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
+    lines.append('@cfunc(_FLOAT_OUT2, cache=True, error_model="numpy")')
+    lines.append("def flow_guard_vg(g, x, p, out, gout):")
+    lines.extend(unpack)
+    for i, g in enumerate(guards):
+        lines.append(f"    if g == {i}:")
+        fbody, fprinted = _cse_body(flows[mode_of[g.name]], printer, "        ")
+        lines.extend(_CSE_NAME.sub(r"f_\1", ln) for ln in fbody)
+        fvals = [_CSE_NAME.sub(r"f_\1", v) for v in fprinted]
+        lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(fvals))
+        lines.extend(_value_and_gradient(gexprs[i], ggrads[i], printer, "gout"))
     lines.append("    return math.nan")
     lines.append("")
     region = []

@@ -1,5 +1,6 @@
-"""``guard_vg`` (a guard's value and gradient from one call, the engine's call at every step's end)
-gives the bits of ``guard`` and ``guard_grad``, and the descriptor holds its address."""
+"""``guard_vg`` (a guard's value and gradient from one call) gives the bits of ``guard`` and
+``guard_grad``, ``flow_guard_vg`` (the flow of the guard's mode with them, the engine's call at every
+step's end) the bits of ``flow`` too, and the descriptor holds their addresses."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 
 from hybavg import load_model
 from hybavg._codegen import compile_model
-from hybavg._engine.contract import MD_GUARD_VG
+from hybavg._engine.contract import MD_FLOW_GUARD_VG, MD_GUARD_VG, MD_HEADER
 
 from .test_codegen import MODELS
 
@@ -32,6 +33,7 @@ def _check(c, pts: np.ndarray) -> None:
     p = c.kernel_params(c.params_array())
     n = pts.shape[1]
     assert c.md[MD_GUARD_VG] == gen.guard_vg.address
+    assert c.md[MD_FLOW_GUARD_VG] == gen.flow_guard_vg.address
     for x in pts:
         x = np.ascontiguousarray(x)
         for g in range(len(c.guard_names)):
@@ -41,10 +43,16 @@ def _check(c, pts: np.ndarray) -> None:
             v_vg = gen.guard_vg.ctypes(g, _ptr(x), _ptr(p), _ptr(grad_vg))
             assert _bits(np.array([v_vg])) == _bits(np.array([v])), (g, x)
             assert _bits(grad_vg) == _bits(grad), (g, x)
+            f, f_fvg, grad_fvg = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+            gen.flow.ctypes(int(c.md[MD_HEADER + g]), _ptr(x), _ptr(p), _ptr(f))
+            v_fvg = gen.flow_guard_vg.ctypes(g, _ptr(x), _ptr(p), _ptr(f_fvg), _ptr(grad_fvg))
+            assert _bits(f_fvg) == _bits(f), (g, x)
+            assert _bits(np.array([v_fvg])) == _bits(np.array([v])), (g, x)
+            assert _bits(grad_fvg) == _bits(grad), (g, x)
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))
-def test_guard_vg_is_guard_and_guard_grad_bit_for_bit(name: str) -> None:
+def test_guard_vg_and_flow_guard_vg_bit_for_bit(name: str) -> None:
     system, lo, hi = MODELS[name]()
     _check(compile_model(system), lo + (hi - lo) * RNG.random((200, len(system.states))))
 

@@ -27,6 +27,7 @@ from numba.extending import intrinsic  # noqa: E402
 
 from .contract import (  # noqa: E402
     MD_FLOW,
+    MD_FLOW_GUARD_VG,
     MD_FLOW_JAC,
     MD_FLOW_VAR,
     MD_GUARD,
@@ -184,6 +185,14 @@ def _call_f3_at(typingctx, addr, i, a, oa, b, ob, c, oc):
     """double f(int64 i, a.data + oa, b.data + ob, c.data + oc) at address addr."""
     if _ints(addr, i, oa, ob, oc) and _arrays(a, b, c):
         return types.float64(addr, i, a, oa, b, ob, c, oc), _codegen_call_at("float", 3)
+    return None
+
+
+@intrinsic
+def _call_f4_at(typingctx, addr, i, a, oa, b, ob, c, oc, d, od):
+    """double f(int64 i, a.data + oa, b.data + ob, c.data + oc, d.data + od) at address addr."""
+    if _ints(addr, i, oa, ob, oc, od) and _arrays(a, b, c, d):
+        return types.float64(addr, i, a, oa, b, ob, c, oc, d, od), _codegen_call_at("float", 4)
     return None
 
 
@@ -383,6 +392,14 @@ def mf_guard_vg_at(md, g, x, ox, p, out):
         return _call_f3_at(md[MD_GUARD_VG], g, x, ox, p, ox - ox, out, ox - ox)
     _call_v3_at(md[MD_GUARD_GRAD], g, x, ox, p, ox - ox, out, ox - ox)
     return _call_f2_at(md[MD_GUARD], g, x, ox, p, ox - ox)
+
+
+@inner
+def mf_flow_guard_vg_at(md, g, x, ox, p, out, oo, gout):
+    """out[oo:oo + N] = F_m(x[ox:ox + N]; p) for guard g's mode m, and gamma_g there (returned) with
+    gout[:N] = its gradient, in one call (``flow_guard_vg``; md[MD_FLOW_GUARD_VG] != 0): the bits of
+    ``flow`` and ``guard_vg``."""
+    return _call_f4_at(md[MD_FLOW_GUARD_VG], g, x, ox, p, ox - ox, out, oo, gout, ox - ox)
 
 
 @inner

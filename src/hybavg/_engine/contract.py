@@ -21,6 +21,8 @@ A compiled model reaches the engine as one int64 array ``md`` (built by
                         in this process; 0 until then
     md[MD_GUARD_VG]     address of ``guard_vg`` (below), 0 when the model has none (the engine
                         then calls ``guard`` and ``guard_grad``)
+    md[MD_FLOW_GUARD_VG]  address of ``flow_guard_vg`` (below), 0 when the model has none (the
+                        engine then calls ``flow`` and ``guard_vg``)
     md[MD_HEADER + g]                guard g's mode
     md[MD_HEADER + NG + g]           the mode entered after guard g's reset
     md[MD_HEADER + 2 NG + g]         guard g's direction: +1 rising, -1 falling, 0 either
@@ -36,6 +38,9 @@ are row-major N x N)::
     guard_grad(g, x, p, out)       out[j] = d gamma_g/dx_j
     guard_vg(g, x, p, out) -> float   gamma_g(x; p), and out[j] = d gamma_g/dx_j: the two above in one
                                    call, each value the same bits as theirs (optional)
+    flow_guard_vg(g, x, p, out, gout) -> float   out[:N] = F_m(x; p) for guard g's mode m, the
+                                   return value gamma_g(x; p) and gout[j] = d gamma_g/dx_j: flow and
+                                   guard_vg in one call, each value the same bits as theirs (optional)
     guard_active(g, x, p) -> int   1 when every strict inequality of the guard's region holds
     reset(g, x, p, out)            out = R_g(x; p)
     reset_jac(g, x, p, out)        out[i N + j] = dR_g,i/dx_j
@@ -59,6 +64,7 @@ MD_RESET = 11
 MD_RESET_JAC = 12
 MD_SEGMENT = 13
 MD_GUARD_VG = 14
+MD_FLOW_GUARD_VG = 15
 MD_HEADER = 16
 
 #: names of the model functions in the order of their descriptor slots

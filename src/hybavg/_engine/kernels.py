@@ -42,6 +42,7 @@ from .calls import (
     guard_target,
     mf_flow,
     mf_flow_at,
+    mf_flow_guard_vg_at,
     mf_flow_var_at,
     mf_guard_active_at,
     mf_guard_at,
@@ -87,6 +88,7 @@ from .contract import (
     INFO_SIZE,
     INFO_T,
     MAX_SAMPLES,
+    MD_FLOW_GUARD_VG,
     MD_N,
     MD_NG,
     MD_PHASE,
@@ -1537,26 +1539,49 @@ def _step_factor(err, expo, rejected):
 
 
 @_inline
-def _fsal_stage(md, method, m, p, nvar, W, D):
+def _fsal_stage(md, method, m, p, nvar, W, D, g_fused, gg):
     """DOP853's K_12 = F(ynew), the next step's K_0 (first same as last), for the dense output, the
     guards' rates and the phase-rate test. Its weights in both error estimates are zero (_D8_E5[12] =
     _D8_E3[12] = 0, Hairer-Norsett-Wanner II.10), so it is evaluated after the error test, as in
     Hairer's dop853.f: for an accepted step, and for a rejected one only when its error norm is not
     finite (`_step_finite` then looks at all 13 stages). A rejected step costs 11 evaluations, not
-    12; the steps and every value are unchanged. Returns the flow evaluations (0 for RK45, whose
-    K_6 its estimate weighs: `_stages` evaluates it)."""
+    12; the steps and every value are unchanged.
+
+    With ``g_fused`` >= 0 (`_fused_guard`) the same call gives guard g_fused's value at ynew
+    (returned) and its gradient (into gg), which `_detect_events` then uses: one model call instead
+    of the flow's and the guard's, with the bits of both. Returns (flow evaluations (0 for RK45,
+    whose K_6 its estimate weighs: `_stages` evaluates it), the guard's value or nan)."""
+    gv = math.nan
     if method == METHOD_DOP853:
-        z = D - D
-        rhs(md, m, W, z + _YNEW, p, nvar, z + 12)
-        return 1
-    return 0
+        S = W.shape[1]
+        if g_fused >= 0:
+            gv = mf_flow_guard_vg_at(md, g_fused, W, _YNEW * S, p, W, 12 * S, gg)
+        else:
+            z = D - D
+            rhs(md, m, W, z + _YNEW, p, nvar, z + 12)
+        return 1, gv
+    return 0, gv
 
 
 @_inline
-def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo):
+def _fused_guard(md, method, m, nvar):
+    """The guard whose value and gradient at a step's end come with the flow there in one model call
+    (`_fsal_stage`): mode m's first guard, for DOP853 without the variational equation and a model
+    that has ``flow_guard_vg``; -1 otherwise."""
+    if method != METHOD_DOP853 or nvar != 0 or md[MD_FLOW_GUARD_VG] == 0:
+        return -1
+    for g in range(md[MD_NG]):
+        if guard_mode(md, g) == m:
+            return g
+    return -1
+
+
+@_inline
+def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo, g_fused, gg):
     """Steps from (t, W[_Y]) with size h, shrunk after each rejection, until one is accepted or h
     falls below min_step. Returns (accepted, a non-finite step was rejected, the step's size hh, its
-    end t_new, the next step size, the last size tried, flow evaluations, rejections)."""
+    end t_new, the next step size, the last size tried, flow evaluations, rejections, guard
+    g_fused's value at the accepted step's end (`_fsal_stage`))."""
     rejected = False
     nonfinite = False
     hh = h
@@ -1572,23 +1597,27 @@ def _attempt_step(md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, ato
         err = _error_norm(md, method, hh, rtol, atol, W, D)
         if not math.isfinite(err):
             # a finite step whose error estimate overflowed is just a step far too large
-            nfev += _fsal_stage(md, method, m, p, nvar, W, D)
+            k, gv = _fsal_stage(md, method, m, p, nvar, W, D, -1, gg)
+            nfev += k
             nonfinite = not _step_finite(W, nst, D)
             h = hh * _MIN_FACTOR
         elif err < 1.0:
-            nfev += _fsal_stage(md, method, m, p, nvar, W, D)
-            return True, nonfinite, hh, t_new, hh * _step_factor(err, expo, rejected), h, nfev, nrej
+            k, gv = _fsal_stage(md, method, m, p, nvar, W, D, g_fused, gg)
+            nfev += k
+            return True, nonfinite, hh, t_new, hh * _step_factor(err, expo, rejected), h, nfev, nrej, gv
         else:
             h = hh * max(_MIN_FACTOR, _SAFETY * err ** expo)
         rejected = True
         nrej += 1
-    return False, nonfinite, hh, t_new, h, h, nfev, nrej
+    return False, nonfinite, hh, t_new, h, h, nfev, nrej, math.nan
 
 
 @_inline
-def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp, fsal, rtol, atol, h_next):
+def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp, fsal, rtol, atol, h_next,
+                   g_fused, gv_fused):
     """The earliest event of mode m's guards in the accepted step, and their step caps; GW moves to
-    the step's end. Returns (kind 0/1/2, theta, guard, next step size, nf, flow evaluations)."""
+    the step's end. Guard g_fused's value at the step's end is gv_fused, its gradient in gg
+    (`_fsal_stage`). Returns (kind 0/1/2, theta, guard, next step size, nf, flow evaluations)."""
     ev_kind = 0
     ev_theta = 2.0
     ev_g = -1
@@ -1597,7 +1626,11 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
     for g in range(md[MD_NG]):
         if guard_mode(md, g) != m:
             continue
-        gend, rate_end, scale_end = _guard_value_rate(md, g, W, _YNEW, fsal, p, gg)
+        if g == g_fused:
+            gend = gv_fused
+            rate_end, scale_end = _rate_and_scale(md, W, _YNEW, fsal, gg)
+        else:
+            gend, rate_end, scale_end = _guard_value_rate(md, g, W, _YNEW, fsal, p, gg)
         if nf == 0 and not _needs_scan(md, g, W, fsal, hh, p, GW, gend, rate_end, nsamp):
             kind = 0
             th = 1.0
@@ -1766,6 +1799,7 @@ def _segment_body(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nva
     if t0 >= t_end:
         return _finish(info, SEG_T_END, t0, h_init, zero, zero, zero + 1, n_out)
     h, nfev = _first_step(md, method, m, p, nvar, W, D, GW, rtol, atol, t_end - t0, max_step, h_init, has_guards)
+    g_fused = _fused_guard(md, method, m, nvar)
     nfev += 1
     nsteps = 0
     nrej = 0
@@ -1776,8 +1810,8 @@ def _segment_body(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nva
             break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         h = _clamp_step(h, max_step, min_step)
-        accepted, nonfinite, hh, t_new, h_next, h, k, r = _attempt_step(md, method, m, t, t_end, h, min_step, p,
-                                                                         nvar, W, D, rtol, atol, nst, expo)
+        accepted, nonfinite, hh, t_new, h_next, h, k, r, gv_fused = _attempt_step(
+            md, method, m, t, t_end, h, min_step, p, nvar, W, D, rtol, atol, nst, expo, g_fused, gg)
         nfev += k
         nrej += r
         if not accepted:
@@ -1796,7 +1830,8 @@ def _segment_body(md, m, t0, t_end, p, rtol, atol, max_step, h_init, method, nva
         ev_g = -1
         if has_guards:
             ev_kind, ev_theta, ev_g, h_next, nf, k = _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW,
-                                                                   gg, nf, nsamp, fsal, rtol, atol, h_next)
+                                                                   gg, nf, nsamp, fsal, rtol, atol, h_next,
+                                                                   g_fused, gv_fused)
             nfev += k
         if md[MD_PHASE] >= 0 and _phase_rate_stop(md[MD_PHASE], method, W, nst, nf, ev_theta if ev_kind != 0 else 1.0,
                                                   t, hh, info):
