@@ -1224,7 +1224,7 @@ def _scan_guard(md, g, W, nf, nsamp, h, t, p, GW, gg, gend, gdot_end, rtol, atol
     return _scan_extremum(md, g, W, nf, p, GW, gg, gdot_end, rtol, atol, tol_theta, noise, s_ref)
 
 
-@_inner
+@_inline
 def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     """Cheap test whether guard g may cross or touch zero in the step just accepted.
 
@@ -1407,11 +1407,13 @@ def _store(md, out_t, out_y, n_out, t, W, r):
 # the first step size), then per step the step attempt with its error control, the event detection
 # over the mode's guards, the phase-rate check, and either the event (samples up to it, the state
 # at it) or the step's output. The per-step steps are inlined into `segment` by Numba (each is
-# called from one place). The steps that run once per segment (`_init_guards`, `_take_event`), the
-# phase-rate check and the step cap `_step_cap` (inlined, Numba typed its large body at both of its
-# call sites, about 4-5 s of the engine compile's front end) are functions of their own, compiled
-# once without reference counting (`calls.inner`; LLVM may still inline them: the stance loop, the
-# fixed point and the batch ran as fast, `benchmarks/RESULTS.md`). `segment` is compiled without
+# called from one place), and so are the step's error norm, the guards' scan test `_needs_scan` and
+# the phase-rate check: a call between compiled functions passes each array as Numba's exploded
+# struct (the work array alone is nine arguments), which for these cost 3-8% of a batch of return
+# maps (`benchmarks/RESULTS.md`). The steps that run once per segment (`_init_guards`, `_take_event`)
+# and the step cap `_step_cap` (inlined, Numba typed its large body at both of its call sites, about
+# 4-5 s of the engine compile's front end) are functions of their own, compiled once without
+# reference counting (`calls.inner`). `segment` is compiled without
 # reference counting (`calls.entry_noalloc`): inlined, each array parameter of a step is a copy of
 # the caller's variable, which would otherwise cost a reference-count pair in the step loop.
 # ---------------------------------------------------------------------------------------------
@@ -1656,7 +1658,7 @@ def _detect_events(md, method, m, t, t_new, hh, p, nvar, W, D, GW, gg, nf, nsamp
     return ev_kind, ev_theta, ev_g, h_next, nf, nfev
 
 
-@_inner
+@_inline
 def _phase_rate_stop(ph, method, W, nst, nf, lim, t, hh, info):
     """Averageable model (phase state ph): True (info[INFO_AUX], info[INFO_AUX_T] = the rate and its
     time) when the phase rate is <= 0 at a stage of the step at or before theta = lim."""
