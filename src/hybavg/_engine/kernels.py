@@ -1265,6 +1265,35 @@ def _needs_scan(md, g, W, fsal, h, p, GW, gend, gdot_end, nsamp):
     return False
 
 
+@_inline
+def _moves_further_away(f0, d0, f1, d1):
+    """True when the Hermite cubic of a guard moving away from zero continues away in every term.
+
+    f0, f1: the guard's values at the ends of the last step; d0 = h gamma'_0, d1 = h gamma'_1 its
+    rates times the step. The cubic on theta in [0, 1] is f0 + d0 theta + a2 theta^2 + a3 theta^3
+    with a2 = 3 (f1 - f0) - 2 d0 - d1 and a3 = 2 (f0 - f1) + d0 + d1; its Taylor expansion at the
+    step's end, in sigma = theta - 1 (the next step in units of the last one), is
+    E(sigma) = f1 + d1 sigma + B sigma^2 + a3 sigma^3 with B = a2 + 3 a3 = d0 + 2 d1 - 3 (f1 - f0).
+    With s = sign(f1) and s d1, s B, s a3 >= 0, s E(sigma) >= |f1| for every sigma >= 0: the model
+    shows no turn back towards zero, so the bound on the size of its nonlinear part (there to
+    catch such a turn) has nothing to catch. B and a3 must point away by more than the rounding
+    of their sums (64 eps times the sum of the magnitudes): a term at the rounding level has no
+    sign (a parabola's a3 is 0: the bouncing ball falling through its floor keeps its steps). A
+    guard that grows away ever faster (tan before its pole, every derivative pointing away) is
+    then limited by its curvature time scale alone, like its pole-free multiple. A guard that
+    oscillates keeps the bound: a harmonic part
+    b + R sin(w t + phi) has third derivative -w^2 times its first, so while it moves away its
+    cubic term points back towards zero. Invariant under scaling gamma (signs of products with f1).
+    """
+    if f1 == 0.0:
+        return False
+    a3 = 2.0 * (f0 - f1) + d0 + d1
+    b = d0 + 2.0 * d1 - 3.0 * (f1 - f0)
+    tol = _NOISE_FACTOR * _EPS * (3.0 * (abs(f0) + abs(f1)) + abs(d0) + 2.0 * abs(d1))
+    s = _sign(f1)
+    return s * d1 >= 0.0 and s * b > tol and s * a3 > tol
+
+
 # a function of its own: called from two places (the first step and every accepted step), and
 # Numba's typing of its body at each inlined site cost about 4-5 s of the engine compile
 @_inner
@@ -1285,8 +1314,10 @@ def _step_cap(g, GW, gval, gdot, h):
     inside one step of an exactly integrated flow, whose steps would otherwise grow tenfold each
     time. While the guard moves away from zero, the extrapolated nonlinear part of gamma (from
     its Hermite cubic on the last step) must also stay below |gamma|; this catches the turn that
-    the curvature estimate misses at an inflection point. An affine guard has no such limits. All
-    of this is invariant under scaling gamma.
+    the curvature estimate misses at an inflection point. That limit is dropped when the cubic's
+    continuation beyond the step's end moves the guard further away in all its terms (see
+    `_moves_further_away`): then it shows no turn to catch. An affine guard has no such limits.
+    All of this is invariant under scaling gamma.
     """
     if GW[g, _G_SIGN] == 0.0 or abs(gval) <= GW[g, _G_NOISE]:
         return math.inf
@@ -1304,10 +1335,11 @@ def _step_cap(g, GW, gval, gdot, h):
     cm = max(abs(c), 0.5 * GW[g, _G_CURV])
     GW[g, _G_CURV] = cm
     cap = max(abs(gdot) / cm, math.sqrt(abs(gval) / cm))
-    if gval * gdot >= 0.0:
-        # moving away: the nonlinear part of gamma over the next step, extrapolated from the
-        # quadratic and cubic coefficients of its Hermite cubic on the last step, must stay below
-        # the distance |gamma| to zero, so that gamma cannot turn back and cross inside one step
+    if gval * gdot >= 0.0 and not _moves_further_away(GW[g, _G_VAL], h * GW[g, _G_DOT], gval, h * gdot):
+        # moving away, but the Hermite cubic's continuation has a term towards zero: the nonlinear
+        # part of gamma over the next step, extrapolated from the quadratic and cubic coefficients
+        # of its Hermite cubic on the last step, must stay below the distance |gamma| to zero, so
+        # that gamma cannot turn back and cross inside one step
         f0 = GW[g, _G_VAL]
         d0 = h * GW[g, _G_DOT]
         d1 = h * gdot
@@ -1355,10 +1387,17 @@ def _step_cap(g, GW, gval, gdot, h):
 # steps (the hopper's tan guard took 1.6 times the steps of its pole-free multiple cos(psi) gamma).
 # The reciprocal w = 1/gamma has the same sign changes with roots and poles swapped, and is smooth
 # where gamma has a pole. Once a guard has passed a pole, its cap is the larger of gamma's and
-# w's time-scale cap (the latter at most the linear prediction 3 s1 of gamma's own root, as in
-# `_step_cap`): where w varies slowly, w stays near its quadratic model over the step, so it cannot
-# reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's curvature grows
-# and gamma's own cap decides. A guard that never passes a pole is not affected.
+# w's time-scale cap: where w varies slowly, w stays near its quadratic model over the step, so it
+# cannot reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's
+# curvature grows and gamma's own cap decides. The lifted cap keeps one rule of gamma's own: a root
+# that gamma's quadratic model predicts stays in the first third of the step (3 s1, as in
+# `_step_cap`), for there the two models disagree and the cautious one wins. Not gamma's linear
+# prediction -gamma/gamma' = w/w', though, wherever the quadratic one sees no root: that is the
+# distance back to w's root (the pole) mirrored ahead, which after a pole says nothing about
+# gamma's next root (gamma = -1/s, a time s after the pole, has it a time s ahead, and never gets
+# there; it cut the hopper's tan guard's first step after the pole short). Across the pole itself
+# gamma's secant curvature is meaningless, so that step has w's cap alone. A guard that never
+# passes a pole is not affected.
 # ---------------------------------------------------------------------------------------------
 @_inline
 def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
@@ -1369,7 +1408,8 @@ def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     s0 = GW[g, _G_SIGN]
     g0 = GW[g, _G_VAL]
     d0 = GW[g, _G_DOT]
-    if s0 != 0.0 and new_sign == -s0 and d0 * s0 > 0.0 and gdot * s0 > 0.0 and GW[g, _G_WCURV] < 0.0:
+    across = s0 != 0.0 and new_sign == -s0 and d0 * s0 > 0.0 and gdot * s0 > 0.0
+    if across and GW[g, _G_WCURV] < 0.0:
         GW[g, _G_WCURV] = 0.0
     if GW[g, _G_WCURV] < 0.0 or g0 == 0.0 or gval == 0.0:
         return cap
@@ -1385,9 +1425,39 @@ def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     if not cm > 0.0:
         return cap
     capw = max(abs(dw1) / cm, math.sqrt(abs(w1) / cm))
-    if gval * gdot < 0.0:
-        capw = min(capw, 3.0 * (-gval / gdot))
+    if not across:
+        # (across the pole, gamma's secant curvature (gamma'_1 - gamma'_0)/h is no curvature)
+        capw = min(capw, _quadratic_root_cap(gval, gdot, (gdot - d0) / h))
     return max(cap, capw)
+
+
+@_inline
+def _quadratic_root_cap(gval, gdot, c):
+    """The root rules of `_step_cap` alone: for the guard's quadratic model
+    gamma + gamma' s + c s^2/2 with its first root s1 > 0 ahead, 3 s1, and with both roots ahead
+    (a predicted crossing pair) at most the vertex between them; in the nearly linear case
+    s1 = -gamma/gamma'. inf when the model has no root ahead. Invariant under scaling gamma."""
+    a2 = 0.5 * c
+    if not math.isfinite(a2):
+        return math.inf
+    if a2 == 0.0 or abs(a2) * abs(gval) <= 1e-12 * gdot * gdot:
+        if gval * gdot < 0.0:
+            return 3.0 * (-gval / gdot)
+        return math.inf
+    disc = gdot * gdot - 4.0 * a2 * gval
+    if disc < 0.0:
+        return math.inf
+    sq = math.sqrt(disc)
+    qq = -0.5 * (gdot + (sq if gdot >= 0.0 else -sq))
+    r1 = qq / a2
+    r2 = gval / qq if qq != 0.0 else math.inf
+    lo = min(r1, r2)
+    hi = max(r1, r2)
+    if lo > 0.0:
+        return min(0.5 * (lo + hi), 3.0 * lo)
+    if hi > 0.0:
+        return 3.0 * hi
+    return math.inf
 
 
 @_inline
