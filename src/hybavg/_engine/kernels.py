@@ -1389,14 +1389,23 @@ def _step_cap(g, GW, gval, gdot, h):
 # where gamma has a pole. Once a guard has passed a pole, its cap is the larger of gamma's and
 # w's time-scale cap: where w varies slowly, w stays near its quadratic model over the step, so it
 # cannot reach +-inf, i.e. gamma cannot reach zero, in the step; near a root of gamma, w's
-# curvature grows and gamma's own cap decides. The lifted cap keeps one rule of gamma's own: a root
-# that gamma's quadratic model predicts stays in the first third of the step (3 s1, as in
-# `_step_cap`), for there the two models disagree and the cautious one wins. Not gamma's linear
-# prediction -gamma/gamma' = w/w', though, wherever the quadratic one sees no root: that is the
-# distance back to w's root (the pole) mirrored ahead, which after a pole says nothing about
-# gamma's next root (gamma = -1/s, a time s after the pole, has it a time s ahead, and never gets
-# there; it cut the hopper's tan guard's first step after the pole short). Across the pole itself
-# gamma's secant curvature is meaningless, so that step has w's cap alone. A guard that never
+# curvature grows and gamma's own cap decides. The lifted cap keeps gamma's root rules of
+# `_step_cap`: its linear prediction 3 s1, s1 = -gamma/gamma', and the roots of its quadratic
+# model (`_quadratic_root_cap`: a predicted crossing pair keeps its vertex), for where the two
+# models disagree the cautious one wins.
+#
+# Except in the step across the pole, where gamma's secant curvature (gamma'_1 - gamma'_0)/h means
+# nothing, and where s1 = w/w' can be the distance back to w's root (the pole) mirrored ahead:
+# gamma = -1/s, a time s after the pole, predicts its root a time s ahead and never gets there.
+# A step that ends just past the pole would throttle the next one to 3 times that (it cut the
+# hopper's tan guard's first step after the pole short). The time since the pole is about
+# h w1/(w1 - w0) (the root of w's chord over the step); s1 is an echo of it when it comes near it,
+# and a root of gamma when it is well below it (gamma reaching zero long before its -1/s shape
+# would): below half of it, 3 s1 caps the step. Otherwise the cap is w's time scale, at most
+# max(h, 3 s1): w's curvature memory starts afresh across the pole, and its secant can miss w's
+# curvature there (tan's reciprocal cot has an inflection at the pole), so the step after the pole
+# does not grow beyond the one across it (or the echo). After the step across, the echo 3 s1
+# lets the steps grow to about 4 times the time since the pole, geometrically. A guard that never
 # passes a pole is not affected.
 # ---------------------------------------------------------------------------------------------
 @_inline
@@ -1425,9 +1434,17 @@ def _pole_cap(g, GW, gval, gdot, h, new_sign, cap):
     if not cm > 0.0:
         return cap
     capw = max(abs(dw1) / cm, math.sqrt(abs(w1) / cm))
-    if not across:
-        # (across the pole, gamma's secant curvature (gamma'_1 - gamma'_0)/h is no curvature)
+    if across:
+        # (gval gdot < 0 and w0 w1 < 0 here: the sign flipped, the slopes did not)
+        s1 = -gval / gdot
+        if s1 < 0.5 * h * (w1 / (w1 - w0)):
+            capw = min(capw, 3.0 * s1)
+        else:
+            capw = min(capw, max(h, 3.0 * s1))
+    else:
         capw = min(capw, _quadratic_root_cap(gval, gdot, (gdot - d0) / h))
+        if gval * gdot < 0.0:
+            capw = min(capw, 3.0 * (-gval / gdot))
     return max(cap, capw)
 
 
