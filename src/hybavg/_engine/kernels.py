@@ -1346,10 +1346,10 @@ def _step_cap(g, GW, gval, gdot, h):
         d0 = h * GW[g, _G_DOT]
         d1 = h * gdot
         a3 = abs(2.0 * (f0 - gval) + d0 + d1)
-        a2 = abs(3.0 * (gval - f0) - 2.0 * d0 - d1)
+        b2 = abs(3.0 * (gval - f0) - 2.0 * d0 - d1)
         dist = abs(gval)
-        if a2 > 0.0:
-            cap = min(cap, h * math.sqrt(dist / a2))
+        if b2 > 0.0:
+            cap = min(cap, h * math.sqrt(dist / b2))
         if a3 > 0.0:
             # the cube root (a pow call) only when it may lower the cap: it cannot when
             # dist/a3 > (cap/h)^3 by a margin far above the rounding of both sides
