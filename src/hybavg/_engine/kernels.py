@@ -1359,18 +1359,7 @@ def _step_cap(g, GW, gval, gdot, h):
                 cap = min(cap, h * q ** (1.0 / 3.0))
     disc = gdot * gdot - 4.0 * a2 * gval
     if disc >= 0.0:
-        sq = math.sqrt(disc)
-        # numerically stable roots
-        qq = -0.5 * (gdot + (sq if gdot >= 0.0 else -sq))
-        r1 = qq / a2
-        r2 = gval / qq if qq != 0.0 else math.inf
-        lo = min(r1, r2)
-        hi = max(r1, r2)
-        if lo > 0.0:
-            return min(cap, 0.5 * (lo + hi), 3.0 * lo)
-        if hi > 0.0:
-            return min(cap, 3.0 * hi)
-        return cap
+        return min(cap, _roots_ahead_cap(gval, gdot, a2, disc))
     sv = -gdot / c
     if sv > 0.0 and gval * gdot < 0.0:
         # the model's extremum q(sv) = gamma + gamma' sv / 2 (= gamma - gamma'^2 / (2 c)): stop at
@@ -1466,6 +1455,15 @@ def _quadratic_root_cap(gval, gdot, c):
     disc = gdot * gdot - 4.0 * a2 * gval
     if disc < 0.0:
         return math.inf
+    return _roots_ahead_cap(gval, gdot, a2, disc)
+
+
+@_inline
+def _roots_ahead_cap(gval, gdot, a2, disc):
+    """The cap from the real roots of gamma + gamma' s + a2 s^2 (discriminant disc >= 0, a2 != 0):
+    with both roots ahead (a predicted crossing pair) the vertex between them, at most 3 times the
+    first; with one root s1 ahead, 3 s1; inf with none ahead. The roots in the numerically stable
+    form (no cancellation between gamma' and the square root)."""
     sq = math.sqrt(disc)
     qq = -0.5 * (gdot + (sq if gdot >= 0.0 else -sq))
     r1 = qq / a2
