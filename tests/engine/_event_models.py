@@ -66,3 +66,24 @@ direction = "falling"
 h = "{reset_h}"
 v = "-e*v"
 """, source="<ball-guard>")
+
+
+# x' = 1 is integrated exactly: without the caps every step would be ten times the last
+def line_guard(expr: str) -> hybavg.HybridSystem:
+    """States x, y with x' = 1, y' = 0 and one guard ``expr`` (parameter s = 1), identity reset."""
+    return loads(f"""
+name = "line-guard"
+[state]
+names = ["x", "y"]
+[parameters]
+s = 1.0
+[flow]
+x = "1"
+y = "0"
+[[guards]]
+name = "g"
+expr = "{expr}"
+[guards.reset]
+x = "x"
+y = "y"
+""", source="<line-guard>")

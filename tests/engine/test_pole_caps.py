@@ -15,6 +15,8 @@ import hybavg
 from hybavg.model.files import builtin_text, loads
 from hybavg.simulate import SimulationStatus
 
+from ._event_models import line_guard
+
 # the benchmark's settings and its pole-free guard (benchmarks/__main__.py)
 OPTS = {"rtol": 3e-10, "atol": 3e-10, "max_step": 0.02}
 POLE_FREE = ('expr = "omega*tan(psi) - eps*(k/a - beta)"\ndirection = "rising"',
@@ -60,31 +62,19 @@ def test_tan_guard_steps_over_a_grid(hoppers) -> None:
     assert np.mean(n_tan) <= 1.01 * np.mean(n_free)
 
 
-# x' = 1 is integrated exactly: without the caps every step would be ten times the last
-def _line(expr: str) -> hybavg.HybridSystem:
-    return loads(f"""
-name = "line-guard"
-[state]
-names = ["x", "y"]
-[parameters]
-s = 1.0
-[flow]
-x = "1"
-y = "0"
-[[guards]]
-name = "g"
-expr = "{expr}"
-[guards.reset]
-x = "x"
-y = "y"
-""", source="<line-guard>")
-
-
 def _roots(f, a: float, b: float, n: int = 200_000) -> np.ndarray:
     x = np.linspace(a, b, n + 1)
     v = f(x)
     idx = np.nonzero(np.sign(v[:-1]) != np.sign(v[1:]))[0]
     return np.array([brentq(f, x[i], x[i + 1], xtol=1e-15) for i in idx])
+
+
+def _assert_events_at(expr: str, x0: float, t_max: float, scale: float, rtol: float, roots: np.ndarray) -> None:
+    """The line from x = x0 (x = x0 + t) with guard ``expr`` fires exactly at the guard's roots, once each."""
+    tr = hybavg.simulate(line_guard(expr), {"x": x0, "y": 0.0}, t_max=t_max, params={"s": scale},
+                         rtol=rtol, atol=rtol * 1e-3)
+    assert tr.status is SimulationStatus.T_MAX, tr.message
+    np.testing.assert_allclose(tr.event_times, roots - x0, rtol=0, atol=1e-8)
 
 
 TWO_PEAKS = "s*(1/(0.01 + (x - 1)**2) + 1/(0.01 + (x - 3)**2) - 1.985)"
@@ -104,10 +94,7 @@ def test_guard_growing_away_then_turning_back(scale: float, rtol: float) -> None
     each, at every tolerance and scale of gamma."""
     want = _roots(_two_peaks, 0.5, 6.0)
     assert len(want) == 3 and want[1] - want[0] < 0.06
-    tr = hybavg.simulate(_line(TWO_PEAKS), {"x": 0.5, "y": 0.0}, t_max=5.5, params={"s": scale},
-                         rtol=rtol, atol=rtol * 1e-3)
-    assert tr.status is SimulationStatus.T_MAX, tr.message
-    np.testing.assert_allclose(tr.event_times, want - 0.5, rtol=0, atol=1e-8)
+    _assert_events_at(TWO_PEAKS, 0.5, 5.5, scale, rtol, want)
 
 
 def _tan_bump(x1: float) -> tuple[str, object]:
@@ -130,7 +117,4 @@ def test_crossing_pair_after_a_pole(x1: float, scale: float, rtol: float) -> Non
     expr, f = _tan_bump(x1)
     want = _roots(f, 1.6, 3.5)
     assert len(want) == 3 and want[1] - want[0] < 0.25
-    tr = hybavg.simulate(_line(expr), {"x": 0.1, "y": 0.0}, t_max=3.4, params={"s": scale},
-                         rtol=rtol, atol=rtol * 1e-3)
-    assert tr.status is SimulationStatus.T_MAX, tr.message
-    np.testing.assert_allclose(tr.event_times, want - 0.1, rtol=0, atol=1e-8)
+    _assert_events_at(expr, 0.1, 3.4, scale, rtol, want)
