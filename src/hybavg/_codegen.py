@@ -315,11 +315,10 @@ def descriptor(n: int, n_used: int, n_modes: int, phase: int, generated: Any, gu
 
 
 def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.ndarray:
-    mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
     guards = system.guards
     return descriptor(len(system.states), n_used, len(system.modes),
                       system.states.index(system.averaging.phase) if system.averaging is not None else -1,
-                      generated, [mode_of[g.name] for g in guards],
+                      generated, list(system.guard_mode_indices),
                       [system.mode_names.index(g.target) for g in guards], [g.direction_sign for g in guards])
 
 

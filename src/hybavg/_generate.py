@@ -194,13 +194,12 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
     # (its common subexpressions renamed f_k), the guard exactly as in guard_vg, so every value has
     # the bits of those functions; LLVM evaluates once what they share (sin and cos of a state; a
     # guard that is a component of the flow, as a liftoff at zero stance force).
-    mode_of = {g.name: i for i, m in enumerate(system.modes) for g in m.guards}
     lines.append('@cfunc(_FLOAT_OUT2, cache=True, error_model="numpy")')
     lines.append("def flow_guard_vg(g, x, p, out, gout):")
     lines.extend(unpack)
-    for i, g in enumerate(guards):
+    for i, mode in enumerate(system.guard_mode_indices):
         lines.append(f"    if g == {i}:")
-        fbody, fprinted = _cse_body(flows[mode_of[g.name]], printer, "        ")
+        fbody, fprinted = _cse_body(flows[mode], printer, "        ")
         lines.extend(_CSE_NAME.sub(r"f_\1", ln) for ln in fbody)
         fvals = [_CSE_NAME.sub(r"f_\1", v) for v in fprinted]
         lines.extend(f"        out[{k}] = {v}" for k, v in enumerate(fvals))

@@ -243,6 +243,11 @@ class HybridSystem:
         """All guards over all modes, in the global order used by the compiled code."""
         return tuple(g for m in self.modes for g in m.guards)
 
+    @property
+    def guard_mode_indices(self) -> tuple[int, ...]:
+        """The index of each guard's mode, in the guards' global order."""
+        return tuple(i for i, m in enumerate(self.modes) for _ in m.guards)
+
     def guard(self, name: str) -> Guard:
         """The guard called ``name``."""
         for g in self.guards:
