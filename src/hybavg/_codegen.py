@@ -53,7 +53,7 @@ if TYPE_CHECKING:
 
 #: version of the generated text and of its calling convention (part of every file's hash; read by
 #: :mod:`hybavg._generate`, which writes the text)
-GENERATOR_VERSION = "6"
+GENERATOR_VERSION = "7"
 
 logger = logging.getLogger("hybavg")
 _lock = threading.Lock()
@@ -133,7 +133,8 @@ def _import_generated(source: str, label: str) -> ModuleType:
 
 class ModelFunctions:
     """The model's compiled functions, callable from Python with the full parameter vector
-    (declaration order), as the engine calls them (for tests and diagnostics).
+    (declaration order), as the engine calls them (for tests and diagnostics). ``guard`` is the
+    function the engine searches: gamma, or its pole-free multiple (:mod:`hybavg._pole_free`).
 
     Attributes ``N``, ``NP`` (declared parameters), ``NG``, ``NM``, ``PHASE_INDEX``, ``GUARD_MODE``,
     ``GUARD_TARGET``, ``GUARD_DIRECTION``; methods ``flow``, ``flow_jac``, ``flow_var``, ``guard``,

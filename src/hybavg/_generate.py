@@ -15,6 +15,7 @@ import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
 from ._codegen import GENERATOR_VERSION
+from ._pole_free import pole_free_guard
 from .model.system import where_margin
 
 if TYPE_CHECKING:
@@ -82,6 +83,12 @@ def _used_parameters(system: HybridSystem, exprs: list[sp.Basic]) -> tuple[int, 
     for e in exprs:
         free |= e.free_symbols
     return tuple(j for j, s in enumerate(system.param_symbols) if s in free)
+
+
+def _engine_guard(gexpr: sp.Basic, margins: list[sp.Basic], xs: tuple[sp.Symbol, ...]) -> sp.Basic:
+    """The guard function the engine searches: the pole-free multiple when one can be shown."""
+    hit = pole_free_guard(gexpr, margins, xs)
+    return gexpr if hit is None else hit[0]
 
 
 def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
@@ -173,7 +180,10 @@ def generate(system: HybridSystem) -> tuple[str, tuple[int, ...]]:
             lines.append(f"            out[o + {r}] = {' + '.join(terms) if terms else '0.0'}")
         lines.append("        return")
     lines.append("")
-    gexprs = [prep(e) for e in gexprs_raw]
+    # what the engine searches for events: a guard with trigonometric poles outside its region as its
+    # pole-free multiple s P gamma of the same sign on the region (hybavg._pole_free), else gamma
+    gexprs = [_engine_guard(prep(e), [where_margin(prep(w)) for w in ws], xs)
+              for e, ws in zip(gexprs_raw, wheres_raw, strict=True)]
     emit("guard", "_FLOAT", "g, x, p", [(f"g == {i}", [e], "scalar") for i, e in enumerate(gexprs)], "math.nan")
     ggrads = [list(sp.Matrix([e]).jacobian(state_vec)) for e in gexprs]  # guard_grad's and guard_vg's
     emit("guard_grad", "_VOID", "g, x, p, out", [(f"g == {i}", d, "vec") for i, d in enumerate(ggrads)], None)

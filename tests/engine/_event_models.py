@@ -69,8 +69,10 @@ v = "-e*v"
 
 
 # x' = 1 is integrated exactly: without the caps every step would be ten times the last
-def line_guard(expr: str) -> hybavg.HybridSystem:
-    """States x, y with x' = 1, y' = 0 and one guard ``expr`` (parameter s = 1), identity reset."""
+def line_guard(expr: str, direction: str = "either", where: tuple[str, ...] = ()) -> hybavg.HybridSystem:
+    """States x, y with x' = 1, y' = 0 and one guard ``expr`` (parameter s = 1), identity reset;
+    optionally a direction and a region (``where``, strict inequalities)."""
+    region = ", ".join(f'"{w}"' for w in where)
     return loads(f"""
 name = "line-guard"
 [state]
@@ -83,6 +85,8 @@ y = "0"
 [[guards]]
 name = "g"
 expr = "{expr}"
+direction = "{direction}"
+where = [{region}]
 [guards.reset]
 x = "x"
 y = "y"

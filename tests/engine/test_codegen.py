@@ -21,6 +21,12 @@ from .._paths import SRC
 RNG = np.random.default_rng(20261213)
 
 
+# The guard the engine searches, where it is not the model's gamma: the pole-free multiple s P gamma
+# (hybavg._pole_free), for the hopper's omega tan(psi) - eps (k/a - beta) on pi/2 < psi < 3 pi/2 (where
+# cos psi < 0) -cos(psi) gamma.
+ENGINE_GUARD_FACTOR = {("vertical-hopper", 0): lambda s: -sp.cos(s.symbol("psi"))}
+
+
 def evaluate_symbolic(system: HybridSystem, what: str, index: int, x: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Evaluate a model function with SymPy at 30 digits (the reference for the compiled code)."""
     subs = dict(zip(system.state_symbols, map(sp.Float, x), strict=True))
@@ -28,7 +34,8 @@ def evaluate_symbolic(system: HybridSystem, what: str, index: int, x: np.ndarray
     if what == "flow":
         exprs = list(system.modes[index].flow)
     elif what == "guard":
-        exprs = [system.guards[index].expr]
+        factor = ENGINE_GUARD_FACTOR.get((system.name, index), lambda s: sp.Integer(1))
+        exprs = [factor(system) * system.guards[index].expr]
     elif what == "reset":
         exprs = list(system.guards[index].reset)
     else:

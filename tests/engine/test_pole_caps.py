@@ -1,4 +1,6 @@
-"""Step caps of guards with poles (kernels._step_cap, _pole_cap): the hopper's tan guard takes the
+"""Step caps of guards with poles (kernels._step_cap, _pole_cap): the hopper's tan guard, searched as
+written (its region widened to psi > 0.5 so that it holds the pole at pi/2: the built-in's region
+lets the engine search the pole-free multiple instead, tests/engine/test_pole_free_guard.py), takes the
 steps of its pole-free multiple cos(psi) gamma, and the caps still keep every crossing of a guard that
 grows away from zero ever faster (as tan before its pole) and then turns back, or of one that has
 passed a pole."""
@@ -21,13 +23,15 @@ from ._event_models import line_guard
 OPTS = {"rtol": 3e-10, "atol": 3e-10, "max_step": 0.02}
 POLE_FREE = ('expr = "omega*tan(psi) - eps*(k/a - beta)"\ndirection = "rising"',
              'expr = "omega*sin(psi) - eps*(k/a - beta)*cos(psi)"\ndirection = "falling"')
+# the tan guard with a region that holds its pole at pi/2 (tan is positive on (0.5, pi/2): no new root)
+WIDE = ('where = ["psi > pi/2"', 'where = ["psi > 0.5"')
 
 
 @pytest.fixture(scope="module")
 def hoppers() -> tuple[hybavg.HybridSystem, hybavg.HybridSystem]:
     text = builtin_text("hopper")
-    assert POLE_FREE[0] in text
-    return loads(text), loads(text.replace(*POLE_FREE))
+    assert POLE_FREE[0] in text and WIDE[0] in text
+    return loads(text.replace(*WIDE)), loads(text.replace(*POLE_FREE))
 
 
 def _stance(model: hybavg.HybridSystem, k: float, beta: float) -> hybavg.HybridTrajectory:
