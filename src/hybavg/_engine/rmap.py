@@ -502,11 +502,42 @@ def rm_batch(md, op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out
     6 columns (the map uses the first 3). One workspace serves the range (a reused workspace gives
     the same bits as a fresh one, so no result depends on how the tasks are split or on the number
     of threads)."""
-    ws = rm_workspace(md, xref.shape[0], icfg[RM_I_NC])
+    n = xref.shape[0]
+    nc = icfg[RM_I_NC]
+    ws = rm_workspace(md, n, nc)
+    # task q's rows are copied into these arrays and its results back: a view per row (U[q], PP[q],
+    # out_U[q], ...) costs a reference-count increment and decrement each, 12 atomic operations per
+    # task (about 1% of a map); the outputs are copied in too, so an entry a task leaves unwritten
+    # keeps its value, as with the views
+    npk = PP.shape[1]
+    ni = out_info.shape[1]
+    u = np.empty(nc)
+    pq = np.empty(npk)
+    ou = np.empty(nc)
+    oJ = np.empty((nc, nc))
+    ox = np.empty(n)
+    oi = np.empty(ni)
     for q in range(q0, q1):
+        for c in range(nc):
+            u[c] = U[q, c]
+            ou[c] = out_U[q, c]
+            for k in range(nc):
+                oJ[c, k] = out_J[q, c, k]
+        for j in range(npk):
+            pq[j] = PP[q, j]
+        for i in range(n):
+            ox[i] = out_X[q, i]
+        for j in range(ni):
+            oi[j] = out_info[q, j]
         if op == RM_OP_MAP:
-            out_status[q] = rm_cycle_ws(md, U[q], PP[q], icfg, fcfg, xref, want_jac, out_U[q], out_J[q],
-                                             out_X[q], out_info[q], ws)
+            out_status[q] = rm_cycle_ws(md, u, pq, icfg, fcfg, xref, want_jac, ou, oJ, ox, oi, ws)
         else:
-            out_status[q] = rm_newton(md, U[q], PP[q], icfg, fcfg, xref, tol, maxiter, out_U[q], out_J[q],
-                                      out_X[q], out_info[q])
+            out_status[q] = rm_newton(md, u, pq, icfg, fcfg, xref, tol, maxiter, ou, oJ, ox, oi)
+        for c in range(nc):
+            out_U[q, c] = ou[c]
+            for k in range(nc):
+                out_J[q, c, k] = oJ[c, k]
+        for i in range(n):
+            out_X[q, i] = ox[i]
+        for j in range(ni):
+            out_info[q, j] = oi[j]
