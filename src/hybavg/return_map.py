@@ -479,8 +479,7 @@ def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.
     if M == 0:
         return
     nw = max(1, int(workers) if workers else (os.cpu_count() or 1))
-    unit = max(_BATCH_UNIT_MIN, min(_BATCH_UNIT_MAX, -(-M // (8 * nw))))
-    ranges = [(q, min(M, q + unit)) for q in range(0, M, unit)]
+    ranges = batch_ranges(M, nw)
 
     def work(r: tuple[int, int]) -> int:
         rm.rm_batch(md, op, U, PPk, icfg, fcfg, ref, want_jac, tol, maxiter, out_U, out_J, out_X, out_info,
@@ -508,6 +507,26 @@ def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.
 
 _BATCH_UNIT_MIN = 16     # tasks per call of the compiled batch kernel (one workspace each) ...
 _BATCH_UNIT_MAX = 2048   # ... and at most this many, so that Ctrl-C and progress stay prompt
+
+
+def batch_ranges(M: int, nw: int) -> list[tuple[int, int]]:
+    """The ranges of tasks [q0, q1) of a batch of M on nw threads, in the order they are handed out.
+
+    One thread: ranges of M/8 tasks (within the bounds above). Several: guided, each range a share
+    1/(4 nw) of the tasks not yet handed out (within the same bounds), so the ranges shrink towards
+    the end and the threads finish within a small range of each other. With equal ranges of M/(8 nw)
+    the thread that takes the last one finishes up to a whole range after the others, half a range
+    on average: about 3% of the wall time of a batch on 2 threads."""
+    if nw <= 1:
+        unit = max(_BATCH_UNIT_MIN, min(_BATCH_UNIT_MAX, -(-M // 8)))
+        return [(q, min(M, q + unit)) for q in range(0, M, unit)]
+    ranges = []
+    q = 0
+    while q < M:
+        unit = max(_BATCH_UNIT_MIN, min(_BATCH_UNIT_MAX, -(-(M - q) // (4 * nw))))
+        ranges.append((q, min(M, q + unit)))
+        q += unit
+    return ranges
 
 
 _RMAP: Any = None
