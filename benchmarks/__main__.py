@@ -50,6 +50,10 @@ SRC = str(Path(__file__).resolve().parents[1] / "src")
 RTOL = ATOL = 3e-10
 MAX_STEP = 0.02
 TOL_CHECK = 1e-10
+#: the tan guard with a region that holds its pole at pi/2 (tan > 0 on (0.5, pi/2): no other root there),
+#: so that the engine searches tan as written and tells its pole from its roots (the built-in's region
+#: lets it search the pole-free multiple, hybavg._pole_free)
+POLE_INSIDE = ('where = ["psi > pi/2"', 'where = ["psi > 0.5"')
 POLE_FREE = ('expr = "omega*tan(psi) - eps*(k/a - beta)"\ndirection = "rising"',
              'expr = "omega*sin(psi) - eps*(k/a - beta)*cos(psi)"\ndirection = "falling"')
 FIRST_CALL = "import hybavg; hybavg.return_map('hopper').fixed_point()"
@@ -136,6 +140,8 @@ class Bench:
         text = builtin_text("hopper")
         assert POLE_FREE[0] in text
         self.Q = hybavg.return_map(loads(text.replace(*POLE_FREE)), **opts)
+        assert POLE_INSIDE[0] in text
+        self.T = hybavg.return_map(loads(text.replace(*POLE_INSIDE)), **opts)
         self.S = ScipyHopper(rtol=RTOL, atol=ATOL, max_step=MAX_STEP)
         self.astar = self.P.params["k"] / self.P.params["beta"]
         self.a0 = 1.25 * self.astar
@@ -151,7 +157,7 @@ class Bench:
         return {"k": self.K, "beta": self.B}
 
     def cases(self) -> list[tuple[str, Callable[[int], float]]]:
-        P, Q, S = self.P, self.Q, self.S
+        P, Q, S, T = self.P, self.Q, self.S, self.T
         U = self.A0[:, None]
         G = (self.K / self.B)[:, None]
         c: list[tuple[str, Callable[[int], float]]] = [
@@ -169,6 +175,7 @@ class Bench:
                                                                                    workers=w))),
                 (f"tan/{w}", lambda r, w=w: timed(lambda: P.batch(U, self.params(), workers=w))),
                 (f"free/{w}", lambda r, w=w: timed(lambda: Q.batch(U, self.params(), workers=w))),
+                (f"pole/{w}", lambda r, w=w: timed(lambda: T.batch(U, self.params(), workers=w))),
                 (f"plain-arrays/{w}", lambda r, w=w: self.plain(self.ph.run_arrays, w)),
                 (f"plain-scalar/{w}", lambda r, w=w: self.plain(self.ph.run, w)),
             ]
@@ -203,6 +210,7 @@ class Bench:
         U = self.A0[:, None]
         for name, vals, ok, steps in (
                 ("tan", *self._batch(self.P, U)), ("free", *self._batch(self.Q, U)),
+                ("pole", *self._batch(self.T, U)),
                 ("plain-arrays", *self._plain(ph.run_arrays)), ("plain-scalar", *self._plain(ph.run))):
             err = float(np.max(np.abs(vals - ref)))
             self.checks[name] = f"max err {err:.1e}, {steps:.2f} steps/map"
@@ -314,7 +322,9 @@ def table(b: Bench, fc: dict[str, list[float]], n: int, load0: str, load1: str, 
           f"{b.checks['plain-arrays']} |")
         w(f"| maps/s, {cores}: plain Numba prange loop (written out, scalars) | | {fmt_rate(sc, 'maps')} | | "
           f"{b.checks['plain-scalar']} |")
-        for key, label in (("tan", "tan guard (model file)"), ("free", "pole-free guard")):
+        for key, label in (("tan", "tan guard (model file; searched as its pole-free multiple)"),
+                           ("free", "pole-free guard"),
+                           ("pole", "tan guard with its pole in its region (psi > 0.5; the engine's pole handling)")):
             r = M / b.med(f"{key}/{wk}")
             w(f"| maps/s, {cores}: P.batch, {label} | {fmt_rate(r, 'maps')} | | {r / arr:.2f}x arrays loop, "
               f"{r / sc:.2f}x written-out loop | {b.checks[key]} |")

@@ -2,7 +2,8 @@
 
 For the hopper's return map over the N x N grid of ``python -m benchmarks`` (k in [0.2, 0.8], beta
 in [5, 20], a0 = 1.25 k/beta; DOP853 at rtol = atol = 3e-10, max_step 0.02), with the model file's
-tan guard and the pole-free guard, interleaved rounds of:
+tan guard (which the engine searches as its pole-free multiple), the pole-free guard written out, and the
+tan guard with its pole inside its region (the engine's pole handling), interleaved rounds of:
 
 - ``P.batch(U, params, workers=w)`` for w = 1, 2 (the whole Python call);
 - the compiled batch kernel alone (``rm_batch`` over all tasks in one call, arrays made beforehand:
@@ -31,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import hybavg  # noqa: E402
 from benchmarks import plain_hopper as ph  # noqa: E402
-from benchmarks.__main__ import ATOL, MAX_STEP, POLE_FREE, RTOL  # noqa: E402
+from benchmarks.__main__ import ATOL, MAX_STEP, POLE_FREE, POLE_INSIDE, RTOL  # noqa: E402
 from hybavg._engine import rmap  # noqa: E402
 from hybavg._engine.contract import RM_OP_MAP  # noqa: E402
 from hybavg.model.files import builtin_text, loads  # noqa: E402
@@ -107,7 +108,8 @@ def main() -> None:
     a = ap.parse_args()
     opts = {"rtol": RTOL, "atol": ATOL, "max_step": MAX_STEP}
     maps = {"tan guard": hybavg.return_map("hopper", **opts),
-            "pole-free": hybavg.return_map(loads(builtin_text("hopper").replace(*POLE_FREE)), **opts)}
+            "pole-free": hybavg.return_map(loads(builtin_text("hopper").replace(*POLE_FREE)), **opts),
+            "pole inside": hybavg.return_map(loads(builtin_text("hopper").replace(*POLE_INSIDE)), **opts)}
     clock = time.process_time if a.cpu else time.perf_counter
     print(f"clock: {'process CPU time' if a.cpu else 'wall'}; medians of {a.rounds} interleaved rounds")
     for n in (int(s) for s in a.grids.split(",")):

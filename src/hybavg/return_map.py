@@ -462,12 +462,16 @@ def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.
               ref: np.ndarray, want_jac: bool, tol: float, maxiter: int, out_U: np.ndarray, out_J: np.ndarray,
               out_X: np.ndarray, out_info: np.ndarray, out_status: np.ndarray, *, workers: int | None = None,
               progress: Any = None) -> None:
-    """Run the tasks of a batch (``rm_batch``) in ranges on a pool of ``workers`` threads (default:
-    the number of CPUs); the compiled kernel releases the GIL. Between ranges the main thread
-    reacts to Ctrl-C (ranges not yet started are dropped) and calls ``progress(n_done)``.
-    Every task is computed by the same code whatever the split, so results are identical bit for
-    bit for any number of workers."""
-    import concurrent.futures as cf
+    """Run the tasks of a batch (``rm_batch``) in ranges (:func:`batch_ranges`) on ``workers``
+    threads (default: the number of CPUs): the calling thread and workers - 1 others, each taking
+    the next range in turn; the compiled kernel releases the GIL. Between its ranges the calling
+    thread reacts to Ctrl-C (ranges not yet started are dropped) and calls ``progress(n_done)`` for
+    every range finished by then. Every task is computed by the same code whatever the split, so
+    results are identical bit for bit for any number of workers.
+
+    The calling thread works too rather than waiting for a pool of ``workers`` threads: on 2 cores
+    the same kernel ran about 10% slower in two pool threads, with the calling thread blocked on
+    them, than in one pool thread and the calling thread (benchmarks/RESULTS.md)."""
     import os
 
     rm = _rmap()
@@ -492,16 +496,54 @@ def run_batch(md: np.ndarray, op: int, U: np.ndarray, PPk: np.ndarray, icfg: np.
             if progress is not None:
                 progress(n)
         return
-    pool = cf.ThreadPoolExecutor(max_workers=nw, thread_name_prefix="hybavg-batch")
+    _run_shared(work, ranges, nw, progress)
+
+
+def _run_shared(work: Callable[[tuple[int, int]], int], ranges: list[tuple[int, int]], nw: int,
+                progress: Any) -> None:
+    """``work`` over ``ranges`` on the calling thread and nw - 1 pool threads, each taking the next
+    range in turn (see :func:`run_batch`); on any exception in the calling thread (Ctrl-C) no range
+    is handed out any more and the pool threads finish the ones they hold."""
+    import concurrent.futures as cf
+    import queue
+
+    lock = threading.Lock()
+    todo = iter(ranges)
+    finished: queue.SimpleQueue[int] = queue.SimpleQueue()
+    stop = threading.Event()
+
+    def take() -> tuple[int, int] | None:
+        with lock:
+            return None if stop.is_set() else next(todo, None)
+
+    def helper() -> None:
+        while (r := take()) is not None:
+            finished.put(work(r))
+
+    def report() -> None:
+        while True:
+            try:
+                n = finished.get_nowait()
+            except queue.Empty:
+                return
+            if progress is not None:
+                progress(n)
+
+    pool = cf.ThreadPoolExecutor(max_workers=nw - 1, thread_name_prefix="hybavg-batch")
     try:
-        pending = {pool.submit(work, r) for r in ranges}
+        helpers = [pool.submit(helper) for _ in range(nw - 1)]
+        while (own := take()) is not None:
+            finished.put(work(own))
+            report()
+        pending = set(helpers)
         while pending:
-            done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
-            for f in done:
-                n = f.result()
-                if progress is not None:
-                    progress(n)
+            _, pending = cf.wait(pending, timeout=0.1)
+            report()
+        for f in helpers:
+            f.result()
+        report()
     finally:
+        stop.set()
         pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -16,8 +16,8 @@ ROWS = ("one map P(a0)", "fixed point + Jacobian", "4 x 4 sweep",
         "fixed points with multipliers, 1 core (fixed_point_batch from x2*",
         "fixed points with multipliers, 2 cores (fixed_point_batch from 1.25 x2*",
         "maps/s, 1 core: plain Numba prange loop (arrays",
-        "maps/s, 2 cores: plain Numba prange loop (written out", "maps/s, 1 core: P.batch, tan guard",
-        "maps/s, 2 cores: P.batch, pole-free guard")
+        "maps/s, 2 cores: plain Numba prange loop (written out", "maps/s, 1 core: P.batch, tan guard (model file",
+        "maps/s, 2 cores: P.batch, pole-free guard", "maps/s, 1 core: P.batch, tan guard with its pole in its region")
 
 
 @pytest.mark.slow
@@ -34,4 +34,4 @@ def test_quick_benchmark_prints_one_table() -> None:
     # every row has its five cells, and the ratios against the plain loop are numbers
     assert all(r.count("|") == 6 for r in rows)
     batch = [r for r in rows if "P.batch" in r]
-    assert len(batch) == 4 and all("x arrays loop" in r and "x written-out loop" in r for r in batch)
+    assert len(batch) == 6 and all("x arrays loop" in r and "x written-out loop" in r for r in batch)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import hybavg
-from hybavg.return_map import _BATCH_UNIT_MAX, _BATCH_UNIT_MIN, batch_ranges
+from hybavg.return_map import _BATCH_UNIT_MAX, _BATCH_UNIT_MIN, batch_ranges, run_batch
 
 
 @pytest.mark.parametrize("M", [1, 15, 16, 17, 100, 1000, 10_000, 123_457])
@@ -41,3 +41,43 @@ def test_batch_bits_do_not_depend_on_threads() -> None:
     for r in runs[1:]:
         assert np.array_equal(r.values, runs[0].values) and np.array_equal(r.jacobians, runs[0].jacobians)
         assert np.array_equal(r.status, runs[0].status)
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_progress_counts_every_task_once(workers: int) -> None:
+    P = hybavg.return_map("hopper")
+    k = np.linspace(0.2, 0.8, 500)
+    seen: list[int] = []
+    res = P.batch((1.25 * k / 10.0)[:, None], {"k": k}, workers=workers, progress=seen.append)
+    assert sum(seen) == 500 and all(n > 0 for n in seen)
+    assert len(seen) == len(batch_ranges(500, workers))
+    assert res.success
+
+
+def test_an_interrupt_in_progress_stops_the_batch() -> None:
+    """Ctrl-C reaches the calling thread between its ranges (here raised by the progress callback):
+    the batch stops taking ranges, the other threads finish theirs, and the interrupt propagates;
+    the tasks of the ranges not taken are left as they were."""
+    P = hybavg.return_map("hopper")
+    M = 20_000
+    k = np.full(M, 0.4)
+    U = (1.25 * k / 10.0)[:, None]
+    PP = P._param_matrix({"k": k})
+    out_U, out_J, out_X = np.full((M, 1), np.nan), np.full((M, 1, 1), np.nan), np.full((M, 2), np.nan)
+    info, status = np.zeros((M, 6)), np.full(M, -1, dtype=np.int64)
+    calls = []
+
+    def progress(n: int) -> None:
+        calls.append(n)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(P._md, 0, U, P._compiled.kernel_params(PP), P._icfg, P._fcfg, P.reference, False, 1.0, 0,
+                  out_U, out_J, out_X, info, status, workers=2, progress=progress)
+    done = np.isfinite(out_U[:, 0])
+    assert len(calls) == 1
+    # whole ranges were run, and not all of them (the caller's first range is an eighth of the batch)
+    ranges = batch_ranges(M, 2)
+    assert all(done[q0:q1].all() or not done[q0:q1].any() for q0, q1 in ranges)
+    assert 0 < done.sum() < M and done[:ranges[0][1]].all()
+    assert np.array_equal(done, status == 0)
