@@ -52,9 +52,9 @@ def _affine(u: sp.Basic, xs: Sequence[sp.Symbol]) -> tuple[sp.Symbol, sp.Basic, 
     if x not in xs:
         return None
     c = sp.diff(u, x)
-    if not (c.is_number and c.is_nonzero):
+    if not (c.is_number and c.is_nonzero):  # a derivative free of x: u is affine in x
         return None
-    b = sp.simplify(u - c * x)
+    b = sp.expand(u - c * x)
     return (x, c, b) if b.is_number else None
 
 
@@ -67,7 +67,7 @@ def _interval(x: sp.Symbol, margins: Sequence[sp.Basic]) -> tuple[sp.Basic, sp.B
         if m.free_symbols != {x}:
             continue
         alpha = sp.diff(m, x)
-        beta = sp.simplify(m - alpha * x)
+        beta = sp.expand(m - alpha * x)
         if not (alpha.is_number and alpha.is_nonzero and beta.is_number):
             continue
         end = -beta / alpha
