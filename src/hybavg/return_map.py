@@ -558,7 +558,8 @@ def batch_ranges(M: int, nw: int) -> list[tuple[int, int]]:
     1/(4 nw) of the tasks not yet handed out (within the same bounds), so the ranges shrink towards
     the end and the threads finish within a small range of each other. With equal ranges of M/(8 nw)
     the thread that takes the last one finishes up to a whole range after the others, half a range
-    on average: about 3% of the wall time of a batch on 2 threads."""
+    on average: by that estimate about 3% of the wall time of a batch on 2 threads (too little to
+    tell from the noise of this machine's runs)."""
     if nw <= 1:
         unit = max(_BATCH_UNIT_MIN, min(_BATCH_UNIT_MAX, -(-M // 8)))
         return [(q, min(M, q + unit)) for q in range(0, M, unit)]

@@ -506,9 +506,10 @@ def rm_batch(md, op, U, PP, icfg, fcfg, xref, want_jac, tol, maxiter, out_U, out
     nc = icfg[RM_I_NC]
     ws = rm_workspace(md, n, nc)
     # task q's rows are copied into these arrays and its results back: a view per row (U[q], PP[q],
-    # out_U[q], ...) costs a reference-count increment and decrement each, 12 atomic operations per
-    # task (about 1% of a map); the outputs are copied in too, so an entry a task leaves unwritten
-    # keeps its value, as with the views
+    # out_U[q], ...) increments and decrements the reference count of the whole array, which every
+    # thread of a batch shares, 12 atomic operations per task on cache lines all cores write (about
+    # 1% of a map's samples in perf on one thread); the outputs are copied in too, so an entry a task
+    # leaves unwritten keeps its value, as with the views
     npk = PP.shape[1]
     ni = out_info.shape[1]
     u = np.empty(nc)
