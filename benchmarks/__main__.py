@@ -8,7 +8,8 @@ the grid is N x N over k in [0.2, 0.8] and beta in [5, 20] (k slowest), at a0 = 
 
 Rows (all but the fresh-process ones measured in this process, in interleaved rounds: every round
 runs every case once, in an order rotated from round to round, so that all cases see the same
-machine load; the table gives the medians):
+machine load; the table gives the medians, and each ratio of a batch to a plain loop is the median
+over the rounds of that round's ratio, the two runs being seconds apart):
 
 - one map P(a0) at the base parameters: hybavg's ``P(a)`` against ``solve_ivp(method="DOP853")``
   (same tolerances and max_step, the pole-free guard as the event; benchmarks/scipy_hopper.py);
@@ -17,8 +18,10 @@ machine load; the table gives the medians):
 - the N x N sweep (``hybavg.sweep``: fixed points, multipliers and the averaged prediction at every
   point) against scipy's Newton at every point, estimated from a few points per round;
 - fixed points with multipliers per second: ``P.fixed_point_batch`` over the grid from x2* = k/beta;
-- maps per second over the grid on 1 and 2 cores: ``P.batch`` (the model's tan guard, and the same
-  model with the pole-free guard omega sin(psi) - eps (k/a - beta) cos(psi)) against the plain Numba
+- maps per second over the grid on 1 and 2 cores: ``P.batch`` (the model's tan guard, which the engine
+  searches as its pole-free multiple -cos(psi) gamma (hybavg._pole_free); the same model with the
+  pole-free guard omega sin(psi) - eps (k/a - beta) cos(psi) written out; and with the tan guard's
+  region widened to psi > 0.5, which holds its pole, so that the engine's pole handling runs) against the plain Numba
   prange loops of benchmarks/plain_hopper.py (same DOP853, same steps): a transcription with small
   arrays and loops over the tableau, and the same written out with the state in scalars;
 - the first call in a fresh process (``return_map("hopper").fixed_point()`` after ``import hybavg``):
@@ -267,6 +270,11 @@ class Bench:
     def med(self, name: str) -> float:
         return statistics.median(self.times[name])
 
+    def paired(self, name: str, ref: str) -> float:
+        """Median over the rounds of the rate of ``name`` against ``ref`` in the same round (their
+        runs are minutes closer than the rounds are to each other: a shared machine's drift cancels)."""
+        return statistics.median(r / t for t, r in zip(self.times[name], self.times[ref], strict=True))
+
 
 def first_calls(rounds: int, skip_cold: bool) -> dict[str, list[float]]:
     from hybavg import _cache
@@ -295,7 +303,8 @@ def table(b: Bench, fc: dict[str, list[float]], n: int, load0: str, load1: str, 
       f"(k, beta), a0 = 1.25 k/beta")
     w(f"machine: {machine()}")
     w(f"load average (1, 5, 15 min): {load0} at the start, {load1} at the end; medians of {b.rounds} "
-      "interleaved rounds")
+      "interleaved rounds; a ratio to the plain loop is the median of the rounds' ratios (each P.batch "
+      "against the plain loop of its round)")
     w("")
     w("| measurement | hybavg | reference | ratio | check |")
     w("| --- | --- | --- | --- | --- |")
@@ -326,8 +335,9 @@ def table(b: Bench, fc: dict[str, list[float]], n: int, load0: str, load1: str, 
                            ("free", "pole-free guard"),
                            ("pole", "tan guard with its pole in its region (psi > 0.5; the engine's pole handling)")):
             r = M / b.med(f"{key}/{wk}")
-            w(f"| maps/s, {cores}: P.batch, {label} | {fmt_rate(r, 'maps')} | | {r / arr:.2f}x arrays loop, "
-              f"{r / sc:.2f}x written-out loop | {b.checks[key]} |")
+            ra, rs = b.paired(f"{key}/{wk}", f"plain-arrays/{wk}"), b.paired(f"{key}/{wk}", f"plain-scalar/{wk}")
+            w(f"| maps/s, {cores}: P.batch, {label} | {fmt_rate(r, 'maps')} | | {ra:.2f}x arrays loop, "
+              f"{rs:.2f}x written-out loop | {b.checks[key]} |")
     L += fresh_rows(fc, skip_cold)
     return "\n".join(L)
 
