@@ -44,7 +44,7 @@ _root: Path | None = None
 _root_env: tuple[str | None, str | None, str | None] | None = None
 _warned: set[str] = set()
 
-ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py")
+ENGINE_MODULES = ("contract.py", "calls.py", "kernels.py", "rmap.py", "tableaus.py")
 #: How the engine is compiled beyond Numba's defaults (part of the engine hash, so that a cache holds
 #: the code of one setting): LLVM's loop vectoriser is off for the engine's modules. Its loops run
 #: over a model's few states (N + N nc components), too few for the vectorised loop to run, so its

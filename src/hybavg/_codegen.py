@@ -43,6 +43,7 @@ from ._engine.contract import (
     MD_NM,
     MD_NP,
     MD_PHASE,
+    MD_STAGES_D8,
     MODEL_FUNCTION_SLOTS,
     MODEL_FUNCTIONS,
 )
@@ -53,7 +54,7 @@ if TYPE_CHECKING:
 
 #: version of the generated text and of its calling convention (part of every file's hash; read by
 #: :mod:`hybavg._generate`, which writes the text)
-GENERATOR_VERSION = "7"
+GENERATOR_VERSION = "8"
 
 logger = logging.getLogger("hybavg")
 _lock = threading.Lock()
@@ -308,6 +309,8 @@ def descriptor(n: int, n_used: int, n_modes: int, phase: int, generated: Any, gu
     md[MD_GUARD_VG] = vg.address if vg is not None else 0
     fvg = getattr(generated, "flow_guard_vg", None)  # optional, as guard_vg
     md[MD_FLOW_GUARD_VG] = fvg.address if fvg is not None else 0
+    st = getattr(generated, "stages_d8", None)  # optional, as guard_vg
+    md[MD_STAGES_D8] = st.address if st is not None else 0
     md[MD_HEADER:MD_HEADER + ng] = guard_modes
     md[MD_HEADER + ng:MD_HEADER + 2 * ng] = guard_targets
     md[MD_HEADER + 2 * ng:MD_HEADER + 3 * ng] = guard_directions
@@ -326,8 +329,19 @@ def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.
 _generated_by_structure: dict[str, tuple[str, tuple[int, ...]]] = {}
 
 
+@functools.lru_cache(maxsize=1)
+def _generator_inputs() -> str:
+    """What the generated text depends on besides the system and the generator's version: the work
+    array's rows and the DOP853 weights that ``stages_d8`` is written with (hashed into the structure
+    index's name, so that an engine whose contract or tableau differs never reuses an older text)."""
+    from ._engine.contract import W_Y, W_YNEW
+    from ._engine.tableaus import _D8_A
+
+    return hashlib.sha256(f"{W_Y} {W_YNEW} ".encode() + _D8_A.tobytes()).hexdigest()[:12]
+
+
 def _index_path(skey: str) -> Path:
-    return cache_dir() / f"structure-{GENERATOR_VERSION}-{skey[:32]}.json"
+    return cache_dir() / f"structure-{GENERATOR_VERSION}-{_generator_inputs()}-{skey[:32]}.json"
 
 
 def _read_structure_index(skey: str) -> tuple[str, tuple[int, ...]] | None:

@@ -47,7 +47,7 @@ DESCRIPTION_FORMAT = "1"
 
 #: the modules whose code decides what a model file's text describes (hashed into every key)
 _LAYER_FILES = ("model/expressions.py", "model/system.py", "model/files.py", "model/source.py", "_codegen.py",
-                "_generate.py", "_pole_free.py", "_described.py")
+                "_generate.py", "_pole_free.py", "_engine/contract.py", "_engine/tableaus.py", "_described.py")
 
 
 @lru_cache(maxsize=1)

@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from scipy.stats import linregress
 
 from hybavg._engine import kernels as K
+from hybavg._engine import tableaus as T
 from hybavg.simulate import SimulationStatus, simulate
 
 from ._kernel_harness import GuardSpec, ModeSpec, harness_model
@@ -82,30 +83,30 @@ def _mode(model, name):
 def test_dop853_tableau_matches_published_coefficients():
     from scipy.integrate._ivp import dop853_coefficients as ref
 
-    np.testing.assert_array_equal(K._D8_C, ref.C)
-    np.testing.assert_array_equal(K._D8_A, ref.A)
-    np.testing.assert_array_equal(K._D8_E3, ref.E3)
-    np.testing.assert_array_equal(K._D8_E5, ref.E5)
-    np.testing.assert_array_equal(K._D8_D, ref.D)
+    np.testing.assert_array_equal(T._D8_C, ref.C)
+    np.testing.assert_array_equal(T._D8_A, ref.A)
+    np.testing.assert_array_equal(T._D8_E3, ref.E3)
+    np.testing.assert_array_equal(T._D8_E5, ref.E5)
+    np.testing.assert_array_equal(T._D8_D, ref.D)
 
 
-@pytest.mark.parametrize("A, C, ns", [(K._D8_A, K._D8_C, 16), (K._D5_A, K._D5_C, 7)])
+@pytest.mark.parametrize("A, C, ns", [(T._D8_A, T._D8_C, 16), (T._D5_A, T._D5_C, 7)])
 def test_row_sums_equal_nodes(A, C, ns):
     np.testing.assert_allclose(A[:ns, :ns].sum(axis=1), C[:ns], atol=1e-14)
 
 
 def test_weights_and_error_estimators_are_consistent():
-    assert abs(K._D8_B.sum() - 1.0) < 1e-14
-    assert abs(K._D5_B.sum() - 1.0) < 1e-15
+    assert abs(T._D8_B.sum() - 1.0) < 1e-14
+    assert abs(T._D5_B.sum() - 1.0) < 1e-15
     # error estimators are differences of two consistent weight sets: they sum to 0
-    assert abs(K._D5_E.sum()) < 1e-16
-    assert abs(K._D8_E5.sum()) < 1e-14
-    assert abs(K._D8_E3.sum()) < 1e-14
+    assert abs(T._D5_E.sum()) < 1e-16
+    assert abs(T._D8_E5.sum()) < 1e-14
+    assert abs(T._D8_E3.sum()) < 1e-14
     # order conditions sum b_i c_i^(q-1) = 1/q for the 8th-order weights (q <= 8)
     for q in range(1, 9):
-        assert abs(np.dot(K._D8_B, K._D8_C[:12] ** (q - 1)) - 1.0 / q) < 1e-13
+        assert abs(np.dot(T._D8_B, T._D8_C[:12] ** (q - 1)) - 1.0 / q) < 1e-13
     for q in range(1, 6):
-        assert abs(np.dot(K._D5_B, K._D5_C[:6] ** (q - 1)) - 1.0 / q) < 1e-15
+        assert abs(np.dot(T._D5_B, T._D5_C[:6] ** (q - 1)) - 1.0 / q) < 1e-15
 
 
 def test_rk45_dense_output_equals_scipy_interpolant():
@@ -116,10 +117,10 @@ def test_rk45_dense_output_equals_scipy_interpolant():
     Kst = rng.normal(size=(7, 3))
     h = 0.3
     y0 = rng.normal(size=3)
-    y1 = y0 + h * (K._D5_B @ Kst[:6])
+    y1 = y0 + h * (T._D5_B @ Kst[:6])
     dy = y1 - y0
     bspl = h * Kst[0] - dy
-    F = np.array([dy, bspl, dy - h * Kst[6] - bspl, h * (K._D5_DENSE @ Kst)])
+    F = np.array([dy, bspl, dy - h * Kst[6] - bspl, h * (T._D5_DENSE @ Kst)])
     for th in (0.0, 0.17, 0.5, 0.83, 1.0):
         acc = np.zeros(3)
         for r in range(3, -1, -1):

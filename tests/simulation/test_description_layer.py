@@ -1,6 +1,7 @@
 """The description cache's key covers every module that decides what a model file's text describes:
-each hybavg module that the layer's modules import (but the error classes, the cache's location, the
-engine's constants and the package itself) is one of the hashed files, so an edit of any of them (such
+each hybavg module that the layer's modules import (but the error classes, the cache's location and the
+package itself) is one of the hashed files (the engine's contract and tableaus too: the generated
+``stages_d8`` holds the work array's row numbers and the DOP853 weights), so an edit of any of them (such
 as the generator's pole-free guards, hybavg._pole_free) gives new keys."""
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from hybavg import _described
 
 from .._paths import SRC
 
-NOT_DESCRIBING = {"errors", "_cache", "_engine", "_engine/contract", ""}
+NOT_DESCRIBING = {"errors", "_cache", "_engine", ""}
 
 
 def _imports(rel: str) -> set[str]:

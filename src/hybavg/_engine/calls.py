@@ -38,6 +38,7 @@ from .contract import (  # noqa: E402
     MD_NG,
     MD_RESET,
     MD_RESET_JAC,
+    MD_STAGES_D8,
 )
 
 #: Decorator of the engine's kernels that only compiled code calls: they carry no CPython or C
@@ -193,6 +194,23 @@ def _call_f4_at(typingctx, addr, i, a, oa, b, ob, c, oc, d, od):
     """double f(int64 i, a.data + oa, b.data + ob, c.data + oc, d.data + od) at address addr."""
     if _ints(addr, i, oa, ob, oc, od) and _arrays(a, b, c, d):
         return types.float64(addr, i, a, oa, b, ob, c, oc, d, od), _codegen_call_at("float", 4)
+    return None
+
+
+@intrinsic
+def _call_stages(typingctx, addr, m, w, p, h, s):
+    """void f(int64 m, double *w, double *p, double h, int64 s) at address addr (``stages_d8``)."""
+    if _ints(addr, m, s) and _arrays(w, p) and isinstance(h, types.Float):
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [_I64, _DBL.as_pointer(), _DBL.as_pointer(), _DBL, _I64])
+            fn = builder.inttoptr(_int_arg(context, builder, signature.args[0], args[0]), fnty.as_pointer())
+            builder.call(fn, [_int_arg(context, builder, signature.args[1], args[1]),
+                              _data(context, builder, signature.args[2], args[2]),
+                              _data(context, builder, signature.args[3], args[3]),
+                              context.cast(builder, args[4], signature.args[4], types.float64),
+                              _int_arg(context, builder, signature.args[5], args[5])])
+            return context.get_dummy_value()
+        return types.void(addr, m, w, p, h, s), codegen
     return None
 
 
@@ -400,6 +418,14 @@ def mf_flow_guard_vg_at(md, g, x, ox, p, out, oo, gout):
     gout[:N] = its gradient, in one call (``flow_guard_vg``; md[MD_FLOW_GUARD_VG] != 0): the bits of
     ``flow`` and ``guard_vg``."""
     return _call_f4_at(md[MD_FLOW_GUARD_VG], g, x, ox, p, ox - ox, out, oo, gout, ox - ox)
+
+
+@inner
+def mf_stages_d8(md, m, W, p, h):
+    """DOP853's stages 1 .. 11 and W[W_YNEW] of a step of size h in mode m from W[W_Y] and K_0 = W[0],
+    without the variational equation, in one model call (``stages_d8``; md[MD_STAGES_D8] != 0):
+    the bits of the engine's own stages with ``flow``."""
+    _call_stages(md[MD_STAGES_D8], m, W, p, h, W.shape[1])
 
 
 @inner

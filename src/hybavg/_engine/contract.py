@@ -23,6 +23,8 @@ A compiled model reaches the engine as one int64 array ``md`` (built by
                         then calls ``guard`` and ``guard_grad``)
     md[MD_FLOW_GUARD_VG]  address of ``flow_guard_vg`` (below), 0 when the model has none (the
                         engine then calls ``flow`` and ``guard_vg``)
+    md[MD_STAGES_D8]    address of ``stages_d8`` (below), 0 when the model has none (the engine
+                        then combines the stages itself and calls ``flow`` for each)
     md[MD_HEADER + g]                guard g's mode
     md[MD_HEADER + NG + g]           the mode entered after guard g's reset
     md[MD_HEADER + 2 NG + g]         guard g's direction: +1 rising, -1 falling, 0 either
@@ -41,6 +43,13 @@ are row-major N x N)::
     flow_guard_vg(g, x, p, out, gout) -> float   out[:N] = F_m(x; p) for guard g's mode m, the
                                    return value gamma_g(x; p) and gout[j] = d gamma_g/dx_j: flow and
                                    guard_vg in one call, each value the same bits as theirs (optional)
+    stages_d8(m, w, p, h, s)       DOP853's stages 1 .. 11 and the new state of one step of size h
+                                   in mode m, without the variational equation: w points to the
+                                   work array (row stride s, rows W_*): from y = w[W_Y] and
+                                   K_0 = w[0] it writes K_j = F_m(y + h sum_i A[j, i] K_i) into
+                                   row j and y + h sum_i A[12, i] K_i into W_YNEW, each with the
+                                   operations, in the order, of the engine's own stages and of
+                                   ``flow`` (the same bits), the stage states in registers (optional)
     guard_active(g, x, p) -> int   1 when every strict inequality of the guard's region holds
     reset(g, x, p, out)            out = R_g(x; p)
     reset_jac(g, x, p, out)        out[i N + j] = dR_g,i/dx_j
@@ -65,7 +74,8 @@ MD_RESET_JAC = 12
 MD_SEGMENT = 13
 MD_GUARD_VG = 14
 MD_FLOW_GUARD_VG = 15
-MD_HEADER = 16
+MD_STAGES_D8 = 16
+MD_HEADER = 17
 
 #: names of the model functions in the order of their descriptor slots
 MODEL_FUNCTIONS = ("flow", "flow_jac", "flow_var", "guard", "guard_grad", "guard_active", "reset", "reset_jac")
