@@ -329,19 +329,14 @@ def _descriptor(system: HybridSystem, generated: ModuleType, n_used: int) -> np.
 _generated_by_structure: dict[str, tuple[str, tuple[int, ...]]] = {}
 
 
-@functools.lru_cache(maxsize=1)
-def _generator_inputs() -> str:
-    """What the generated text depends on besides the system and the generator's version: the work
-    array's rows and the DOP853 weights that ``stages_d8`` is written with (hashed into the structure
-    index's name, so that an engine whose contract or tableau differs never reuses an older text)."""
-    from ._engine.contract import W_Y, W_YNEW
-    from ._engine.tableaus import _D8_A
-
-    return hashlib.sha256(f"{W_Y} {W_YNEW} ".encode() + _D8_A.tobytes()).hexdigest()[:12]
-
-
 def _index_path(skey: str) -> Path:
-    return cache_dir() / f"structure-{GENERATOR_VERSION}-{_generator_inputs()}-{skey[:32]}.json"
+    """The structure index's file: named by the structure and by the hash of the code that writes the
+    generated text (:func:`hybavg._described.layer_hash`: the model layer, this module, the generator,
+    its pole-free guards, the engine's contract and tableaus, which ``stages_d8`` is written with), so
+    that no edit of that code reuses a text an older version wrote."""
+    from ._described import layer_hash
+
+    return cache_dir() / f"structure-{GENERATOR_VERSION}-{layer_hash()[:12]}-{skey[:32]}.json"
 
 
 def _read_structure_index(skey: str) -> tuple[str, tuple[int, ...]] | None:

@@ -80,7 +80,7 @@ def _interval(x: sp.Symbol, margins: Sequence[sp.Basic]) -> tuple[sp.Basic, sp.B
     return lo, hi
 
 
-def _zero_free(base: sp.Basic, x: sp.Symbol, c: sp.Basic, b: sp.Basic, lo: sp.Basic, hi: sp.Basic) -> bool:
+def _zero_free(base: sp.Basic, c: sp.Basic, b: sp.Basic, lo: sp.Basic, hi: sp.Basic) -> bool:
     """No zero of base = cos(c x + b) or sin(c x + b) for x in the open interval (lo, hi)."""
     ends = sorted((c * lo + b, c * hi + b), key=lambda v: float(v))
     u_lo, u_hi = ends
@@ -129,7 +129,7 @@ def pole_free_guard(expr: sp.Basic, margins: Sequence[sp.Basic], xs: Sequence[sp
     mid = {}
     for base, (x, c, b) in bases.items():
         iv = _interval(x, margins)
-        if iv is None or not _zero_free(base, x, c, b, *iv):
+        if iv is None or not _zero_free(base, c, b, *iv):
             return None
         mid[x] = (iv[0] + iv[1]) / 2
     s = sp.sign(float(P.xreplace(mid)))

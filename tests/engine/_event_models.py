@@ -69,6 +69,12 @@ v = "-e*v"
 
 
 # x' = 1 is integrated exactly: without the caps every step would be ten times the last
+#: the built-in hopper's text with its guard's region widened to psi > 0.5, which holds tan's pole at
+#: pi/2 (tan > 0 on (0.5, pi/2): no other root there), so that the engine searches tan as written and
+#: tells its pole from its roots (the built-in's region lets it search the pole-free multiple)
+POLE_INSIDE = ('where = ["psi > pi/2"', 'where = ["psi > 0.5"')
+
+
 def line_guard(expr: str, direction: str = "either", where: tuple[str, ...] = ()) -> hybavg.HybridSystem:
     """States x, y with x' = 1, y' = 0 and one guard ``expr`` (parameter s = 1), identity reset;
     optionally a direction and a region (``where``, strict inequalities)."""

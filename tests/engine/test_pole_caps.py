@@ -17,21 +17,19 @@ import hybavg
 from hybavg.model.files import builtin_text, loads
 from hybavg.simulate import SimulationStatus
 
-from ._event_models import line_guard
+from ._event_models import POLE_INSIDE, line_guard
 
 # the benchmark's settings and its pole-free guard (benchmarks/__main__.py)
 OPTS = {"rtol": 3e-10, "atol": 3e-10, "max_step": 0.02}
 POLE_FREE = ('expr = "omega*tan(psi) - eps*(k/a - beta)"\ndirection = "rising"',
              'expr = "omega*sin(psi) - eps*(k/a - beta)*cos(psi)"\ndirection = "falling"')
-# the tan guard with a region that holds its pole at pi/2 (tan is positive on (0.5, pi/2): no new root)
-WIDE = ('where = ["psi > pi/2"', 'where = ["psi > 0.5"')
 
 
 @pytest.fixture(scope="module")
 def hoppers() -> tuple[hybavg.HybridSystem, hybavg.HybridSystem]:
     text = builtin_text("hopper")
-    assert POLE_FREE[0] in text and WIDE[0] in text
-    return loads(text.replace(*WIDE)), loads(text.replace(*POLE_FREE))
+    assert POLE_FREE[0] in text and POLE_INSIDE[0] in text
+    return loads(text.replace(*POLE_INSIDE)), loads(text.replace(*POLE_FREE))
 
 
 def _stance(model: hybavg.HybridSystem, k: float, beta: float) -> hybavg.HybridTrajectory:

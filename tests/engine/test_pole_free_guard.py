@@ -16,7 +16,7 @@ from hybavg._pole_free import pole_free_guard
 from hybavg.model.files import builtin_text, loads
 from hybavg.simulate import SimulationStatus
 
-from ._event_models import line_guard
+from ._event_models import POLE_INSIDE, line_guard
 
 x, y = sp.symbols("x_0 x_1", real=True)
 XS = (x, y)
@@ -98,7 +98,7 @@ def test_the_builtin_hopper_searches_the_pole_free_multiple() -> None:
     engine gets the tan guard as written (and its own pole handling)."""
     text = builtin_text("hopper")
     assert "math.tan" not in _guard_text(loads(text))
-    wide = text.replace('where = ["psi > pi/2"', 'where = ["psi > 0.5"')
+    wide = text.replace(*POLE_INSIDE)
     assert wide != text
     assert "math.tan" in _guard_text(loads(wide))
 
@@ -128,7 +128,7 @@ def test_hopper_liftoffs_agree_with_the_engines_pole_handling() -> None:
     pole inside its region (tan as written, the engine's pole handling) lift off at the same state, and
     their return maps agree to the tolerance."""
     text = builtin_text("hopper")
-    free, tan = loads(text), loads(text.replace('where = ["psi > pi/2"', 'where = ["psi > 0.5"'))
+    free, tan = loads(text), loads(text.replace(*POLE_INSIDE))
     opts = {"rtol": 1e-11, "atol": 1e-13, "max_step": 0.02}
     for k in np.linspace(0.2, 0.8, 6):
         for beta in np.linspace(5.0, 20.0, 6):
